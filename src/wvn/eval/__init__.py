@@ -1,0 +1,1 @@
+"""eval box of the wvn block diagram."""

@@ -1,0 +1,1 @@
+"""features box of the wvn block diagram."""

@@ -1,0 +1,1 @@
+"""graphs box of the wvn block diagram."""

@@ -1,0 +1,1 @@
+"""io box of the wvn block diagram."""

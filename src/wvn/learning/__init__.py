@@ -1,0 +1,1 @@
+"""learning box of the wvn block diagram."""

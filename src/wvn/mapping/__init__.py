@@ -1,0 +1,1 @@
+"""mapping box of the wvn block diagram."""

@@ -1,0 +1,1 @@
+"""planning box of the wvn block diagram."""

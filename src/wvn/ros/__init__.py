@@ -1,0 +1,1 @@
+"""ros box of the wvn block diagram."""

@@ -1,0 +1,1 @@
+"""sim box of the wvn block diagram."""

@@ -1,0 +1,1 @@
+"""supervision box of the wvn block diagram."""
