@@ -29,14 +29,17 @@ __all__ = [
     "ConfidenceConfig",
     "GraphConfig",
     "LearningConfig",
+    "ReplayConfig",
     "RobotConfig",
     "ScoreConfig",
     "SegmentationConfig",
+    "SimConfig",
     "TopicsConfig",
     "WVNConfig",
     "config_to_dict",
     "load_config",
     "load_config_dict",
+    "merge_dicts",
     "preset",
 ]
 
@@ -58,6 +61,18 @@ class BackboneConfig:
     """Standardise each feature channel (running statistics frozen after warm-up) before pooling."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
+    layers: tuple[int, ...] = (3, 5)
+    """EfficientNet-Lite0 MBConv stages (1-7) concatenated as features; (3, 5): 40 + 112 channels."""
+    feature_stride: int | None = None
+    """Output stride of EfficientNet-Lite0 / classical features; ``None``: finest layer's / 8."""
+
+    def __post_init__(self) -> None:
+        if not self.layers or any(not 1 <= s <= 7 for s in self.layers):
+            raise ConfigError(f"backbone.layers must be stages in 1..7, got {self.layers}")
+        if self.feature_stride is not None and self.feature_stride not in (2, 4, 8, 16, 32):
+            raise ConfigError(
+                f"backbone.feature_stride must be 2, 4, 8, 16, 32 or None, got {self.feature_stride}"
+            )
 
 
 @dataclass
@@ -69,37 +84,67 @@ class SegmentationConfig:
     n_segments: int = 100
     """Number of segments per image (the paper uses 100)."""
     compactness: float = 10.0
-    """SLIC compactness: trade-off between colour similarity and spatial regularity."""
+    """SLIC compactness: weight of spatial against CIELAB colour distance (scikit-image's units)."""
+    slic_iterations: int = 3
+    """SLIC k-means iterations (on RUGD, 10 give no better segments than 3)."""
+    slic_min_cell: int = 11
+    """SLIC runs on the image shrunk by the largest integer factor keeping the grid interval
+    ``sqrt(H W / n_segments)`` >= this many pixels, labels upsampled (nearest); 0: full size."""
     pixel_stride: int = 8
-    """For ``pixel`` mode: keep one sample every ``pixel_stride`` pixels in training batches."""
+    """For ``pixel`` mode: each ``pixel_stride`` x ``pixel_stride`` block is one segment (set it to
+    the backbone's output stride for one feature vector per segment)."""
 
 
 @dataclass
 class ScoreConfig:
-    """Traversability score from velocity tracking (paper III-B, Eq. 1-2)."""
+    """Traversability score from velocity tracking (paper III-B, Eq. 1-2).
 
-    k: float = 40.0
-    """Steepness of the sigmoid mapping the smoothed velocity error to a score."""
-    v_thr: float = 0.1
-    """Midpoint of the sigmoid (velocity error, m^2/s^2, that scores 0.5)."""
-    kf_process_noise: float = 0.05
-    """Variance added per update to the 1-D Kalman filter's state (how fast the error may change)."""
-    kf_measurement_noise: float = 0.5
-    """Variance of one raw velocity-error measurement in the 1-D Kalman filter."""
+    The paper gives no numbers; ``k`` and ``v_thr`` are the reference implementation's
+    (leggedrobotics/wild_visual_navigation, ``wvn_learning_node.py``: ``sigmoid_slope=20``,
+    ``sigmoid_cutoff=0.25`` on the mean squared x-y velocity error). Its Kalman noises (0.1
+    process, 10 measurement, initial variance 0.1) are per update at its 10 Hz supervision rate;
+    here they are rescaled to densities so that the filter behaves the same at any input rate
+    (400 Hz logs, 50 Hz simulators): per update the state variance grows by ``q * dt`` and one
+    measurement has variance ``r / dt``. At 10 Hz that is exactly the reference filter; its time
+    constant is ``sqrt(r / q)`` = 1 s.
+    """
+
+    k: float = 20.0
+    """Steepness of the sigmoid of Eq. 2, per (m^2/s^2). Reference: ``sigmoid_slope=20``."""
+    v_thr: float = 0.25
+    """Midpoint of the sigmoid: the smoothed velocity error (Eq. 1, m^2/s^2) that scores 0.5.
+    Reference: ``sigmoid_cutoff=0.25``."""
+    kf_process_noise: float = 1.0
+    """Process noise density ``q`` of the 1-D Kalman filter, (m^2/s^2)^2 per s (variance added per
+    update is ``q * dt``). Reference: 0.1 per update at 10 Hz."""
+    kf_measurement_noise: float = 1.0
+    """Measurement noise density ``r``, (m^2/s^2)^2 s (one raw error has variance ``r / dt``).
+    Reference: 10 per update at 10 Hz."""
+    kf_initial_variance: float = 0.1
+    """Variance of the filter's initial state (error 0). Reference: 0.1."""
 
 
 @dataclass
 class RobotConfig:
-    """The platform: footprint used to generate supervision (paper III-C)."""
+    """The platform: footprint used to generate supervision (paper III-C).
+
+    Defaults are the reference implementation's ANYmal footprint (``robot_length: 0.8``,
+    ``robot_width: 0.3`` in its ROS ``config/wild_visual_navigation/default.yaml``; earlier versions
+    of that file used widths 0.4 and 0.6). The paper gives none.
+    """
 
     length: float = 0.8
-    """Footprint length along the base x axis, m."""
-    width: float = 0.5
-    """Footprint width along the base y axis, m."""
-    height: float = 0.0
-    """Height of the footprint plane relative to the base origin, m (ground contact plane)."""
+    """Footprint length along the base x axis, m. Reference: 0.8."""
+    width: float = 0.3
+    """Footprint width along the base y axis, m (also the width of the ribbon between supervision
+    nodes). Reference: 0.3."""
     base_to_ground: float = 0.0
-    """Distance from the base frame origin down to the ground, m; footprints are drawn at ground level."""
+    """Distance from the base frame origin down its -z axis to the ground, m; footprints are drawn
+    on that plane. 0 when ``T_world_base`` already lies on the ground (a footprint frame)."""
+
+    def __post_init__(self) -> None:
+        if not self.base_to_ground >= 0.0:
+            raise ConfigError(f"robot.base_to_ground must be >= 0, got {self.base_to_ground}")
 
 
 @dataclass
@@ -117,23 +162,53 @@ class CameraConfig:
 
 @dataclass
 class GraphConfig:
-    """Supervision graph and mission graph (paper III-C)."""
+    """Supervision graph and mission graph (paper III-C).
 
-    n_sup: int = 100
-    """Number of nodes kept in the supervision graph ring buffer (``N_sup``)."""
+    The paper gives no numbers. ``d_sup`` and ``d_mis`` are the reference implementation's
+    ``supervision_graph_dist_thr: 0.1`` and ``image_graph_dist_thr: 0.2``; its supervision graph
+    keeps the nodes within ``traversability_radius: 3.0`` m (the released ``default.yaml``; older
+    versions used 5 and 10 m), so ``n_sup = 3.0 / 0.1 = 30``.
+    """
+
+    n_sup: int = 30
+    """Nodes kept in the supervision graph ring buffer (``N_sup``). Reference: 3 m / 0.1 m."""
     d_sup: float = 0.1
-    """Minimum distance between consecutive supervision nodes, m (``d_sup``)."""
+    """Minimum distance between consecutive supervision nodes, m (``d_sup``). Reference: 0.1."""
     d_mis: float = 0.2
-    """Minimum distance between consecutive mission nodes, m (``d_mis``)."""
+    """Minimum distance between consecutive mission nodes, m (``d_mis``). Reference: 0.2."""
     reproject_range: float | None = None
     """Mission nodes within this distance of the robot get re-labelled when a node is added, m.
     ``None`` uses ``n_sup * d_sup``, the supervision graph's length, as in the paper."""
+    overlap: Literal["min", "max", "last"] = "min"
+    """How overlapping footprints combine in the auxiliary image ``S``: ``min`` (pessimistic, as the
+    reference's ``fmin`` of footprint masks), ``max``, or ``last`` (newer footprints overwrite)."""
     max_mission_nodes: int | None = None
-    """Upper bound on stored mission nodes (oldest evicted first); ``None`` keeps the whole mission."""
+    """Upper bound on stored mission nodes (oldest evicted first); ``None`` keeps them all."""
     keep_images: bool = True
-    """Keep a JPEG of each mission image (for overlays); features and labels are always kept."""
+    """Keep a JPEG of each mission image while it can still be relabelled (for overlays)."""
     jpeg_quality: int = 85
     """JPEG quality of stored mission images."""
+    thumbnail_size: int = 0
+    """Longest side, px, of the JPEG thumbnail kept once a node leaves the reprojection range
+    (``freeze``); 0 drops the image. A 64 px thumbnail costs ~1.6 kB per node."""
+    thumbnail_quality: int = 60
+    """JPEG quality of the thumbnails."""
+
+    def __post_init__(self) -> None:
+        if self.thumbnail_size < 0:
+            raise ConfigError(f"graph.thumbnail_size must be >= 0, got {self.thumbnail_size}")
+        for name in ("jpeg_quality", "thumbnail_quality"):
+            q = getattr(self, name)
+            if not 1 <= q <= 100:
+                raise ConfigError(f"graph.{name} must lie in [1, 100], got {q}")
+        if self.max_mission_nodes is not None and self.max_mission_nodes < 1:
+            raise ConfigError(
+                f"graph.max_mission_nodes must be >= 1 or None, got {self.max_mission_nodes}"
+            )
+        if self.reproject_range is not None and not self.reproject_range > 0:
+            raise ConfigError(
+                f"graph.reproject_range must be > 0 or None, got {self.reproject_range}"
+            )
 
 
 @dataclass
@@ -141,12 +216,14 @@ class ConfidenceConfig:
     """Confidence from the reconstruction loss (paper III-D.1)."""
 
     method: Literal["gaussian", "linear"] = "gaussian"
-    """``gaussian``: the paper's unnormalised likelihood of the positives' loss distribution;
-    ``linear``: the reference implementation's ramp from ``mu`` to ``mu + k_sigma * sigma``."""
+    """``gaussian``: the paper's unnormalised likelihood, ``exp(-(L - mu)^2 / (2 (k_sigma sigma)^2))``
+    and 1 below ``mu``; ``linear``: the reference implementation's ramp, 1 up to
+    ``mu + (k_sigma - 1) sigma``, 0.5 at ``mu + k_sigma sigma``, 0 from ``mu + (k_sigma + 1) sigma``."""
     k_sigma: float = 2.0
     """Scale of the positives' standard deviation (``k_sigma``)."""
-    momentum: float = 0.9
-    """Exponential moving average of ``mu_pos`` and ``sigma_pos`` across batches (0 = per batch)."""
+    momentum: float = 0.0
+    """Exponential moving average of ``mu_pos`` and ``sigma_pos^2`` across batches; 0 fits each
+    batch afresh, as in the paper."""
 
 
 @dataclass
@@ -178,6 +255,8 @@ class LearningConfig:
     """Seed of the network initialisation and batch sampling."""
     max_steps_per_second: float | None = None
     """Throttle for the background learner; ``None`` runs as fast as it can."""
+    idle_wait_s: float = 0.05
+    """Seconds the background learner waits before asking again when no valid batch exists yet."""
 
 
 @dataclass
@@ -198,6 +277,113 @@ class TopicsConfig:
     """Frame id of the robot base."""
     camera_frame: str = "camera"
     """Frame id of the camera optical frame."""
+    tf_static: str = "/tf_static"
+    """tf2_msgs/TFMessage: static transforms, among them ``base_frame`` -> ``camera_frame``."""
+    world_frame: str = "world"
+    """Frame id of the fixed frame the odometry pose is expressed in."""
+    reorder_window: float = 0.5
+    """Log reading yields events by header stamp, holding each up to this long (s of log time)
+    to undo transport latency; 0 keeps the log's own (receive-time) order."""
+
+
+@dataclass
+class ReplayConfig:
+    """Replaying a log through the online loop (``wvn run``)."""
+
+    learning: Literal["sync", "thread"] = "sync"
+    """``sync``: ``steps_per_image`` learning steps after each image (reproducible, independent of
+    the machine's speed); ``thread``: the background learner trains while the log plays."""
+    steps_per_image: int = 10
+    """Learning steps per replayed image in ``sync`` mode."""
+    overlay_every: int = 10
+    """Write an overlay PNG every this many images (0: none)."""
+    max_overlays: int = 50
+    """Upper bound on overlay PNGs written by one replay."""
+
+
+@dataclass
+class SimConfig:
+    """MuJoCo field worlds, robot, camera and demonstration operator (``wvn.sim``, ``wvn demo``)."""
+
+    world: Literal["hilly", "forest", "grass-lake", "flat"] = "hilly"
+    """World preset after the paper's datasets: ``hilly`` (slopes, dense vegetation, fruit trees),
+    ``forest`` (firs, hiking path, undergrowth), ``grass-lake`` (grassland, inclines, a lake);
+    ``flat`` is an empty meadow for tests."""
+    seed: int = 0
+    """Seed of the world layout and textures, and of the odometry noise."""
+    world_size: float = 44.0
+    """Side of the square world, m."""
+    texture_size: int = 1024
+    """Side of the ground texture and of the terrain class map, px."""
+    timestep: float = 0.01
+    """Physics timestep, s."""
+    image_height: int = 224
+    """Rows of the rendered camera image."""
+    image_width: int = 224
+    """Columns of the rendered camera image."""
+    hfov_deg: float = 90.0
+    """Horizontal field of view of the camera, deg."""
+    camera_position: tuple[float, float, float] = (0.4, 0.0, 0.6)
+    """Optical centre in the base frame, m (x forward, y left, z up)."""
+    camera_pitch_deg: float = 15.0
+    """Downward tilt of the optical axis below the horizontal, deg."""
+    camera_rate: float = 2.0
+    """Frames rendered per simulated second during a demonstration, Hz."""
+    control_rate: float = 10.0
+    """Command and odometry samples per simulated second during a demonstration, Hz."""
+    robot_mass: float = 30.0
+    """Mass of the robot body, kg."""
+    kv_linear: float = 300.0
+    """Gain of the planar velocity controller, N per m/s."""
+    kv_angular: float = 40.0
+    """Gain of the yaw-rate controller, N m per rad/s."""
+    max_force: float = 250.0
+    """Saturation of the planar controller's force, N (what a tree pushes back against)."""
+    max_torque: float = 40.0
+    """Saturation of the yaw controller's torque, N m."""
+    mud_damping: float = 1500.0
+    """Linear damping on the robot while it stands in mud, N per m/s."""
+    water_damping: float = 3000.0
+    """Linear damping on the robot while it stands in water, N per m/s."""
+    tall_grass_damping: float = 10.0
+    """Linear damping on the robot while it pushes through tall grass, N per m/s."""
+    twist_noise: float = 0.02
+    """Standard deviation of the noise on the measured twist, m/s and rad/s."""
+    position_drift: float = 0.0
+    """Odometry position drift: random-walk standard deviation per metre travelled, m."""
+    demo_duration: float = 120.0
+    """Length of the simulated demonstration, s (the paper teaches from 2 minutes of driving)."""
+    demo_speed: float = 0.8
+    """Forward speed commanded by the demonstration operator, m/s."""
+    lookahead: float = 1.0
+    """Pure-pursuit lookahead distance of the operator along its route, m."""
+    max_yaw_rate: float = 0.8
+    """Largest yaw rate the operator commands, rad/s."""
+    n_held_out: int = 24
+    """Held-out test viewpoints generated per world."""
+
+    def __post_init__(self) -> None:
+        positive = ("world_size", "timestep", "hfov_deg", "camera_rate", "control_rate",
+                    "robot_mass", "kv_linear", "kv_angular", "max_force", "max_torque",
+                    "demo_speed", "lookahead", "max_yaw_rate")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"sim.{name} must be > 0, got {getattr(self, name)}")
+        non_negative = ("mud_damping", "water_damping", "tall_grass_damping", "twist_noise",
+                        "position_drift", "demo_duration", "n_held_out")
+        for name in non_negative:
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"sim.{name} must be >= 0, got {getattr(self, name)}")
+        if self.texture_size < 64:
+            raise ConfigError(f"sim.texture_size must be >= 64, got {self.texture_size}")
+        if self.image_height < 8 or self.image_width < 8:
+            raise ConfigError(
+                f"sim image must be at least 8x8, got {self.image_height}x{self.image_width}"
+            )
+        if not self.hfov_deg < 170:
+            raise ConfigError(f"sim.hfov_deg must be < 170, got {self.hfov_deg}")
+        if self.world_size < 10:
+            raise ConfigError(f"sim.world_size must be >= 10 m, got {self.world_size}")
 
 
 @dataclass
@@ -213,6 +399,8 @@ class WVNConfig:
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
     learning: LearningConfig = field(default_factory=LearningConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -352,14 +540,14 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
             raise ConfigError(f"configuration file {p} must contain a mapping at the top level")
         data = loaded or {}
     if overrides:
-        data = _merge(data, overrides)
+        data = merge_dicts(data, overrides)
     return load_config_dict(data)
 
 
-def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+def merge_dicts(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in extra.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merge_dicts(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 

@@ -1,0 +1,80 @@
+"""Evaluation metrics of the paper's offline studies (V-D): pixel accuracy and AUROC.
+
+Accuracy is computed in image space, pixel-wise (paper: "as opposed to segment-wise"), over the
+pixels where ground truth is known. Both metrics return ``nan`` when they are undefined (no valid
+pixel; a single class for AUROC), so a study can average many images with ``np.nanmean``.
+
+Example:
+    >>> pixel_accuracy(np.array([[1, 0], [1, 1]], bool), np.array([[1, 1], [1, 1]], bool))
+    0.75
+    >>> auroc(np.array([0.1, 0.4, 0.35, 0.8]), np.array([0, 0, 1, 1]))
+    0.75
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.metrics import roc_auc_score
+
+from wvn.errors import InputError
+
+__all__ = ["auroc", "pixel_accuracy"]
+
+
+def pixel_accuracy(
+    pred_mask: np.ndarray, gt_mask: np.ndarray, valid: np.ndarray | None = None
+) -> float:
+    """Fraction of valid pixels where the predicted and ground-truth traversability agree.
+
+    Args:
+        pred_mask: ``(H, W)`` (any shape) bool or 0/1, predicted traversable.
+        gt_mask: same shape, ground-truth traversable.
+        valid: same shape bool, pixels with known ground truth; ``None`` = all.
+
+    Returns:
+        Accuracy in ``[0, 1]``; ``nan`` if no pixel is valid.
+
+    Raises:
+        InputError: shapes differ or a mask is not binary.
+    """
+    pred, gt = np.asarray(pred_mask), np.asarray(gt_mask)
+    if pred.shape != gt.shape or (valid is not None and np.shape(valid) != gt.shape):
+        shape_v = None if valid is None else np.shape(valid)
+        raise InputError(
+            f"pred_mask, gt_mask and valid must have one shape, got {pred.shape}, {gt.shape}, "
+            f"{shape_v}"
+        )
+    for name, m in (("pred_mask", pred), ("gt_mask", gt)):
+        if m.dtype != bool and not np.isin(m, (0, 1)).all():
+            raise InputError(f"{name} must be bool or 0/1, got values {np.unique(m)[:5]}")
+    keep = np.ones(gt.shape, bool) if valid is None else np.asarray(valid, bool)
+    n = int(keep.sum())
+    if n == 0:
+        return float("nan")
+    return float(((pred.astype(bool) == gt.astype(bool)) & keep).sum() / n)
+
+
+def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve of ``scores`` against binary ``labels``.
+
+    Args:
+        scores: ``(N,)`` higher = more likely positive (traversable).
+        labels: ``(N,)`` bool or 0/1.
+
+    Returns:
+        AUROC in ``[0, 1]``; ``nan`` if only one class is present.
+
+    Raises:
+        InputError: shapes differ or labels are not binary.
+    """
+    s, y = np.asarray(scores, np.float64).ravel(), np.asarray(labels).ravel()
+    if np.shape(scores) != np.shape(labels):
+        raise InputError(
+            f"scores and labels must have one shape, got {np.shape(scores)} and {np.shape(labels)}"
+        )
+    if not np.isin(y, (0, 1)).all():
+        raise InputError(f"labels must be bool or 0/1, got values {np.unique(y)[:5]}")
+    y = y.astype(np.int64)
+    if y.size == 0 or y.min() == y.max():
+        return float("nan")
+    return float(roc_auc_score(y, s))

@@ -1,0 +1,80 @@
+"""Frozen dense feature backbones (paper III-A) and their registry.
+
+Every backbone maps ``(B, 3, H, W)`` float RGB in ``[0, 1]`` to ``(B, E, h, w)`` float32 (see
+:class:`Backbone`). :func:`build_backbone` turns a :class:`~wvn.config.BackboneConfig` into one,
+frozen and on ``cfg.device``.
+
+========================  ====  ======================  ===================================
+name                      E     output size             weights
+========================  ====  ======================  ===================================
+``efficientnet_lite0``    sum   ``ceil(H / stride)``    ImageNet, PyPI package (default)
+``dino_vits8``            384   ``H // 8``              ``cfg.weights`` (official DINO)
+``dino_vits16``           384   ``H // 16``             ``cfg.weights`` (official DINO)
+``dinov2_vits14``         384   ``H // 14``             ``cfg.weights`` (official DINOv2)
+``classical``             54    ``ceil(H / stride)``    none
+========================  ====  ======================  ===================================
+
+Example:
+    >>> from wvn.config import BackboneConfig
+    >>> net = build_backbone(BackboneConfig(name="classical"))
+    >>> net(torch.rand(1, 3, 64, 96)).shape
+    torch.Size([1, 54, 8, 12])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from wvn.config import BackboneConfig
+from wvn.errors import ConfigError
+from wvn.features.backbones.base import Backbone
+from wvn.features.backbones.classical import ClassicalBackbone
+from wvn.features.backbones.efficientnet_lite import EfficientNetLite0Backbone
+from wvn.features.backbones.vit import VIT_SPECS, ViTBackbone
+
+__all__ = ["BACKBONES", "Backbone", "build_backbone"]
+
+
+def _efficientnet(cfg: BackboneConfig, pretrained: bool) -> Backbone:
+    return EfficientNetLite0Backbone(cfg.layers, cfg.feature_stride, cfg.weights, pretrained)
+
+
+def _classical(cfg: BackboneConfig, pretrained: bool) -> Backbone:
+    return ClassicalBackbone(cfg.feature_stride or 8)
+
+
+def _vit(name: str) -> Callable[[BackboneConfig, bool], Backbone]:
+    def make(cfg: BackboneConfig, pretrained: bool) -> Backbone:
+        return ViTBackbone(name, cfg.weights, pretrained)
+
+    return make
+
+
+BACKBONES: dict[str, Callable[[BackboneConfig, bool], Backbone]] = {
+    "efficientnet_lite0": _efficientnet,
+    "classical": _classical,
+    **{name: _vit(name) for name in VIT_SPECS},
+}
+"""Factories ``(cfg, pretrained) -> Backbone`` by ``BackboneConfig.name``."""
+
+
+def build_backbone(cfg: BackboneConfig, *, random_init: bool = False) -> Backbone:
+    """Build the configured backbone: eval mode, no gradients, on ``cfg.device``.
+
+    Args:
+        cfg: the backbone section of the configuration.
+        random_init: skip loading weights (random initialisation), e.g. to time a ViT-S/8
+            without its checkpoint. Features are then meaningless.
+
+    Raises:
+        ConfigError: unknown ``cfg.name`` or invalid layers/stride.
+        WeightsNotFoundError: the weight file is absent (the message names the file to get).
+        CheckpointError: the weight file is truncated or does not match the architecture.
+    """
+    if cfg.name not in BACKBONES:
+        raise ConfigError(f"backbone.name must be one of {sorted(BACKBONES)}, got {cfg.name!r}")
+    backbone = BACKBONES[cfg.name](cfg, not random_init)
+    backbone.to(torch.device(cfg.device))
+    return backbone

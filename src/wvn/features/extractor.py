@@ -1,0 +1,152 @@
+"""Feature extraction box: image -> segments ``M`` and per-segment embeddings ``f_n`` (paper III-A).
+
+Composes a frozen backbone, the weak segmentation and the segment-wise mean, with an optional
+per-channel standardisation of the backbone features whose statistics are estimated on the first
+frames and then frozen (the learner sees a fixed input space; the statistics are saved with the model).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from wvn.config import BackboneConfig, SegmentationConfig
+from wvn.features.backbones import Backbone, build_backbone
+from wvn.features.pooling import segment_mean
+from wvn.features.segmentation import segment
+
+__all__ = ["ExtractedFeatures", "FeatureExtractor", "FeatureStandardizer", "resize_image"]
+
+
+def resize_image(image: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
+    """Resize an ``(H, W, 3)`` image to ``size = (height, width)`` (area filter when shrinking)."""
+    h, w = size
+    if image.shape[:2] == (h, w):
+        return image
+    shrink = h < image.shape[0] or w < image.shape[1]
+    interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+    return cv2.resize(image, (w, h), interpolation=interp)
+
+
+@dataclass
+class ExtractedFeatures:
+    """Output of :class:`FeatureExtractor` for one image.
+
+    Attributes:
+        image: ``(h, w, 3)`` uint8, the image at the model input size.
+        segments: ``(h, w)`` int64 segment ids in ``[0, n)``.
+        features: ``(n, E)`` float32 raw per-segment embeddings (see :meth:`FeatureExtractor.normalize`).
+        n_segments: ``n``.
+    """
+
+    image: NDArray[np.uint8]
+    segments: torch.Tensor
+    features: torch.Tensor
+    n_segments: int
+
+
+class FeatureStandardizer:
+    """Per-channel standardisation with statistics accumulated over the first ``warmup`` calls.
+
+    After ``warmup`` images the mean and standard deviation freeze, so the feature space the
+    learner trains on stops moving. Thread-safe.
+    """
+
+    def __init__(self, feature_dim: int, warmup: int = 10) -> None:
+        self.feature_dim = feature_dim
+        self.warmup = warmup
+        self.count = 0
+        self._sum = torch.zeros(feature_dim, dtype=torch.float64)
+        self._sq = torch.zeros(feature_dim, dtype=torch.float64)
+        self._n = 0
+        self._lock = threading.Lock()
+
+    @property
+    def frozen(self) -> bool:
+        return self.count >= self.warmup
+
+    def observe(self, dense: torch.Tensor) -> None:
+        """Accumulate statistics of dense features ``(E, h, w)`` while not frozen."""
+        with self._lock:
+            if self.frozen:
+                return
+            flat = dense.reshape(self.feature_dim, -1).double()
+            self._sum += flat.sum(1)
+            self._sq += (flat * flat).sum(1)
+            self._n += flat.shape[1]
+            self.count += 1
+
+    def stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Current ``(mean, std)``, each ``(E,)`` float32."""
+        with self._lock:
+            if self._n == 0:
+                return torch.zeros(self.feature_dim), torch.ones(self.feature_dim)
+            mean = self._sum / self._n
+            var = (self._sq / self._n - mean * mean).clamp_min(0.0)
+            return mean.float(), (var.sqrt() + 1e-6).float()
+
+    def apply(self, features: torch.Tensor) -> torch.Tensor:
+        """Standardise ``(N, E)`` features."""
+        mean, std = self.stats()
+        return (features - mean) / std
+
+    def state_dict(self) -> dict[str, torch.Tensor | int]:
+        with self._lock:
+            return {"sum": self._sum.clone(), "sq": self._sq.clone(), "n": self._n, "count": self.count}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor | int]) -> None:
+        with self._lock:
+            s, q = state["sum"], state["sq"]
+            assert isinstance(s, torch.Tensor) and isinstance(q, torch.Tensor)
+            self._sum, self._sq = s.clone().double(), q.clone().double()
+            self._n, self.count = int(state["n"]), int(state["count"])
+
+
+class FeatureExtractor:
+    """Image -> (segments, per-segment features). Runs on ``backbone_cfg.device``."""
+
+    def __init__(
+        self,
+        backbone_cfg: BackboneConfig,
+        segmentation_cfg: SegmentationConfig,
+        backbone: Backbone | None = None,
+    ) -> None:
+        self.backbone_cfg = backbone_cfg
+        self.segmentation_cfg = segmentation_cfg
+        self.backbone = backbone if backbone is not None else build_backbone(backbone_cfg)
+        self.device = torch.device(backbone_cfg.device)
+        self.feature_dim = int(self.backbone.feature_dim)
+        self.standardizer = FeatureStandardizer(self.feature_dim) if backbone_cfg.standardize else None
+
+    def normalize(self, features: torch.Tensor) -> torch.Tensor:
+        """Standardise raw per-segment features ``(N, E)`` with the current statistics.
+
+        Raw features are what mission nodes store, so the statistics can still settle during
+        warm-up without invalidating stored data.
+        """
+        if self.standardizer is None:
+            return features.float()
+        return self.standardizer.apply(features.float())
+
+    @torch.inference_mode()
+    def dense(self, image: NDArray[np.uint8]) -> torch.Tensor:
+        """Dense backbone features ``(E, h/stride, w/stride)`` of an ``(h, w, 3)`` uint8 image."""
+        x = torch.from_numpy(image).to(self.device).permute(2, 0, 1)[None].float() / 255.0
+        return self.backbone(x)[0].float().cpu()
+
+    def __call__(self, image: NDArray[np.uint8]) -> ExtractedFeatures:
+        """Extract features of an ``(H, W, 3)`` uint8 RGB image (resized to the input size)."""
+        small = resize_image(image, self.backbone_cfg.input_size)
+        dense = self.dense(small)
+        seg_np = segment(small, self.segmentation_cfg)
+        segments = torch.from_numpy(seg_np.astype(np.int64))
+        n = int(segments.max()) + 1
+        feats = segment_mean(dense, segments, n)
+        if self.standardizer is not None:
+            self.standardizer.observe(dense)
+        return ExtractedFeatures(image=small, segments=segments, features=feats, n_segments=n)

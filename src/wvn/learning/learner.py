@@ -1,0 +1,462 @@
+"""The online learner: one Adam step per sampled batch, in a background thread (paper III-D).
+
+Each :meth:`Learner.step` asks ``batch_source(batch_size, rng)`` for the segments of
+``batch_size`` randomly chosen valid mission nodes (a :class:`Batch`), computes the per-segment
+reconstruction loss, fits the confidence statistics on the supervised segments, and takes one Adam
+step on ``w_trav L_trav + w_reco L_reco``. Every ``threshold_update_every`` steps the adaptive
+threshold is read off the batch's self-supervised ROC at ``fpr``.
+
+Objectives (``LearningConfig.objective``, the paper's Study 2):
+
+* ``wvn``: the full method; the threshold is adaptive unless ``threshold = "fixed"``.
+* ``trav``: ``w_reco = 0`` and ``c = 1`` (every unsupervised segment is regressed to 0 at full
+  weight); the threshold is ``fixed_threshold``; predicted confidence is 1.
+* ``anomaly``: only the reconstruction is learned (``w_trav = 0``); a segment is traversable where
+  its confidence exceeds 0.5, and :class:`Prediction` reports the confidence as traversability.
+
+Threading: the training thread owns the model and the optimiser; every change of the training
+state (a step, :meth:`reset`, :meth:`load_state_dict`, :meth:`state_dict`) holds ``_step_lock``.
+Inference never takes that lock: after each step the learner publishes an immutable snapshot
+(cloned weights, about 150 kB for ``E = 100``; confidence statistics; threshold), swapped in under a
+lock held only for the assignment, and :meth:`predict` runs the pure :func:`net_forward` on it, so
+it never waits for a step and never sees half-updated weights. Grad mode is thread-local, so the
+caller's ``no_grad`` does not leak into training. The learner does not call
+``torch.set_num_threads``: that setting is process-wide and would also throttle the backbone; the
+MLP's matrices are small enough that one step gains little from a second core (measured ratios in
+``docs``/the report), so on a 2-core machine one intra-op thread for the whole process is a
+reasonable choice for the pipeline to make.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from wvn.config import WVNConfig
+from wvn.errors import CheckpointError, ConfigError, InputError
+from wvn.learning.confidence import ConfidenceGenerator, ConfidenceStats, confidence_of
+from wvn.learning.losses import reconstruction_loss, total_loss
+from wvn.learning.model import NetWeights, TraversabilityNet, check_features, net_forward
+from wvn.learning.threshold import adaptive_threshold
+
+__all__ = [
+    "ANOMALY_CONFIDENCE",
+    "Batch",
+    "BatchSource",
+    "Learner",
+    "Prediction",
+    "StepResult",
+]
+
+log = logging.getLogger(__name__)
+
+ANOMALY_CONFIDENCE = 0.5
+"""For the ``anomaly`` objective a segment is traversable where its confidence exceeds this."""
+
+STATE_KEYS = (
+    "feature_dim",
+    "hidden",
+    "model",
+    "optimizer",
+    "confidence",
+    "threshold",
+    "steps",
+    "history",
+    "rng",
+)
+"""Keys of :meth:`Learner.state_dict`."""
+
+
+@dataclass
+class Batch:
+    """Segments of the sampled mission nodes, concatenated."""
+
+    features: np.ndarray | Tensor
+    """``(N, E)`` float32 segment features."""
+    labels: np.ndarray | Tensor
+    """``(N,)`` float32 supervision ``y_n``; 0 = unsupervised."""
+
+
+BatchSource = Callable[[int, np.random.Generator], Batch | None]
+"""``(n_nodes, rng) -> Batch``, or ``None`` while there is no valid mission node yet."""
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one learning step did."""
+
+    step: int
+    """Steps taken so far, this one included."""
+    loss: float
+    """Total loss."""
+    trav: float
+    """``L_trav``."""
+    reco: float
+    """``L_reco``."""
+    threshold: float
+    """Traversability threshold after this step."""
+    mu: float | None
+    """Fitted ``mu_pos`` (``None`` for the ``trav`` objective)."""
+    sigma: float | None
+    """Fitted ``sigma_pos``."""
+    n_segments: int
+    """Segments in the batch."""
+    n_positive: int
+    """Supervised segments in the batch."""
+    batch_s: float
+    """Seconds spent in ``batch_source``."""
+    step_s: float
+    """Seconds of the update itself (forward, backward, Adam, threshold, snapshot)."""
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Per-segment output of :meth:`Learner.predict`."""
+
+    traversability: Tensor
+    """``(N,)`` in ``[0, 1]`` (the confidence for the ``anomaly`` objective)."""
+    confidence: Tensor
+    """``(N,)`` in ``[0, 1]``."""
+    traversable: Tensor
+    """``(N,)`` bool: ``traversability >= threshold`` (``confidence > 0.5`` for ``anomaly``)."""
+    threshold: float
+    """Threshold the mask was made with."""
+    step: int
+    """Learning steps behind the weights used."""
+
+
+@dataclass(frozen=True)
+class _Snapshot:
+    weights: NetWeights
+    stats: ConfidenceStats | None
+    threshold: float
+    step: int
+
+
+def _as_float_tensor(x: np.ndarray | Tensor, name: str) -> Tensor:
+    try:
+        return torch.as_tensor(x, dtype=torch.float32)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise InputError(f"{name} must be a float array, got {type(x).__name__}: {exc}") from exc
+
+
+class Learner:
+    """Trains a :class:`TraversabilityNet` online and serves thread-safe predictions.
+
+    Args:
+        cfg: the configuration (``cfg.learning``, ``cfg.confidence``).
+        feature_dim: ``E``, channels of the segment features.
+        batch_source: ``(n_nodes, rng) -> Batch | None``, called once per step.
+    """
+
+    def __init__(self, cfg: WVNConfig, feature_dim: int, batch_source: BatchSource) -> None:
+        if cfg.learning.idle_wait_s <= 0 or cfg.learning.threshold_update_every < 1:
+            raise ConfigError(
+                "learning.idle_wait_s must be > 0 and learning.threshold_update_every >= 1, got "
+                f"{cfg.learning.idle_wait_s} and {cfg.learning.threshold_update_every}"
+            )
+        mps = cfg.learning.max_steps_per_second
+        if mps is not None and mps <= 0:
+            raise ConfigError(f"learning.max_steps_per_second must be > 0 or None, got {mps}")
+        self.cfg = cfg
+        self.feature_dim = int(feature_dim)
+        self._batch_source = batch_source
+        self._step_lock = threading.Lock()
+        self._snapshot_lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._go = threading.Event()
+        self._go.set()
+        self._paused = False
+        self.error: BaseException | None = None
+        """The exception that ended the background thread, if one did."""
+        self._init_state()
+
+    # --- training state -------------------------------------------------------------------------
+
+    def _init_state(self) -> None:
+        lc = self.cfg.learning
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(lc.seed)
+            self.model = TraversabilityNet(self.feature_dim, lc.hidden)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=lc.lr)
+        self.confidence = ConfidenceGenerator(self.cfg.confidence)
+        self._rng = np.random.default_rng(lc.seed)
+        self._threshold = self._fixed_threshold()
+        self._steps = 0
+        self._history: list[float] = []
+        self._publish()
+
+    def _fixed_threshold(self) -> float:
+        lc = self.cfg.learning
+        return ANOMALY_CONFIDENCE if lc.objective == "anomaly" else lc.fixed_threshold
+
+    @property
+    def _adaptive(self) -> bool:
+        return self.cfg.learning.objective == "wvn" and self.cfg.learning.threshold == "adaptive"
+
+    def _publish(self) -> None:
+        snap = _Snapshot(self.model.snapshot(), self.confidence.stats, self._threshold, self._steps)
+        with self._snapshot_lock:
+            self._snapshot = snap
+
+    def _current(self) -> _Snapshot:
+        with self._snapshot_lock:
+            return self._snapshot
+
+    @property
+    def threshold(self) -> float:
+        """Traversability threshold used by :meth:`predict`."""
+        return self._current().threshold
+
+    @property
+    def steps(self) -> int:
+        """Learning steps taken."""
+        return self._current().step
+
+    @property
+    def history(self) -> list[float]:
+        """Total loss of every step so far (a copy)."""
+        return list(self._history)
+
+    # --- one step -------------------------------------------------------------------------------
+
+    def step(self) -> StepResult | None:
+        """One Adam update on ``batch_source(batch_size, rng)``.
+
+        Returns:
+            What the step did, or ``None`` when the source has no batch or the batch has no
+            supervised segment (no update is made).
+
+        Raises:
+            InputError: the batch's shapes or values are malformed.
+        """
+        with self._step_lock:
+            return self._step_locked()
+
+    def _step_locked(self) -> StepResult | None:
+        lc = self.cfg.learning
+        t0 = time.perf_counter()
+        batch = self._batch_source(lc.batch_size, self._rng)
+        t1 = time.perf_counter()
+        if batch is None:
+            return None
+        x = _as_float_tensor(batch.features, "Batch.features")
+        y = _as_float_tensor(batch.labels, "Batch.labels")
+        check_features(x, self.feature_dim)
+        if y.shape != (x.shape[0],):
+            raise InputError(f"Batch.labels must have shape ({x.shape[0]},), got {tuple(y.shape)}")
+        # One reduction instead of an elementwise test: NaN or inf anywhere makes the sum non-finite.
+        if not bool(torch.isfinite(x.sum() + y.sum())):
+            raise InputError("Batch.features and Batch.labels must be finite, got NaN or inf")
+        positive = y != 0
+        n_pos = int(positive.sum())
+        if n_pos == 0:
+            return None
+
+        trav, reco = net_forward(x, self.model.weights())
+        reco_seg = reconstruction_loss(reco, x)
+        if lc.objective == "trav":
+            conf = torch.ones_like(y)
+            w_trav, w_reco = lc.w_trav, 0.0
+        else:
+            conf = self.confidence.update(reco_seg.detach(), positive)
+            w_trav = 0.0 if lc.objective == "anomaly" else lc.w_trav
+            w_reco = lc.w_reco
+        terms = total_loss(trav, reco_seg, y, conf, w_trav, w_reco)
+        self.optimizer.zero_grad(set_to_none=True)
+        terms.total.backward()
+        self.optimizer.step()
+
+        self._steps += 1
+        if self._adaptive and self._steps % lc.threshold_update_every == 0:
+            new = adaptive_threshold(trav.detach(), y, conf, lc.fpr)
+            if new is not None:
+                self._threshold = new
+        loss = float(terms.total.detach())
+        self._history.append(loss)
+        self._publish()
+        stats = None if lc.objective == "trav" else self.confidence.stats
+        return StepResult(
+            step=self._steps,
+            loss=loss,
+            trav=float(terms.trav.detach()),
+            reco=float(terms.reco.detach()),
+            threshold=self._threshold,
+            mu=stats.mu if stats else None,
+            sigma=stats.sigma if stats else None,
+            n_segments=int(y.shape[0]),
+            n_positive=n_pos,
+            batch_s=t1 - t0,
+            step_s=time.perf_counter() - t1,
+        )
+
+    # --- inference ------------------------------------------------------------------------------
+
+    def predict(self, features: np.ndarray | Tensor) -> Prediction:
+        """Traversability and confidence of ``(N, E)`` segment features.
+
+        Safe to call from any thread while training runs: it reads the last published snapshot.
+
+        Raises:
+            InputError: ``features`` is not ``(N, E)``.
+        """
+        x = _as_float_tensor(features, "features")
+        check_features(x, self.feature_dim)
+        snap = self._current()
+        objective = self.cfg.learning.objective
+        with torch.no_grad():
+            trav, reco = net_forward(x, snap.weights)
+            if objective == "trav":
+                conf = torch.ones_like(trav)
+            else:
+                conf = confidence_of(reconstruction_loss(reco, x), snap.stats, self.cfg.confidence)
+        if objective == "anomaly":
+            return Prediction(conf, conf, conf > ANOMALY_CONFIDENCE, ANOMALY_CONFIDENCE, snap.step)
+        return Prediction(trav, conf, trav >= snap.threshold, snap.threshold, snap.step)
+
+    # --- background thread ----------------------------------------------------------------------
+
+    @property
+    def running(self) -> bool:
+        """The background thread is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def paused(self) -> bool:
+        """Training is paused (the thread, if running, waits)."""
+        return self._paused
+
+    def start(self) -> None:
+        """Start training in a daemon thread (no-op if it already runs; a paused learner stays
+        paused until :meth:`resume`)."""
+        if self.running:
+            return
+        self.error = None
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="wvn-learner", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> bool:
+        """Stop the thread and wait up to ``timeout`` s for it; ``True`` once it has ended."""
+        self._stop.set()
+        self._go.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+        ended = thread is None or not thread.is_alive()
+        if ended:
+            self._thread = None
+            if self._paused:
+                self._go.clear()
+        else:
+            log.warning("learner thread did not stop within %.1f s", timeout)
+        return ended
+
+    def pause(self) -> None:
+        """Pause training; returns once no step is in progress (none starts until resumed)."""
+        self._paused = True
+        self._go.clear()
+        with self._step_lock:
+            pass
+
+    def resume(self) -> None:
+        """Resume training after :meth:`pause`."""
+        self._paused = False
+        self._go.set()
+
+    def reset(self) -> None:
+        """Back to the freshly constructed state (weights, optimiser, statistics, threshold,
+        steps, history, sampling seed); the thread keeps running (or paused) as it was."""
+        with self._step_lock:
+            self._init_state()
+
+    def _run(self) -> None:
+        lc = self.cfg.learning
+        period = 1.0 / lc.max_steps_per_second if lc.max_steps_per_second else 0.0
+        while not self._stop.is_set():
+            self._go.wait()
+            t0 = time.perf_counter()
+            with self._step_lock:
+                if self._paused or self._stop.is_set():
+                    continue
+                try:
+                    result = self._step_locked()
+                except Exception as exc:  # the thread ends; the cause is kept and logged
+                    self.error = exc
+                    log.exception("learner step failed; the learning thread stops")
+                    return
+            if result is None:
+                self._stop.wait(lc.idle_wait_s)
+            elif period > 0.0:
+                self._stop.wait(max(0.0, period - (time.perf_counter() - t0)))
+
+    # --- persistence ----------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """A consistent copy of the training state (plain values and tensors, loadable with
+        ``torch.load(weights_only=True)``)."""
+        with self._step_lock:
+            return copy.deepcopy(
+                {
+                    "feature_dim": self.feature_dim,
+                    "hidden": list(self.model.hidden_sizes),
+                    "model": self.model.state_dict(),
+                    "optimizer": self.optimizer.state_dict(),
+                    "confidence": self.confidence.state_dict(),
+                    "threshold": self._threshold,
+                    "steps": self._steps,
+                    "history": list(self._history),
+                    "rng": self._rng.bit_generator.state,
+                }
+            )
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned.
+
+        Raises:
+            CheckpointError: keys are missing, or the state was written for another
+                ``feature_dim`` or ``hidden``.
+        """
+        missing = [k for k in STATE_KEYS if k not in state]
+        if missing:
+            raise CheckpointError(f"learner state lacks {missing}; has {sorted(state)}")
+        if int(state["feature_dim"]) != self.feature_dim:
+            raise CheckpointError(
+                f"checkpoint was written for feature_dim={state['feature_dim']}, "
+                f"this learner has feature_dim={self.feature_dim}"
+            )
+        if tuple(state["hidden"]) != self.model.hidden_sizes:
+            raise CheckpointError(
+                f"checkpoint was written for hidden={tuple(state['hidden'])}, "
+                f"this learner has hidden={self.model.hidden_sizes}"
+            )
+        lc = self.cfg.learning
+        model = TraversabilityNet(self.feature_dim, lc.hidden)
+        optimizer = torch.optim.Adam(model.parameters(), lr=lc.lr)
+        confidence = ConfidenceGenerator(self.cfg.confidence)
+        rng = np.random.default_rng()
+        try:
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            confidence.load_state_dict(state["confidence"])
+            rng.bit_generator.state = state["rng"]
+            threshold = float(state["threshold"])
+            steps = int(state["steps"])
+            history = [float(v) for v in state["history"]]
+        except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+            raise CheckpointError(f"learner state is malformed: {exc}") from exc
+        with self._step_lock:
+            self.model, self.optimizer, self.confidence = model, optimizer, confidence
+            self._rng = rng
+            self._threshold, self._steps, self._history = threshold, steps, history
+            self._publish()

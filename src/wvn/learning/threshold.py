@@ -1,0 +1,98 @@
+"""Self-supervised adaptive traversability threshold (paper III-D.2).
+
+The ROC of the predicted traversability is computed on the segments of a training batch, with the
+supervised segments (``label != 0``) as positives and the unsupervised segments whose confidence is
+below 0.5 as negatives; the threshold is read off where the false-positive rate reaches the target
+(``LearningConfig.fpr``, 0.15 in the paper).
+
+Rule of :func:`threshold_at_fpr`: a sample is classified positive when ``score >= threshold``
+(the convention of ``sklearn.metrics.roc_curve``). Among the ROC's thresholds (every distinct score,
+``drop_intermediate=False``) the *lowest* one whose FPR is ``<= fpr`` is returned: it gives the
+highest TPR the FPR budget allows. If even the highest score gives an FPR above the budget, the
+result is the next float above the highest score, so nothing is classified positive.
+
+Example:
+    >>> threshold_at_fpr(np.array([0.9, 0.8, 0.7, 0.6, 0.3]), np.array([1, 1, 0, 1, 0]), 0.5)
+    0.6
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.metrics import roc_curve
+from torch import Tensor
+
+from wvn.errors import InputError
+
+__all__ = ["NEGATIVE_CONFIDENCE", "adaptive_threshold", "roc_samples", "threshold_at_fpr"]
+
+NEGATIVE_CONFIDENCE = 0.5
+"""Unsupervised segments with confidence below this are the ROC's negatives (paper III-D.2)."""
+
+
+def threshold_at_fpr(scores: np.ndarray, labels: np.ndarray, fpr: float) -> float:
+    """Lowest ROC threshold whose false-positive rate is at most ``fpr`` (see the module rule).
+
+    Args:
+        scores: ``(N,)`` scores, higher = more positive.
+        labels: ``(N,)`` binary labels (bool or 0/1), both classes present.
+        fpr: target false-positive rate in ``[0, 1]``.
+
+    Raises:
+        InputError: shapes differ, labels are not binary, a class is missing, or ``fpr`` is
+            outside ``[0, 1]``.
+    """
+    scores = np.asarray(scores, dtype=np.float64)
+    labels = np.asarray(labels)
+    if scores.ndim != 1 or scores.shape != labels.shape:
+        raise InputError(
+            f"scores and labels must be equal (N,) arrays, got {scores.shape} and {labels.shape}"
+        )
+    if not np.isin(labels, (0, 1)).all():
+        raise InputError(f"labels must be binary (0/1), got values {np.unique(labels)[:5]}")
+    n_pos = int((labels == 1).sum())
+    if n_pos == 0 or n_pos == labels.size:
+        raise InputError(
+            f"threshold_at_fpr needs positives and negatives, got {n_pos} positives and "
+            f"{labels.size - n_pos} negatives"
+        )
+    if not 0.0 <= fpr <= 1.0:
+        raise InputError(f"fpr must lie in [0, 1], got {fpr}")
+    fprs, _, thresholds = roc_curve(labels.astype(np.int64), scores, drop_intermediate=False)
+    # fprs is non-decreasing while thresholds decrease; index 0 is (fpr 0, threshold +inf).
+    i = int(np.searchsorted(fprs, fpr, side="right")) - 1
+    if i <= 0:
+        return float(np.nextafter(scores.max(), np.inf))
+    return float(thresholds[i])
+
+
+def roc_samples(
+    traversability: Tensor, labels: Tensor, confidence: Tensor
+) -> tuple[np.ndarray, np.ndarray]:
+    """Self-supervised ROC samples of a batch.
+
+    Args:
+        traversability: ``(N,)`` predicted traversability.
+        labels: ``(N,)`` supervision, 0 = unsupervised.
+        confidence: ``(N,)`` confidence.
+
+    Returns:
+        ``(scores (M,), binary labels (M,))`` over the positives (``label != 0``) and the negatives
+        (``label == 0`` and ``confidence < 0.5``); other segments are left out.
+    """
+    positive = labels != 0
+    negative = ~positive & (confidence < NEGATIVE_CONFIDENCE)
+    keep = positive | negative
+    scores = traversability.detach()[keep].double().cpu().numpy()
+    return scores, positive[keep].cpu().numpy().astype(np.int64)
+
+
+def adaptive_threshold(
+    traversability: Tensor, labels: Tensor, confidence: Tensor, fpr: float
+) -> float | None:
+    """:func:`threshold_at_fpr` on the batch's :func:`roc_samples`; ``None`` if a class is empty."""
+    scores, binary = roc_samples(traversability, labels, confidence)
+    n_pos = int(binary.sum())
+    if n_pos == 0 or n_pos == binary.size:
+        return None
+    return threshold_at_fpr(scores, binary, fpr)

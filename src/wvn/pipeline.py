@@ -1,0 +1,364 @@
+"""The orchestrating pipeline: the small public API of wvn.
+
+:class:`WVNPipeline` owns one instance of each box of the paper's block diagram (feature
+extraction, traversability score generation, supervision graph, mission graph, learner) and wires
+them as in Fig. 2: proprioception feeds the score and the supervision graph; each image is
+featurised and predicted, and every ``d_mis`` becomes a mission node that triggers the
+reprojection of the footprint track into all mission images in range.
+
+Example:
+    >>> from wvn import WVNPipeline, preset
+    >>> pipe = WVNPipeline(preset("realtime"))                       # doctest: +SKIP
+    >>> pipe.add_proprioception(t, T_world_base, v_measured, v_command)  # doctest: +SKIP
+    >>> out = pipe.add_image(t, rgb, camera, T_world_base)             # doctest: +SKIP
+    >>> out.prediction.traversability.shape == rgb.shape[:2]          # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from wvn.config import WVNConfig, config_to_dict, load_config_dict
+from wvn.errors import CheckpointError, InputError
+from wvn.features.extractor import ExtractedFeatures, FeatureExtractor
+from wvn.features.pooling import segments_to_pixels
+from wvn.geometry import CameraInfo, check_image, check_pose, check_vector
+from wvn.graphs import MissionGraph, MissionNode, SupervisionGraph
+from wvn.learning import Batch, Learner, StepResult
+from wvn.learning.checkpoint import load_checkpoint, save_checkpoint
+from wvn.supervision import TraversabilityScorer, footprint_track, reproject_track, segment_labels
+
+__all__ = ["ImageResult", "Prediction", "WVNPipeline"]
+
+
+@dataclass
+class Prediction:
+    """Dense traversability for one image, at the resolution the image was given.
+
+    Attributes:
+        traversability: ``(H, W)`` float32 in ``[0, 1]``.
+        confidence: ``(H, W)`` float32 in ``[0, 1]`` (1: like what the robot walked on).
+        traversable: ``(H, W)`` bool, the thresholded mask.
+        threshold: the threshold used for ``traversable``.
+        segments: ``(h, w)`` int64 segment ids at the model input size.
+        segment_traversability: ``(n,)`` per-segment traversability.
+        segment_confidence: ``(n,)`` per-segment confidence.
+    """
+
+    traversability: NDArray[np.float32]
+    confidence: NDArray[np.float32]
+    traversable: NDArray[np.bool_]
+    threshold: float
+    segments: NDArray[np.int64]
+    segment_traversability: NDArray[np.float32]
+    segment_confidence: NDArray[np.float32]
+
+
+@dataclass
+class ImageResult:
+    """What :meth:`WVNPipeline.add_image` did with one image."""
+
+    prediction: Prediction
+    mission_node: MissionNode | None
+    """The mission node created from this image, or ``None`` when the robot moved < ``d_mis``."""
+    relabelled: int
+    """Number of mission nodes whose labels were updated by the graph interaction."""
+
+
+def _upsample(values: NDArray[np.float32], size: tuple[int, int]) -> NDArray[np.float32]:
+    h, w = size
+    if values.shape == (h, w):
+        return values
+    return cv2.resize(values, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+class WVNPipeline:
+    """Online self-supervised traversability estimation (the whole loop of the paper).
+
+    Thread model: the caller's thread feeds data and predicts; the learner may train in its own
+    background thread (:meth:`start_learning`), sampling mission nodes concurrently.
+    """
+
+    def __init__(self, cfg: WVNConfig | None = None, extractor: FeatureExtractor | None = None) -> None:
+        self.cfg = cfg if cfg is not None else WVNConfig()
+        torch.manual_seed(self.cfg.learning.seed)
+        self.extractor = extractor or FeatureExtractor(self.cfg.backbone, self.cfg.segmentation)
+        self.scorer = TraversabilityScorer(self.cfg.score)
+        self.supervision_graph = SupervisionGraph(self.cfg.graph)
+        self.mission_graph = MissionGraph(self.cfg.graph)
+        self.learner = Learner(self.cfg, self.extractor.feature_dim, self._batch_source)
+        self._ids = itertools.count()
+        self._last_t: float | None = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ inputs
+    @property
+    def reproject_range(self) -> float:
+        g = self.cfg.graph
+        return g.reproject_range if g.reproject_range is not None else g.n_sup * g.d_sup
+
+    def add_proprioception(
+        self, t: float, T_world_base: object, v_measured: object, v_command: object
+    ) -> float:
+        """Feed one proprioceptive sample; returns the traversability score ``tau`` in ``[0, 1]``.
+
+        Args:
+            t: time, s (non-decreasing).
+            T_world_base: ``(4, 4)`` robot pose.
+            v_measured: measured base twist, ``(3,)`` (vx, vy, wz) or ``(6,)`` (linear, angular).
+            v_command: commanded base twist, same layout.
+
+        Raises:
+            InputError: NaN/inf values, wrong shapes, or time going backwards. Nothing is updated then.
+        """
+        pose = check_pose(T_world_base, "T_world_base")
+        v_meas = _planar_twist(v_measured, "v_measured")
+        v_cmd = _planar_twist(v_command, "v_command")
+        t = _check_time(t)
+        score = self.scorer.update(t, v_cmd, v_meas)
+        self.supervision_graph.add(t, pose, score)
+        return score
+
+    def add_image(
+        self, t: float, image: object, camera: CameraInfo | None, T_world_base: object
+    ) -> ImageResult:
+        """Feed one camera frame: predict it and, every ``d_mis``, store it as a mission node.
+
+        Args:
+            t: capture time, s.
+            image: ``(H, W, 3)`` uint8 RGB at the camera's native size (``camera.height x width``).
+            camera: intrinsics and extrinsic of the camera that took ``image``.
+            T_world_base: ``(4, 4)`` robot pose at capture time.
+
+        Raises:
+            InputError: a corrupt/empty image, a missing camera info, a size mismatch with the
+                camera info, or a bad pose. No state changes then.
+        """
+        rgb = check_image(image)
+        if camera is None:
+            raise InputError("camera info is missing: add_image needs the CameraInfo of the image")
+        if rgb.shape[:2] != (camera.height, camera.width):
+            raise InputError(
+                f"image is {rgb.shape[1]}x{rgb.shape[0]} but camera info says "
+                f"{camera.width}x{camera.height}"
+            )
+        pose = check_pose(T_world_base, "T_world_base")
+        t = _check_time(t)
+        extracted = self.extractor(rgb)
+        prediction = self._predict_extracted(extracted, rgb.shape[:2])
+        node: MissionNode | None = None
+        relabelled = 0
+        if self.mission_graph.should_add(pose):
+            h, w = self.cfg.backbone.input_size
+            cam = camera.scaled(h, w)
+            node = self._make_node(t, pose, cam, extracted)
+            self.mission_graph.add(node)
+            relabelled = self._update_labels(pose)
+        return ImageResult(prediction=prediction, mission_node=node, relabelled=relabelled)
+
+    def add_labelled_image(
+        self, image: object, supervision: object, touched: object | None = None, t: float = 0.0
+    ) -> MissionNode:
+        """Offline path: store an image with a given auxiliary supervision image ``S``.
+
+        Args:
+            image: ``(H, W, 3)`` uint8 RGB.
+            supervision: ``(H, W)`` float in ``[0, 1]``: the score of each pixel the robot (or a
+                human mask) says something about.
+            touched: ``(H, W)`` bool, which pixels carry supervision; default ``supervision > 0``.
+
+        Returns:
+            The mission node, labelled by the per-segment mean of ``S`` (untouched segments 0).
+        """
+        rgb = check_image(image)
+        S = np.asarray(supervision, dtype=np.float32)
+        if S.shape != rgb.shape[:2]:
+            raise InputError(f"supervision must have shape {rgb.shape[:2]}, got {S.shape}")
+        if not np.all(np.isfinite(S)) or S.min() < 0.0 or S.max() > 1.0:
+            raise InputError("supervision must be finite and lie in [0, 1]")
+        mask = S > 0 if touched is None else np.asarray(touched, dtype=bool)
+        if mask.shape != S.shape:
+            raise InputError(f"touched must have shape {S.shape}, got {mask.shape}")
+        extracted = self.extractor(rgb)
+        size = self.cfg.backbone.input_size
+        S_small = cv2.resize(S, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
+        m_small = cv2.resize(mask.astype(np.uint8), (size[1], size[0]), interpolation=cv2.INTER_NEAREST) > 0
+        labels = segment_labels(S_small, m_small, extracted.segments.numpy(), extracted.n_segments)
+        node = self._make_node(t, np.eye(4), None, extracted, labels=labels)
+        self.mission_graph.add(node)
+        self.mission_graph.freeze(node)
+        return node
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, image: object) -> Prediction:
+        """Dense traversability, confidence and traversable mask of an ``(H, W, 3)`` RGB image."""
+        rgb = check_image(image)
+        return self._predict_extracted(self.extractor(rgb), rgb.shape[:2])
+
+    def _predict_extracted(self, ex: ExtractedFeatures, size: tuple[int, int]) -> Prediction:
+        out = self.learner.predict(self.extractor.normalize(ex.features))
+        trav_seg = out.traversability.float()
+        conf_seg = out.confidence.float()
+        trav = segments_to_pixels(trav_seg, ex.segments).numpy().astype(np.float32)
+        conf = segments_to_pixels(conf_seg, ex.segments).numpy().astype(np.float32)
+        trav_full = _upsample(trav, size)
+        conf_full = _upsample(conf, size)
+        threshold = float(self.learner.threshold)
+        if self.cfg.learning.objective == "anomaly":
+            mask = conf_full > 0.5
+        else:
+            mask = trav_full > threshold
+        return Prediction(
+            traversability=trav_full,
+            confidence=conf_full,
+            traversable=mask,
+            threshold=threshold,
+            segments=ex.segments.numpy(),
+            segment_traversability=trav_seg.numpy(),
+            segment_confidence=conf_seg.numpy(),
+        )
+
+    # ------------------------------------------------------------------ learning
+    def train(self, steps: int) -> list[StepResult]:
+        """Run ``steps`` learning steps in the caller's thread (skipping when no valid node yet)."""
+        results = []
+        for _ in range(steps):
+            r = self.learner.step()
+            if r is not None:
+                results.append(r)
+        return results
+
+    def start_learning(self) -> None:
+        """Start the background learning thread."""
+        self.learner.start()
+
+    def stop_learning(self) -> None:
+        """Stop the background learning thread (waits for the current step)."""
+        self.learner.stop()
+
+    def pause_learning(self) -> None:
+        self.learner.pause()
+
+    def resume_learning(self) -> None:
+        self.learner.resume()
+
+    def reset(self) -> None:
+        """Forget the mission and the learned model (the configuration stays)."""
+        self.learner.reset()
+        self.scorer.reset()
+        self.supervision_graph.reset()
+        self.mission_graph = MissionGraph(self.cfg.graph)
+        self._last_t = None
+
+    def _batch_source(self, k: int, rng: np.random.Generator) -> Batch | None:
+        nodes = self.mission_graph.sample(k, rng)
+        if not nodes:
+            return None
+        feats = torch.cat([n.features.float() for n in nodes])
+        labels = torch.cat([torch.as_tensor(n.labels, dtype=torch.float32) for n in nodes])
+        return Batch(features=self.extractor.normalize(feats), labels=labels)
+
+    # ------------------------------------------------------------------ graphs
+    def _make_node(
+        self,
+        t: float,
+        pose: NDArray[np.float64],
+        camera: CameraInfo | None,
+        ex: ExtractedFeatures,
+        labels: NDArray[np.float32] | None = None,
+    ) -> MissionNode:
+        T_world_cam = pose @ camera.T_base_cam if camera is not None else np.eye(4)
+        K = camera.K if camera is not None else np.eye(3)
+        _, jpeg = cv2.imencode(
+            ".jpg", ex.image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, self.cfg.graph.jpeg_quality]
+        )
+        return MissionNode(
+            id=next(self._ids),
+            t=t,
+            T_world_base=pose,
+            T_world_cam=T_world_cam,
+            K=K,
+            segments=ex.segments.numpy(),
+            features=ex.features.half(),
+            labels=labels if labels is not None else np.zeros(ex.n_segments, dtype=np.float32),
+            image=jpeg.tobytes() if self.cfg.graph.keep_images else None,
+        )
+
+    def _update_labels(self, pose: NDArray[np.float64]) -> int:
+        """Graph interaction: reproject the footprint track into every mission node in range."""
+        poses, scores = self.supervision_graph.track()
+        if len(scores) < 2:
+            return 0
+        polygons, poly_scores = footprint_track(poses, scores, self.cfg.robot)
+        h, w = self.cfg.backbone.input_size
+        count = 0
+        for node in self.mission_graph.nodes_in_range(pose[:3, 3], self.reproject_range):
+            if node.segments is None:
+                continue
+            S, touched = reproject_track(polygons, poly_scores, node.K, node.T_world_cam, h, w)
+            if not touched.any():
+                continue
+            n = node.features.shape[0]
+            self.mission_graph.update_labels(node, segment_labels(S, touched, node.segments, n))
+            count += 1
+        self.mission_graph.freeze_out_of_range(pose[:3, 3], self.reproject_range)
+        return count
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | Path) -> None:
+        """Save model, threshold, confidence and feature statistics, and the configuration."""
+        extra: dict[str, Any] = {"config": config_to_dict(self.cfg)}
+        if self.extractor.standardizer is not None:
+            extra["standardizer"] = self.extractor.standardizer.state_dict()
+        save_checkpoint(path, self.learner, extra)
+
+    def load(self, path: str | Path) -> None:
+        """Load a checkpoint written by :meth:`save` into this pipeline (same feature backbone)."""
+        state = load_checkpoint(path)
+        saved_cfg = state.get("extra", {}).get("config")
+        if saved_cfg is not None:
+            saved = load_config_dict(saved_cfg)
+            if saved.backbone.name != self.cfg.backbone.name or saved.backbone.input_size != self.cfg.backbone.input_size:
+                raise CheckpointError(
+                    f"checkpoint {path} was written for backbone {saved.backbone.name} at "
+                    f"{saved.backbone.input_size}, this pipeline uses {self.cfg.backbone.name} at "
+                    f"{self.cfg.backbone.input_size}"
+                )
+        self.learner.load_state_dict(state)
+        std = state.get("extra", {}).get("standardizer")
+        if std is not None and self.extractor.standardizer is not None:
+            self.extractor.standardizer.load_state_dict(std)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path) -> WVNPipeline:
+        """Build a pipeline with the configuration stored in a checkpoint, and load it."""
+        state = load_checkpoint(path)
+        cfg_dict = state.get("extra", {}).get("config")
+        if cfg_dict is None:
+            raise CheckpointError(f"checkpoint {path} holds no configuration")
+        pipe = cls(load_config_dict(cfg_dict))
+        pipe.load(path)
+        return pipe
+
+
+def _planar_twist(v: object, name: str) -> NDArray[np.float64]:
+    arr = np.asarray(v, dtype=np.float64).reshape(-1)
+    if arr.shape == (6,):
+        arr = arr[[0, 1, 5]]
+    return check_vector(arr, 3, name)
+
+
+def _check_time(t: float) -> float:
+    tf = float(t)
+    if not np.isfinite(tf):
+        raise InputError(f"timestamp must be finite, got {t}")
+    return tf

@@ -1,0 +1,166 @@
+"""Traversability score from velocity tracking (paper III-B, Eq. 1-2).
+
+The robot's measured planar velocity is compared with the commanded one (Eq. 1); the noisy error is
+smoothed by a 1-D Kalman filter and stretched to ``[0, 1]`` by a decreasing sigmoid (Eq. 2). Good
+tracking scores close to 1, failing to follow the command (stuck, slipping) close to 0.
+
+Example:
+    >>> import numpy as np
+    >>> from wvn.config import ScoreConfig
+    >>> scorer = TraversabilityScorer(ScoreConfig())
+    >>> round(scorer.update(0.0, np.array([0.5, 0.0, 0.0]), np.array([0.5, 0.0, 0.0])), 3)
+    0.993
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from wvn.config import ScoreConfig
+from wvn.errors import InputError
+from wvn.geometry import check_vector
+
+__all__ = [
+    "KalmanFilter1D",
+    "TraversabilityScorer",
+    "traversability_from_error",
+    "velocity_error",
+]
+
+_FIRST_DT = 0.1
+"""Time step assumed for the very first update (the reference filter's 10 Hz period), s."""
+_DT_RANGE = (1e-3, 1.0)
+"""Clamp of the time step between updates, s: repeated stamps still count a little, long gaps
+do not blow the state variance up."""
+
+
+def velocity_error(v_cmd_xy: ArrayLike, v_meas_xy: ArrayLike) -> NDArray[np.float64]:
+    """Mean squared planar velocity error, Eq. 1: ``((cx - mx)^2 + (cy - my)^2) / 2``.
+
+    Args:
+        v_cmd_xy: ``(..., 2)`` commanded (vx, vy), m/s.
+        v_meas_xy: ``(..., 2)`` measured (vx, vy), m/s, broadcastable against ``v_cmd_xy``.
+
+    Returns:
+        ``(...)`` error in m^2/s^2.
+
+    Raises:
+        InputError: the last axis is not of size 2.
+    """
+    cmd = np.asarray(v_cmd_xy, dtype=np.float64)
+    meas = np.asarray(v_meas_xy, dtype=np.float64)
+    if cmd.shape[-1:] != (2,) or meas.shape[-1:] != (2,):
+        raise InputError(
+            f"velocities must have shape (..., 2) (vx, vy), got {cmd.shape} and {meas.shape}"
+        )
+    return np.asarray(0.5 * np.sum((cmd - meas) ** 2, axis=-1))
+
+
+def traversability_from_error(v_error: ArrayLike, k: float, v_thr: float) -> NDArray[np.float64]:
+    """Eq. 2: ``sigmoid(-k (v_error - v_thr))``, elementwise, in ``[0, 1]`` (0.5 at ``v_thr``).
+
+    Args:
+        v_error: ``(...)`` (smoothed) velocity error, m^2/s^2.
+        k: steepness, > 0.
+        v_thr: midpoint, m^2/s^2.
+    """
+    x = -k * (np.asarray(v_error, dtype=np.float64) - v_thr)
+    # tanh form: no overflow warnings for large |x|, unlike 1 / (1 + exp(-x)).
+    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * x)))
+
+
+class KalmanFilter1D:
+    """Scalar Kalman filter with a random-walk state model (identity process and measurement).
+
+    Attributes:
+        x: state estimate.
+        P: state variance.
+    """
+
+    def __init__(self, x0: float = 0.0, P0: float = 1.0) -> None:
+        if not (np.isfinite(x0) and np.isfinite(P0) and P0 >= 0.0):
+            raise InputError(f"Kalman filter needs a finite x0 and P0 >= 0, got x0={x0}, P0={P0}")
+        self._x0, self._P0 = float(x0), float(P0)
+        self.x = self._x0
+        self.P = self._P0
+
+    def predict(self, process_noise: float) -> None:
+        """Random-walk prediction: the state stays, its variance grows by ``process_noise``."""
+        self.P += process_noise
+
+    def update(self, z: float, measurement_noise: float) -> float:
+        """Correct with measurement ``z`` of variance ``measurement_noise``; returns the state."""
+        gain = self.P / (self.P + measurement_noise)
+        self.x += gain * (z - self.x)
+        self.P *= 1.0 - gain
+        return self.x
+
+    def reset(self) -> None:
+        """Back to the initial state and variance."""
+        self.x, self.P = self._x0, self._P0
+
+
+class TraversabilityScorer:
+    """Velocity error -> Kalman filter -> sigmoid, fed one proprioceptive sample at a time.
+
+    The filter noises are densities (see :class:`~wvn.config.ScoreConfig`): with a time step ``dt``
+    since the last sample, the prediction adds ``q * dt`` and the measurement has variance
+    ``r / dt``, so the smoothing is the same whatever the sample rate.
+
+    Attributes:
+        score: the last score in ``[0, 1]`` (that of a zero error before the first update).
+        error: the smoothed velocity error, m^2/s^2.
+        raw_error: the last unsmoothed Eq. 1 error.
+    """
+
+    def __init__(self, cfg: ScoreConfig) -> None:
+        self.cfg = cfg
+        self._kf = KalmanFilter1D(0.0, cfg.kf_initial_variance)
+        self._t_last: float | None = None
+        self.raw_error = 0.0
+        self.score = self._score(0.0)
+
+    @property
+    def error(self) -> float:
+        return self._kf.x
+
+    def _score(self, error: float) -> float:
+        return float(traversability_from_error(error, self.cfg.k, self.cfg.v_thr))
+
+    def update(self, t: float, v_cmd: ArrayLike, v_meas: ArrayLike) -> float:
+        """Feed one commanded/measured twist pair; returns the traversability score in ``[0, 1]``.
+
+        Args:
+            t: time of the sample, s; must not be older than the previous one.
+            v_cmd: ``(3,)`` commanded twist in the base frame (vx, vy, wz); only vx, vy are used.
+            v_meas: ``(3,)`` measured twist in the base frame (vx, vy, wz).
+
+        Raises:
+            InputError: non-finite or wrongly shaped twist, non-finite time, or time going
+                backwards. The filter state is left as it was.
+        """
+        cmd = check_vector(v_cmd, 3, "v_cmd")
+        meas = check_vector(v_meas, 3, "v_meas")
+        tf = float(t)
+        if not np.isfinite(tf):
+            raise InputError(f"timestamp must be finite, got {t}")
+        if self._t_last is not None and tf < self._t_last:
+            raise InputError(
+                f"timestamp went backwards: got t={tf}, older than the last sample t={self._t_last}"
+            )
+        dt = _FIRST_DT if self._t_last is None else float(np.clip(tf - self._t_last, *_DT_RANGE))
+        e = float(velocity_error(cmd[:2], meas[:2]))
+        self._kf.predict(self.cfg.kf_process_noise * dt)
+        self._kf.update(e, self.cfg.kf_measurement_noise / dt)
+        self._t_last = tf
+        self.raw_error = e
+        self.score = self._score(self._kf.x)
+        return self.score
+
+    def reset(self) -> None:
+        """Forget the filter state and the last timestamp."""
+        self._kf.reset()
+        self._t_last = None
+        self.raw_error = 0.0
+        self.score = self._score(0.0)

@@ -1,0 +1,138 @@
+"""Traversability score (paper III-B): Eq. 1, the 1-D Kalman filter, Eq. 2, and real ANYmal data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wvn.config import ScoreConfig
+from wvn.errors import InputError
+from wvn.supervision.score import (
+    KalmanFilter1D,
+    TraversabilityScorer,
+    traversability_from_error,
+    velocity_error,
+)
+
+
+def test_velocity_error_eq1_known_numbers() -> None:
+    # ((1.0 - 0.4)^2 + (0.0 - 0.2)^2) / 2 = (0.36 + 0.04) / 2 = 0.2
+    assert velocity_error(np.array([1.0, 0.0]), np.array([0.4, 0.2])) == pytest.approx(0.2)
+    batch = velocity_error(np.array([[0.0, 0.0], [0.5, -0.5]]), np.array([[0.0, 0.0], [0.0, 0.5]]))
+    np.testing.assert_allclose(batch, [0.0, (0.25 + 1.0) / 2])
+
+
+def test_velocity_error_rejects_wrong_shape() -> None:
+    with pytest.raises(InputError, match=r"shape \(\.\.\., 2\)"):
+        velocity_error(np.zeros(3), np.zeros(3))
+
+
+def test_sigmoid_midpoint_and_monotone() -> None:
+    k, v_thr = 20.0, 0.25
+    assert float(traversability_from_error(v_thr, k, v_thr)) == pytest.approx(0.5)
+    errors = np.array([0.0, 0.1, 0.25, 0.4, 1.0])
+    tau = traversability_from_error(errors, k, v_thr)
+    assert np.all(np.diff(tau) < 0)
+    assert tau[0] == pytest.approx(1.0 / (1.0 + np.exp(-k * v_thr)))
+    # no overflow for huge arguments
+    assert float(traversability_from_error(1e6, k, v_thr)) == 0.0
+
+
+def test_kalman_converges_to_constant() -> None:
+    kf = KalmanFilter1D(0.0, 1.0)
+    for _ in range(200):
+        kf.predict(1e-3)
+        kf.update(0.7, 0.5)
+    assert kf.x == pytest.approx(0.7, abs=1e-3)
+    assert kf.P < 0.1
+
+
+def test_kalman_smooths_noise() -> None:
+    rng = np.random.default_rng(0)
+    z = 0.3 + rng.normal(0.0, 0.2, size=4000)
+    kf = KalmanFilter1D(0.3, 0.01)
+    out = np.empty_like(z)
+    for i, zi in enumerate(z):
+        kf.predict(1e-4)
+        out[i] = kf.update(float(zi), 0.04)
+    steady = out[500:]
+    assert abs(steady.mean() - 0.3) < 0.02
+    assert steady.var() < 0.05 * z.var()
+
+
+def test_scorer_is_rate_invariant() -> None:
+    """The same step in error gives the same smoothed response at 10 Hz and at 400 Hz."""
+    cfg = ScoreConfig()
+    responses = []
+    for rate in (10.0, 400.0):
+        s = TraversabilityScorer(cfg)
+        t = np.arange(0.0, 3.0, 1.0 / rate)
+        for ti in t:
+            s.update(ti, [0.9, 0.0, 0.0], [0.9 if ti < 1.0 else 0.0, 0.0, 0.0])
+            if abs(ti - 2.0) < 0.5 / rate:
+                responses.append(s.error)
+    # 1 s after a step to 0.405 m^2/s^2 both filters sit at the same fraction of it
+    assert responses[0] == pytest.approx(responses[1], rel=0.15)
+    assert 0.1 < responses[0] < 0.405
+
+
+def test_scorer_bad_input_keeps_state() -> None:
+    s = TraversabilityScorer(ScoreConfig())
+    for i in range(20):
+        s.update(0.125 * i, [0.5, 0.0, 0.0], [0.1, 0.0, 0.0])
+    before = (s.error, s.score, s._kf.P)
+    with pytest.raises(InputError, match="v_meas contains NaN"):
+        s.update(2.5, [0.5, 0.0, 0.0], [np.nan, 0.0, 0.0])
+    with pytest.raises(InputError, match="v_cmd contains NaN or infinite"):
+        s.update(2.5, [np.inf, 0.0, 0.0], [0.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="timestamp went backwards"):
+        s.update(1.0, [0.5, 0.0, 0.0], [0.5, 0.0, 0.0])
+    with pytest.raises(InputError, match="v_cmd must have 3 values"):
+        s.update(2.5, [0.5, 0.0], [0.5, 0.0, 0.0])
+    assert (s.error, s.score, s._kf.P) == before
+    s.update(2.375, [0.5, 0.0, 0.0], [0.5, 0.0, 0.0])  # an equal timestamp is fine
+    s.reset()
+    assert s.error == 0.0 and s.score == pytest.approx(float(traversability_from_error(0.0, 20, 0.25)))
+
+
+def _read_twists(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    header = path.read_text().splitlines()[0].lstrip("#").split(",")
+    cols = [h.split()[0] for h in header]
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    t = data[:, cols.index("sec")] + 1e-9 * data[:, cols.index("nsec")]
+    v = data[:, [cols.index("vx"), cols.index("vy"), cols.index("wz")]]
+    return t, v
+
+
+@pytest.mark.shared_data
+def test_real_anymal_twists(shared_data: Path) -> None:
+    """46 s of ANYmal C: tracking for 4-8 s (score high), stuck against -0.9 m/s for 20-27 s
+    (measured ~0.1 m/s: score low), standing still 38-43 s (score high again)."""
+    assets = shared_data / "wvn_assets"
+    t_meas, v_meas = _read_twists(assets / "twist_measurements__current_robot_twist_short.csv")
+    t_cmd, v_cmd = _read_twists(assets / "twist_measurements__desired_robot_twist_short.csv")
+    # zero-order hold of the latest command, as an online node would see it
+    idx = np.clip(np.searchsorted(t_cmd, t_meas, side="right") - 1, 0, None)
+    scorer = TraversabilityScorer(ScoreConfig())
+    scores = np.empty(len(t_meas))
+    smoothed = np.empty(len(t_meas))
+    for i in range(len(t_meas)):
+        scores[i] = scorer.update(t_meas[i], v_cmd[idx[i]], v_meas[i])
+        smoothed[i] = scorer.error
+    raw = velocity_error(v_cmd[idx, :2], v_meas[:, :2])
+    rel = t_meas - t_cmd[0]
+
+    def window(a: float, b: float) -> np.ndarray:
+        return (rel >= a) & (rel < b)
+
+    tracking, stuck, standing = window(4, 8), window(20, 27), window(38, 43)
+    assert np.all(np.abs(v_cmd[idx[stuck], 0] + 0.9) < 0.05)  # the command is there...
+    assert np.abs(v_meas[stuck, 0]).mean() < 0.2  # ...but the robot barely moves
+    assert scores[tracking].min() > 0.95
+    assert scores[stuck].mean() < 0.2
+    assert scores[standing].mean() > 0.95
+    assert np.all(scores >= 0.0) and np.all(scores <= 1.0)
+    # the filter smooths: far less variance than the raw Eq. 1 error while stuck
+    assert smoothed[stuck].var() < 0.1 * raw[stuck].var()
