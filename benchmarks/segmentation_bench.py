@@ -72,12 +72,14 @@ def methods(n: int, compactness: float) -> dict[str, Method]:
 def load_frames(root: Path, size: int) -> list[tuple[NDArray[np.uint8], NDArray[np.int64]]]:
     """RUGD frames as ``(S, S, 3)`` uint8 images and ``(S, S)`` class ids."""
     out = []
-    for sample in RugdDataset(root):
+    dataset = RugdDataset(root)
+    for i in range(len(dataset)):
+        sample = dataset[i]
         img = cv2.resize(sample.image, (size, size), interpolation=cv2.INTER_AREA)
         ids = cv2.resize(
             sample.class_ids.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST
         )
-        out.append((np.ascontiguousarray(img), ids.astype(np.int64)))
+        out.append((np.ascontiguousarray(img, np.uint8), np.asarray(ids, np.int64)))
     return out
 
 
@@ -176,8 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-segments", type=int, default=100)
     p.add_argument("--compactness", type=float, default=10.0)
     p.add_argument("--dim", type=int, default=100, help="feature channels E for pooling")
+    p.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     args = p.parse_args(argv)
+    if args.torch_threads is not None:
+        torch.set_num_threads(args.torch_threads)
     cfg = SegmentationConfig(n_segments=args.n_segments, compactness=args.compactness)
     result: dict[str, Any] = {
         "torch_threads": torch.get_num_threads(),

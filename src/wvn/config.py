@@ -245,8 +245,9 @@ class LearningConfig:
     threshold_update_every: int = 10
     """Recompute the adaptive threshold every this many learning steps."""
     objective: Literal["wvn", "trav", "anomaly"] = "wvn"
-    """``wvn``: the full method; ``trav``: regression with c = 1 and no reconstruction; ``anomaly``:
-    traversable where confidence > 0.5 (the paper's Study 2)."""
+    """``wvn``: the full method; ``trav``: plain MSE regression (every unsupervised segment to 0 at
+    full weight, the paper's "c = 1"), no reconstruction, fixed threshold; ``anomaly``: only the
+    reconstruction is learned, traversable where confidence > 0.5 (the paper's Study 2)."""
     threshold: Literal["adaptive", "fixed"] = "adaptive"
     """``adaptive`` reads the threshold at ``fpr``; ``fixed`` uses ``fixed_threshold``."""
     fixed_threshold: float = 0.5
@@ -257,6 +258,8 @@ class LearningConfig:
     """Throttle for the background learner; ``None`` runs as fast as it can."""
     idle_wait_s: float = 0.05
     """Seconds the background learner waits before asking again when no valid batch exists yet."""
+    num_threads: int = 1
+    """Torch intra-op threads of the background learner thread (set in that thread only)."""
 
 
 @dataclass

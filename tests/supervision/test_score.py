@@ -94,7 +94,8 @@ def test_scorer_bad_input_keeps_state() -> None:
     assert (s.error, s.score, s._kf.P) == before
     s.update(2.375, [0.5, 0.0, 0.0], [0.5, 0.0, 0.0])  # an equal timestamp is fine
     s.reset()
-    assert s.error == 0.0 and s.score == pytest.approx(float(traversability_from_error(0.0, 20, 0.25)))
+    assert s.error == 0.0
+    assert s.score == pytest.approx(float(traversability_from_error(0.0, 20, 0.25)))
 
 
 def _read_twists(path: Path) -> tuple[np.ndarray, np.ndarray]:

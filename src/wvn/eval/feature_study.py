@@ -9,24 +9,26 @@ Protocol (all fixed, deterministic):
   tested further along the route it learned on;
 - segments: SLIC (``n_segments=100, compactness=10, start_label=0``) on the resized image;
   per-segment features = mean of the backbone's dense features bilinearly up-sampled to the
-  image (optionally standardised per channel first, with statistics of the training images,
-  like the pipeline's ``FeatureStandardizer``);
-- self-supervision: a bottom-centre trapezoid (the robot's path ahead; :func:`path_trapezoid`).
+  image, standardised per channel with the mean and deviation of the training images' dense
+  features (as the pipeline's ``FeatureStandardizer``; standardising before or after the mean is
+  the same affine map);
+- self-supervision: a bottom-centre trapezoid, the robot's path ahead (:func:`path_trapezoid`).
   A segment it touches is labelled with the traversable fraction of its pixels inside the
   trapezoid; all other segments get 0, as in the paper (III-C);
-- classifier: logistic regression on the soft labels (each segment once as positive with weight
-  ``y`` and once as negative with weight ``1 - y``; both classes reweighted to equal total weight
-  so that 0.5 is a meaningful threshold), ``C`` = :data:`LOGREG_C`;
+- classifier: logistic regression (``C`` = :data:`LOGREG_C`) on the soft labels, each segment
+  once as positive with weight ``y`` and once as negative with weight ``1 - y``, both classes
+  reweighted to equal total weight so that 0.5 is a meaningful threshold. Two objectives:
+  ``trav`` is the paper's Study 3 setting (plain regression on the labels, confidence 1);
+  ``wvn`` weights each negative by ``1 - confidence``, the confidence being the paper's
+  Gaussian of the reconstruction error (III-D.1, ``k_sigma = 2``) with a rank-8 PCA of the
+  positive segments standing in for the auto-encoder (:func:`positive_confidence`): unlabelled
+  segments that look like the path stop counting as untraversable;
 - metrics, on the lower half of each test frame, void pixels excluded: pixel accuracy at
-  threshold 0.5 and AUROC (pixels of the 4 frames pooled). The 4 test frames hold ~0.5 M pixels
-  but only ~400 segments, so differences below ~2 points are within noise.
+  threshold 0.5 and AUROC (the pixels of the 4 frames pooled); ``acc_all`` is the accuracy over
+  whole frames. For scale: calling every lower-half pixel traversable scores 0.91 accuracy, and
+  the 4 test frames hold ~240 segments, so differences below ~3 points are within noise.
 
-Result (``python -m wvn.eval.feature_study``, 2 shared CPU cores, ~2 min; ``ms`` is the median
-backbone time per image, measured in the same run, so only ratios mean anything)::
-
-    TABLE_PLACEHOLDER
-
-Choice: TODO.
+RESULTS_PLACEHOLDER
 """
 
 from __future__ import annotations
@@ -34,12 +36,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -51,6 +53,7 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import roc_auc_score
 
 from wvn.config import BackboneConfig
+from wvn.errors import InputError
 from wvn.features.backbones import Backbone, build_backbone
 from wvn.io.rugd import RugdDataset, traversable_mask, valid_mask
 
@@ -58,12 +61,15 @@ __all__ = [
     "LOGREG_C",
     "TEST_FRAMES",
     "TRAIN_FRAMES",
+    "Objective",
     "StudyResult",
     "Variant",
     "default_variants",
     "fit_soft_logreg",
+    "format_table",
     "main",
     "path_trapezoid",
+    "positive_confidence",
     "run_study",
     "segment_labels",
     "segment_means",
@@ -78,9 +84,15 @@ TEST_FRAMES: tuple[str, ...] = ("park-2_02001", "trail-11_02001", "trail-3_02001
 """The 4 test frames: later frames of sequences seen in training."""
 
 LOGREG_C = 0.1
-"""Inverse L2 regularisation strength of the logistic regression."""
+"""Inverse L2 regularisation strength of the logistic regression (standardised features)."""
+PCA_RANK = 8
+"""Rank of the PCA whose reconstruction error stands in for the auto-encoder's (``wvn``)."""
+K_SIGMA = 2.0
+"""Width of the confidence Gaussian in positive-error deviations (paper III-D.1)."""
 N_SEGMENTS = 100
 COMPACTNESS = 10.0
+
+Objective = Literal["trav", "wvn"]
 
 
 @dataclass(frozen=True)
@@ -94,15 +106,18 @@ class Variant:
     stride: int | None = None
     """``BackboneConfig.feature_stride``."""
     weights: str | None = None
+    """Local weight file (the ViT backbones)."""
 
     @property
     def label(self) -> str:
+        """Short name for tables, e.g. ``lite0[3+5]/s16``."""
         if self.name == "efficientnet_lite0":
             layers = "+".join(str(s) for s in self.layers)
             return f"lite0[{layers}]" + (f"/s{self.stride}" if self.stride else "")
         return self.name
 
     def config(self, size: int) -> BackboneConfig:
+        """The backbone configuration of this variant at input size ``size x size``."""
         return BackboneConfig(
             name=self.name,  # type: ignore[arg-type]
             weights=self.weights,
@@ -114,26 +129,30 @@ class Variant:
 
 @dataclass
 class StudyResult:
-    """Scores of one variant at one input size and standardisation setting."""
+    """Scores of one variant at one input size, standardisation setting and objective."""
 
     variant: str
     size: int
+    objective: str
     standardize: bool
     feature_dim: int
     feature_map: tuple[int, int]
     pixel_accuracy: float
+    """Accuracy at threshold 0.5 over the lower half of the test frames."""
     auroc: float
+    """AUROC over the lower half of the test frames."""
     pixel_accuracy_full: float
-    """Accuracy over the whole frame (not only the lower half), for reference."""
+    """Accuracy at threshold 0.5 over whole test frames."""
     ms_per_image: float
+    """Fastest of a few timed backbone calls on one image (relative: shared CPUs)."""
     per_frame_accuracy: dict[str, float] = field(default_factory=dict)
 
 
 def default_variants() -> list[Variant]:
     """EfficientNet-Lite0 layer combinations (E <= 192) and the classical baseline."""
-    lite = [
-        ((5,), None), ((4,), None), ((6,), None), ((4, 5), None), ((3,), None),
-        ((3, 5), None), ((3, 5), 16), ((2, 3, 5), 8), ((3, 4), None),
+    lite: list[tuple[tuple[int, ...], int | None]] = [
+        ((5,), None), ((4, 5), None), ((6,), None), ((3,), None),
+        ((3, 5), None), ((3, 5), 16), ((2, 3, 5), 8),
     ]  # fmt: skip
     return [Variant("efficientnet_lite0", layers, stride) for layers, stride in lite] + [
         Variant("classical")
@@ -148,43 +167,87 @@ def path_trapezoid(height: int, width: int) -> NDArray[np.bool_]:
     """
     rows = np.arange(height)[:, None] + 0.5
     cols = np.arange(width)[None, :] + 0.5
-    top, bottom = 0.6 * height, float(height)
-    t = np.clip((rows - top) / (bottom - top), 0.0, 1.0)
-    half = (0.05 + t * (0.20 - 0.05)) * width
-    inside = (rows >= top) & (np.abs(cols - width / 2) <= half)
-    return inside
+    top = 0.6 * height
+    t = np.clip((rows - top) / (height - top), 0.0, 1.0)
+    half_width = (0.05 + 0.15 * t) * width
+    return (rows >= top) & (np.abs(cols - width / 2) <= half_width)  # type: ignore[no-any-return]
 
 
 def segment_means(features: torch.Tensor, segments: NDArray[np.integer], n: int) -> NDArray[np.float64]:
-    """Per-segment mean ``(n, E)`` of dense features ``(E, h, w)`` up-sampled to ``segments`` ``(H, W)``."""
+    """Per-segment means ``(n, E)`` of dense features ``(E, h, w)`` up-sampled to ``segments`` ``(H, W)``.
+
+    Raises:
+        InputError: ``segments`` holds a label outside ``[0, n)``.
+    """
+    if segments.min() < 0 or segments.max() >= n:
+        raise InputError(f"segment labels must lie in [0, {n}), got [{segments.min()}, {segments.max()}]")
     h, w = segments.shape
     dense = F.interpolate(features[None].float(), size=(h, w), mode="bilinear", align_corners=False)[0]
     flat = dense.reshape(dense.shape[0], -1).T.double()
     idx = torch.from_numpy(segments.reshape(-1).astype(np.int64))
     sums = torch.zeros(n, flat.shape[1], dtype=torch.float64).index_add_(0, idx, flat)
     counts = torch.bincount(idx, minlength=n).clamp(min=1).double()
-    return (sums / counts[:, None]).numpy()
+    return (sums / counts[:, None]).numpy()  # type: ignore[no-any-return]
 
 
 def segment_labels(
-    segments: NDArray[np.integer], traversable: NDArray[np.bool_], valid: NDArray[np.bool_], path: NDArray[np.bool_], n: int
+    segments: NDArray[np.integer],
+    traversable: NDArray[np.bool_],
+    valid: NDArray[np.bool_],
+    path: NDArray[np.bool_],
+    n: int,
 ) -> NDArray[np.float64]:
-    """``(n,)`` soft labels: traversable fraction of each segment's valid pixels on ``path``; 0 off it."""
+    """``(n,)`` soft labels: traversable fraction of each segment's valid pixels on ``path``, else 0.
+
+    All masks are ``(H, W)`` like ``segments``.
+    """
     seg = segments.reshape(-1)
     on = (path & valid).reshape(-1)
     hits = np.bincount(seg[on], minlength=n).astype(np.float64)
     trav = np.bincount(seg[on], weights=traversable.reshape(-1)[on].astype(np.float64), minlength=n)
-    return np.where(hits > 0, trav / np.maximum(hits, 1.0), 0.0)
+    return np.where(hits > 0, trav / np.maximum(hits, 1.0), 0.0)  # type: ignore[no-any-return]
 
 
-def fit_soft_logreg(x: NDArray[np.float64], y: NDArray[np.float64], c: float = LOGREG_C) -> LogisticRegression:
-    """Class-balanced logistic regression on soft labels ``y`` in ``[0, 1]`` for samples ``x`` ``(n, E)``."""
-    pos, neg = y.sum(), (1.0 - y).sum()
-    w = np.concatenate([y / max(pos, 1e-9), (1.0 - y) / max(neg, 1e-9)]) * len(y)
+def positive_confidence(
+    x: NDArray[np.float64], y: NDArray[np.float64], rank: int = PCA_RANK, k_sigma: float = K_SIGMA
+) -> NDArray[np.float64]:
+    """Confidence ``(n,)`` that each sample of ``x`` ``(n, E)`` resembles the positives (``y >= 0.5``).
+
+    The error of reconstructing a sample from the positives' top ``rank`` principal components
+    plays the auto-encoder's reconstruction loss ``L``; with ``mu, sigma`` the positives' mean and
+    deviation of ``L``, the confidence is 1 below ``mu`` and ``exp(-(L - mu)^2 / (2 (k_sigma sigma)^2))``
+    above (paper III-D.1).
+    """
+    pos = x[y >= 0.5]
+    if len(pos) < 2:
+        return np.zeros(len(x))
+    mean = pos.mean(axis=0)
+    _, _, vt = np.linalg.svd(pos - mean, full_matrices=False)
+    basis = vt[:rank]
+    centred = x - mean
+    err = ((centred - centred @ basis.T @ basis) ** 2).mean(axis=1)
+    mu, sigma = err[y >= 0.5].mean(), err[y >= 0.5].std() + 1e-12
+    return np.where(err <= mu, 1.0, np.exp(-((err - mu) ** 2) / (2.0 * (k_sigma * sigma) ** 2)))  # type: ignore[no-any-return]
+
+
+def fit_soft_logreg(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    c: float = LOGREG_C,
+    negative_weight: NDArray[np.float64] | None = None,
+) -> LogisticRegression:
+    """Class-balanced logistic regression on soft labels ``y`` ``(n,)`` in ``[0, 1]``, samples ``(n, E)``.
+
+    Each sample enters as a positive with weight ``y`` and as a negative with weight
+    ``(1 - y) * negative_weight``; the two classes are rescaled to equal total weight.
+    """
+    w_pos = y
+    w_neg = (1.0 - y) * (1.0 if negative_weight is None else negative_weight)
+    w = np.concatenate([w_pos / max(w_pos.sum(), 1e-12), w_neg / max(w_neg.sum(), 1e-12)]) * len(y)
     xx = np.concatenate([x, x])
     yy = np.concatenate([np.ones(len(y)), np.zeros(len(y))])
-    keep = w > 0
-    model = LogisticRegression(C=c, max_iter=2000)
+    keep = w > 1e-9
+    model = LogisticRegression(C=c, max_iter=3000)
     model.fit(xx[keep], yy[keep], sample_weight=w[keep])
     return model
 
@@ -210,30 +273,47 @@ def _prepare(ds: RugdDataset, names: Sequence[str], size: int) -> list[_Frame]:
     return frames
 
 
-def _features(backbone: Backbone, frames: list[_Frame]) -> tuple[list[torch.Tensor], float]:
-    out, times = [], []
-    for f in frames:
-        x = torch.from_numpy(f.image).permute(2, 0, 1)[None].float() / 255.0
+def _to_tensor(image: NDArray[np.uint8]) -> torch.Tensor:
+    return torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255.0
+
+
+def _time_backbone(backbone: Backbone, image: NDArray[np.uint8], repeats: int = 3) -> float:
+    x = _to_tensor(image)
+    backbone(x)  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        out.append(backbone(x)[0])
-        times.append(time.perf_counter() - t0)
-    return out, 1000.0 * statistics.median(times)
+        backbone(x)
+        best = min(best, time.perf_counter() - t0)
+    return 1000.0 * best
 
 
-def _standardizer(feats: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-    flat = torch.cat([f.reshape(f.shape[0], -1) for f in feats], dim=1).double()
-    return flat.mean(dim=1).float(), flat.std(dim=1).clamp(min=1e-6).float()
+def _pool(backbone: Backbone, frames: list[_Frame]) -> tuple[list[NDArray[np.float64]], NDArray[np.float64], NDArray[np.float64], tuple[int, int]]:
+    """Per-frame segment means and the dense per-channel mean and deviation over the frames."""
+    pooled, s1, s2, count = [], 0.0, 0.0, 0
+    fmap: tuple[int, int] = (0, 0)
+    for f in frames:
+        dense = backbone(_to_tensor(f.image))[0]
+        fmap = (int(dense.shape[-2]), int(dense.shape[-1]))
+        flat = dense.reshape(dense.shape[0], -1).double()
+        s1 = s1 + flat.sum(dim=1).numpy()
+        s2 = s2 + (flat**2).sum(dim=1).numpy()
+        count += flat.shape[1]
+        pooled.append(segment_means(dense, f.segments, f.n_segments))
+    mean = np.asarray(s1) / count
+    std = np.sqrt(np.maximum(np.asarray(s2) / count - mean**2, 0.0)) + 1e-6
+    return pooled, mean, std, fmap
 
 
 def _evaluate(
     model: LogisticRegression, frames: list[_Frame], x_test: list[NDArray[np.float64]]
 ) -> tuple[float, float, float, dict[str, float]]:
-    scores, truth, correct_full, n_full, per_frame = [], [], 0, 0, {}
+    scores, truth, per_frame = [], [], {}
+    correct_full, n_full = 0, 0
     for f, x in zip(frames, x_test, strict=True):
         prob = model.predict_proba(x)[:, 1][f.segments]
-        lower = np.zeros_like(f.valid)
-        lower[f.valid.shape[0] // 2 :] = True
-        m = lower & f.valid
+        m = f.valid.copy()
+        m[: f.valid.shape[0] // 2] = False
         scores.append(prob[m])
         truth.append(f.traversable[m])
         per_frame[f.name] = float(((prob[m] >= 0.5) == f.traversable[m]).mean())
@@ -247,11 +327,11 @@ def run_study(
     root: Path,
     variants: Sequence[Variant] | None = None,
     sizes: Sequence[int] = (224, 448),
-    standardize: Sequence[bool] = (True, False),
+    objectives: Sequence[Objective] = ("trav", "wvn"),
+    standardize: Sequence[bool] = (True,),
     log: bool = True,
 ) -> list[StudyResult]:
-    """Run the protocol of the module docstring; one result per variant, size and standardisation."""
-    torch.manual_seed(0)
+    """Run the protocol of the module docstring: one result per variant, size, standardisation, objective."""
     ds = RugdDataset(root)
     variants = list(variants) if variants is not None else default_variants()
     results = []
@@ -264,43 +344,44 @@ def run_study(
         )
         for v in variants:
             backbone = build_backbone(v.config(size))
-            f_train, ms = _features(backbone, train)
-            f_test, _ = _features(backbone, test)
-            for std in standardize:
-                mean, sd = _standardizer(f_train) if std else (torch.tensor(0.0), torch.tensor(1.0))
-
-                def pooled(fs: list[torch.Tensor], frames: list[_Frame]) -> list[NDArray[np.float64]]:
-                    return [
-                        segment_means((f - mean.view(-1, 1, 1)) / sd.view(-1, 1, 1) if std else f, fr.segments, fr.n_segments)
-                        for f, fr in zip(fs, frames, strict=True)
-                    ]
-
-                x_train = np.concatenate(pooled(f_train, train))
-                model = fit_soft_logreg(x_train, y)
-                acc, auc, acc_full, per_frame = _evaluate(model, test, pooled(f_test, test))
-                r = StudyResult(
-                    v.label, size, std, backbone.feature_dim, tuple(f_train[0].shape[-2:]),  # type: ignore[arg-type]
-                    acc, auc, acc_full, ms, per_frame,
-                )
-                results.append(r)
-                if log:
-                    print(_row(r), file=sys.stderr, flush=True)
+            ms = _time_backbone(backbone, train[0].image)
+            x_train, mean, std, fmap = _pool(backbone, train)
+            x_test, _, _, _ = _pool(backbone, test)
+            for standard in standardize:
+                m, s = (mean, std) if standard else (0.0, 1.0)
+                xtr = (np.concatenate(x_train) - m) / s
+                xte = [(x - m) / s for x in x_test]
+                for objective in objectives:
+                    neg = positive_confidence(xtr, y) if objective == "wvn" else None
+                    model = fit_soft_logreg(xtr, y, negative_weight=None if neg is None else 1.0 - neg)
+                    acc, auc, acc_full, per_frame = _evaluate(model, test, xte)
+                    r = StudyResult(
+                        v.label, size, objective, standard, backbone.feature_dim, fmap,
+                        acc, auc, acc_full, ms, per_frame,
+                    )  # fmt: skip
+                    results.append(r)
+                    if log:
+                        print(_row(r), file=sys.stderr, flush=True)
     return results
 
 
-HEADER = f"{'variant':<22} {'size':>4} {'std':>3} {'E':>4} {'map':>7} {'acc':>6} {'auroc':>6} {'acc_all':>7} {'ms':>6}"
+HEADER = (
+    f"{'variant':<18} {'size':>4} {'obj':>4} {'std':>3} {'E':>4} {'map':>7} "
+    f"{'acc':>6} {'auroc':>6} {'acc_all':>7} {'ms':>6}"
+)
 
 
 def _row(r: StudyResult) -> str:
     fmap = f"{r.feature_map[0]}x{r.feature_map[1]}"
     return (
-        f"{r.variant:<22} {r.size:>4} {'y' if r.standardize else 'n':>3} {r.feature_dim:>4} {fmap:>7} "
-        f"{r.pixel_accuracy:>6.3f} {r.auroc:>6.3f} {r.pixel_accuracy_full:>7.3f} {r.ms_per_image:>6.1f}"
+        f"{r.variant:<18} {r.size:>4} {r.objective:>4} {'y' if r.standardize else 'n':>3} "
+        f"{r.feature_dim:>4} {fmap:>7} {r.pixel_accuracy:>6.3f} {r.auroc:>6.3f} "
+        f"{r.pixel_accuracy_full:>7.3f} {r.ms_per_image:>6.1f}"
     )
 
 
 def format_table(results: Sequence[StudyResult]) -> str:
-    """The results as a fixed-width text table."""
+    """The results as a fixed-width text table, one row per result."""
     return "\n".join([HEADER, *(_row(r) for r in results)])
 
 
@@ -312,35 +393,40 @@ def _default_root() -> Path:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: ``python -m wvn.eval.feature_study [--json out.json] [--root DIR] [--sizes 224 448]``."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0] if __doc__ else None)
+    parser = argparse.ArgumentParser(description="Proxy feature study on RUGD frames (Study 3).")
     parser.add_argument("--root", type=Path, default=_default_root(), help="RUGD folder")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[224, 448])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[224, 448], help="input sizes")
+    parser.add_argument(
+        "--no-standardize-too", action="store_true",
+        help="also score every variant without per-channel standardisation",
+    )  # fmt: skip
     parser.add_argument(
         "--vit", action="append", default=[], metavar="NAME=PATH",
-        help="also evaluate a ViT backbone with local weights, e.g. dino_vits8=/ckpt/dino_deitsmall8_pretrain.pth",
+        help="also evaluate a ViT backbone with local weights, e.g. "
+        "dino_vits8=/ckpt/dino_deitsmall8_pretrain.pth",
     )  # fmt: skip
     args = parser.parse_args(argv)
+    torch.set_num_threads(1)  # steadier relative timings on shared machines
     variants = default_variants()
     for item in args.vit:
         name, _, path = item.partition("=")
         variants.append(Variant(name, weights=path))
     t0 = time.perf_counter()
-    results = run_study(args.root, variants, args.sizes)
+    standardize = (True, False) if args.no_standardize_too else (True,)
+    results = run_study(args.root, variants, args.sizes, standardize=standardize)
     print(format_table(results))
     print(f"# {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if args.json is not None:
-        args.json.write_text(
-            json.dumps(
-                {
-                    "train_frames": TRAIN_FRAMES,
-                    "test_frames": TEST_FRAMES,
-                    "logreg_C": LOGREG_C,
-                    "results": [asdict(r) for r in results],
-                },
-                indent=2,
-            )
-        )
+        payload = {
+            "train_frames": TRAIN_FRAMES,
+            "test_frames": TEST_FRAMES,
+            "logreg_C": LOGREG_C,
+            "pca_rank": PCA_RANK,
+            "k_sigma": K_SIGMA,
+            "results": [asdict(r) for r in results],
+        }
+        args.json.write_text(json.dumps(payload, indent=2))
     return 0
 
 

@@ -25,6 +25,7 @@ segmentation against ground-truth regions.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -77,7 +78,7 @@ def relabel_contiguous(labels: NDArray[np.integer]) -> Labels:
 
 
 def slic(
-    image: NDArray[np.uint8],
+    image: NDArray[np.uint8] | NDArray[np.floating[Any]],
     n_segments: int,
     compactness: float,
     *,

@@ -29,9 +29,10 @@ from wvn.geometry import check_pose
 
 __all__ = ["MissionGraph", "MissionNode", "compact_segments"]
 
-_NODE_OVERHEAD = 1400
-"""Bytes of Python objects and array/tensor headers per node beyond the payload, counted by
-:meth:`MissionGraph.memory_bytes` (``tracemalloc`` over 1000 tiny nodes, CPython 3.11: 1.38 kB)."""
+_NODE_OVERHEAD = 1200
+"""Bytes per node beyond its payload, counted by :meth:`MissionGraph.memory_bytes`: ~820 B of
+Python objects, array headers and graph indices (``tracemalloc`` over 5000 nodes, CPython 3.11)
+plus ~400 B of torch tensor and storage structures, which ``tracemalloc`` does not see."""
 _STATE_VERSION = 1
 
 
@@ -72,7 +73,7 @@ def _compact_features(features: object) -> torch.Tensor:
     return f
 
 
-@dataclass
+@dataclass(slots=True)
 class MissionNode:
     """One mission node: a camera frame and its per-segment training data.
 
@@ -182,6 +183,7 @@ class MissionGraph:
         self._valid: list[int] = []
         self._valid_pos: dict[int, int] = {}
         self._last_position: NDArray[np.float64] | None = None
+        self._shared_K: NDArray[np.float64] | None = None
 
     # ------------------------------------------------------------------ adding
     def should_add(self, T_world_base: ArrayLike) -> bool:
@@ -194,7 +196,7 @@ class MissionGraph:
         with self._lock:
             if self._last_position is None:
                 return True
-            return bool(np.linalg.norm(pos - self._last_position) >= self.cfg.d_mis)
+            return bool(np.linalg.norm(pos - self._last_position) >= self.cfg.d_mis - 1e-9)
 
     def add(self, node: MissionNode) -> None:
         """Append a node (validated when it was built). Evicts the oldest past the size bound.
@@ -207,6 +209,11 @@ class MissionGraph:
         with self._lock:
             if node.id in self._nodes:
                 raise InputError(f"mission node id {node.id} is already in the graph")
+            if self._shared_K is not None and np.array_equal(node.K, self._shared_K):
+                node.K = self._shared_K  # one camera: one K for all nodes, not 7000 copies
+            else:
+                node.K.setflags(write=False)
+                self._shared_K = node.K
             self._nodes[node.id] = node
             if not node.frozen:
                 self._active[node.id] = node
@@ -320,9 +327,12 @@ class MissionGraph:
         return len(far)
 
     def memory_bytes(self) -> int:
-        """Approximate bytes held: every node's payload plus ~1.4 kB of object overhead each."""
+        """Approximate bytes held: every node's payload (a shared ``K`` once) plus ~1.2 kB of
+        object overhead per node."""
         with self._lock:
-            return sum(n.payload_bytes() + _NODE_OVERHEAD for n in self._nodes.values())
+            nodes = list(self._nodes.values())
+        total = sum(n.payload_bytes() - n.K.nbytes + _NODE_OVERHEAD for n in nodes)
+        return total + sum(k.nbytes for k in {id(n.K): n.K for n in nodes}.values())
 
     def __len__(self) -> int:
         with self._lock:

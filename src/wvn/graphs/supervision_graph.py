@@ -32,6 +32,9 @@ from wvn.geometry import check_pose
 
 __all__ = ["SupervisionGraph", "SupervisionNode"]
 
+_EPS = 1e-9
+"""Distance tolerance, m: a step of exactly ``d_sup`` in floating point counts as ``d_sup``."""
+
 
 @dataclass
 class SupervisionNode:
@@ -98,7 +101,8 @@ class SupervisionGraph:
             self._t_last = tf
             if self._nodes:
                 last = self._nodes[-1]
-                if np.linalg.norm(pose[:3, 3] - last.T_world_base[:3, 3]) < self.cfg.d_sup:
+                moved = np.linalg.norm(pose[:3, 3] - last.T_world_base[:3, 3])
+                if moved < self.cfg.d_sup - _EPS:
                     last.score = min(last.score, s)
                     return False
             self._nodes.append(SupervisionNode(t=tf, T_world_base=pose.copy(), score=s))

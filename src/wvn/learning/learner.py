@@ -9,8 +9,10 @@ threshold is read off the batch's self-supervised ROC at ``fpr``.
 Objectives (``LearningConfig.objective``, the paper's Study 2):
 
 * ``wvn``: the full method; the threshold is adaptive unless ``threshold = "fixed"``.
-* ``trav``: ``w_reco = 0`` and ``c = 1`` (every unsupervised segment is regressed to 0 at full
-  weight); the threshold is ``fixed_threshold``; predicted confidence is 1.
+* ``trav``: ``w_reco = 0`` and every unsupervised segment regressed to 0 at full weight (the
+  paper's "full confidence c = 1" in the label 0; in the ``L_trav`` formula that is a weight
+  ``1 - c = 1``, so the loss is given ``c = 0``); the threshold is ``fixed_threshold``; there is no
+  confidence model and :meth:`Learner.predict` reports confidence 1.
 * ``anomaly``: only the reconstruction is learned (``w_trav = 0``); a segment is traversable where
   its confidence exceeds 0.5, and :class:`Prediction` reports the confidence as traversability.
 
@@ -20,11 +22,14 @@ Inference never takes that lock: after each step the learner publishes an immuta
 (cloned weights, about 150 kB for ``E = 100``; confidence statistics; threshold), swapped in under a
 lock held only for the assignment, and :meth:`predict` runs the pure :func:`net_forward` on it, so
 it never waits for a step and never sees half-updated weights. Grad mode is thread-local, so the
-caller's ``no_grad`` does not leak into training. The learner does not call
-``torch.set_num_threads``: that setting is process-wide and would also throttle the backbone; the
-MLP's matrices are small enough that one step gains little from a second core (measured ratios in
-``docs``/the report), so on a 2-core machine one intra-op thread for the whole process is a
-reasonable choice for the pipeline to make.
+caller's ``no_grad`` does not leak into training.
+
+Threads: the background thread calls ``torch.set_num_threads(cfg.learning.num_threads)`` (default
+1) on itself. With torch's OpenMP backend that setting belongs to the calling thread, so the
+caller's threads (backbone, inference) keep theirs. One thread is the right default on a small
+machine: on 2 shared cores, two OpenMP threads per step were 2x (one busy core) to 20x (loaded
+machine) slower than one, because each parallel region waits for the slowest thread. Steps taken
+with :meth:`Learner.step` from the caller's thread use the caller's setting.
 """
 
 from __future__ import annotations
@@ -159,10 +164,12 @@ class Learner:
     """
 
     def __init__(self, cfg: WVNConfig, feature_dim: int, batch_source: BatchSource) -> None:
-        if cfg.learning.idle_wait_s <= 0 or cfg.learning.threshold_update_every < 1:
+        lc = cfg.learning
+        if lc.idle_wait_s <= 0 or lc.threshold_update_every < 1 or lc.num_threads < 1:
             raise ConfigError(
-                "learning.idle_wait_s must be > 0 and learning.threshold_update_every >= 1, got "
-                f"{cfg.learning.idle_wait_s} and {cfg.learning.threshold_update_every}"
+                "learning.idle_wait_s must be > 0, learning.threshold_update_every and "
+                f"learning.num_threads >= 1, got {lc.idle_wait_s}, {lc.threshold_update_every} "
+                f"and {lc.num_threads}"
             )
         mps = cfg.learning.max_steps_per_second
         if mps is not None and mps <= 0:
@@ -255,7 +262,7 @@ class Learner:
         check_features(x, self.feature_dim)
         if y.shape != (x.shape[0],):
             raise InputError(f"Batch.labels must have shape ({x.shape[0]},), got {tuple(y.shape)}")
-        # One reduction instead of an elementwise test: NaN or inf anywhere makes the sum non-finite.
+        # One reduction instead of an elementwise test: any NaN or inf makes the sum non-finite.
         if not bool(torch.isfinite(x.sum() + y.sum())):
             raise InputError("Batch.features and Batch.labels must be finite, got NaN or inf")
         positive = y != 0
@@ -266,7 +273,8 @@ class Learner:
         trav, reco = net_forward(x, self.model.weights())
         reco_seg = reconstruction_loss(reco, x)
         if lc.objective == "trav":
-            conf = torch.ones_like(y)
+            # The paper's "c = 1" means full trust in the 0 target: weight 1 - c = 1 in L_trav.
+            conf = torch.zeros_like(y)
             w_trav, w_reco = lc.w_trav, 0.0
         else:
             conf = self.confidence.update(reco_seg.detach(), positive)
@@ -383,6 +391,8 @@ class Learner:
     def _run(self) -> None:
         lc = self.cfg.learning
         period = 1.0 / lc.max_steps_per_second if lc.max_steps_per_second else 0.0
+        # Per thread with torch's OpenMP backend: the caller's (backbone's) threads are untouched.
+        torch.set_num_threads(lc.num_threads)
         while not self._stop.is_set():
             self._go.wait()
             t0 = time.perf_counter()

@@ -6,9 +6,9 @@ of one mission node; :func:`segment_labels` turns ``S`` into the per-segment sup
 (untraversable) for segments it does not touch.
 
 Pixel convention (OpenCV/ROS): pixel ``(u, v)`` = (column, row) has its centre at integer
-coordinates. Polygons are filled by ``cv2.fillPoly`` at 1/16 px precision, which takes the pixels
-whose centres lie inside the polygon grown by about half a pixel (its outline is included), so a
-footprint smaller than a pixel still touches one.
+coordinates; a pixel belongs to a polygon when its centre lies inside. ``cv2.fillPoly`` (at
+1/16 px precision) also fills the pixels its outline passes through, which grows a polygon by about
+half a pixel all round; convex polygons are therefore shrunk by half a pixel before filling.
 
 Example:
     >>> import numpy as np
@@ -138,6 +138,62 @@ def _clip_polygon_rect(poly: FloatArray, lo: FloatArray, hi: FloatArray) -> Floa
     return poly
 
 
+def _erode_convex(polys: FloatArray, r: float = 0.5) -> tuple[FloatArray, NDArray[np.int8]]:
+    """Shrink convex 2-D polygons ``(M, P, 2)`` by the square ``[-r, r]^2`` (Minkowski erosion).
+
+    Undoes ``cv2.fillPoly``'s half-pixel growth. Returns the polygons and a status per polygon:
+    0 eroded, 1 not convex (returned unchanged), 2 nothing left (thinner than ``2 r``), 3
+    degenerate (a repeated or collinear vertex: erode it alone with :func:`_erode_one`).
+    """
+    edges = np.roll(polys, -1, axis=1) - polys  # (M, P, 2)
+    length = np.linalg.norm(edges, axis=2)
+    nxt = np.roll(edges, -1, axis=1)
+    cross = edges[..., 0] * nxt[..., 1] - edges[..., 1] * nxt[..., 0]  # turn at vertex i+1
+    status = np.zeros(polys.shape[0], np.int8)
+    degenerate = np.any(length < 1e-9, axis=1) | np.any(np.abs(cross) < 1e-9, axis=1)
+    convex = np.all(cross > 0, axis=1) | np.all(cross < 0, axis=1)
+    status[~convex] = 1
+    status[degenerate] = 3
+    sign = np.where(cross[:, 0] > 0, 1.0, -1.0)[:, None]  # +1: counter-clockwise in (u, v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normals = np.stack([-edges[..., 1], edges[..., 0]], axis=2) / length[..., None]
+        normals *= sign[..., None]  # inward
+        offsets = np.einsum("mpj,mpj->mp", normals, polys) + r * np.abs(normals).sum(axis=2)
+        n_prev, d_prev = np.roll(normals, 1, axis=1), np.roll(offsets, 1, axis=1)
+        det = n_prev[..., 0] * normals[..., 1] - n_prev[..., 1] * normals[..., 0]
+        # vertex i of the result: intersection of the lines of edges i-1 and i
+        x = (d_prev * normals[..., 1] - offsets * n_prev[..., 1]) / det
+        y = (n_prev[..., 0] * offsets - normals[..., 0] * d_prev) / det
+    out = np.stack([x, y], axis=2)
+    area2 = np.sum(out[..., 0] * np.roll(out[..., 1], -1, axis=1)
+                   - np.roll(out[..., 0], -1, axis=1) * out[..., 1], axis=1)
+    # erosion keeps every edge direction; a flipped or vanished polygon has nothing left
+    nxt_out = np.roll(out, -1, axis=1) - out
+    flipped = np.any(np.einsum("mpj,mpj->mp", nxt_out, edges) <= 0, axis=1)
+    empty = (sign[:, 0] * area2 <= 0) | flipped
+    status[(status == 0) & empty] = 2
+    out[status == 1] = polys[status == 1]
+    return out, status
+
+
+def _erode_one(poly: FloatArray, r: float = 0.5) -> FloatArray | None:
+    """:func:`_erode_convex` for one polygon ``(P, 2)`` of any vertex count, after dropping
+    repeated and collinear vertices; ``None`` when nothing is left."""
+    for _ in range(poly.shape[0]):
+        edges = np.roll(poly, -1, axis=0) - poly
+        nxt = np.roll(edges, -1, axis=0)
+        cross = edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0]
+        bad = (np.linalg.norm(edges, axis=1) < 1e-9) | (np.abs(cross) < 1e-9)
+        if not bad.any():
+            break
+        # drop the vertex after the first bad edge/turn
+        poly = np.delete(poly, (int(np.flatnonzero(bad)[0]) + 1) % poly.shape[0], axis=0)
+        if poly.shape[0] < 3:
+            return None
+    out, status = _erode_convex(poly[None], r)
+    return None if status[0] >= 2 else out[0]
+
+
 def reproject_track(
     polygons_world: ArrayLike,
     scores: ArrayLike,
@@ -183,12 +239,41 @@ def reproject_track(
     if overlap not in ("min", "max", "last"):
         raise InputError(f"overlap must be 'min', 'max' or 'last', got {overlap!r}")
     h, w = int(height), int(width)
-    canvas = np.full((h, w), np.nan, dtype=np.float32)
+    canvas = np.full((h, w), -1.0, dtype=np.float32)  # scores are >= 0: -1 marks untouched
     if polys.shape[0] == 0:
         return np.zeros((h, w), np.float32), np.zeros((h, w), bool)
 
     cam = polys @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]  # (M, P, 3)
     z = cam[..., 2]
+    lo, hi = np.array([-w, -h], float), np.array([2.0 * w, 2.0 * h])
+    pixels: list[FloatArray | None] = [None] * polys.shape[0]
+    # Fast path, batched: polygons wholly in front of the near plane with moderate pixel values.
+    front = np.all(z >= near, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p = cam @ Kf.T
+        uv_all = p[..., :2] / p[..., 2:3]
+    inside = front & np.all((uv_all >= lo) & (uv_all <= hi), axis=(1, 2))
+    on_image = (
+        np.all(uv_all.max(axis=1) >= 0, axis=1) & (uv_all[..., 0].min(axis=1) <= w)
+        & (uv_all[..., 1].min(axis=1) <= h)
+    )
+    fast = np.flatnonzero(inside & on_image)
+    if fast.size:
+        eroded, status = _erode_convex(uv_all[fast])
+        for j, i in enumerate(fast):
+            if status[j] <= 1:
+                pixels[i] = eroded[j]
+            elif status[j] == 3:
+                pixels[i] = _erode_one(uv_all[i])
+    # Slow path, one by one: polygons crossing the near plane or reaching far off the image.
+    for i in np.flatnonzero(~inside & ~np.all(z < near, axis=1)):
+        poly = cam[i] if front[i] else clip_polygon_near(cam[i], near)
+        if poly.shape[0] < 3:
+            continue
+        q = poly @ Kf.T
+        uv = _clip_polygon_rect(q[:, :2] / q[:, 2:3], lo, hi)
+        if uv.shape[0] >= 3:
+            pixels[i] = _erode_one(uv)
     # Painter's algorithm: the polygon painted last wins, so sorting by score gives min or max.
     if overlap == "min":
         order = np.argsort(-tau, kind="stable")
@@ -196,26 +281,14 @@ def reproject_track(
         order = np.argsort(tau, kind="stable")
     else:
         order = np.arange(polys.shape[0])
-    lo, hi = np.array([-w, -h], float), np.array([2.0 * w, 2.0 * h])
     scale = float(1 << _SHIFT)
     for i in order:
-        if np.all(z[i] < near):
-            continue
-        poly = cam[i] if np.all(z[i] >= near) else clip_polygon_near(cam[i], near)
-        if poly.shape[0] < 3:
-            continue
-        p = poly @ Kf.T
-        uv = p[:, :2] / p[:, 2:3]
-        if np.any(uv.max(axis=0) < 0) or uv[:, 0].min() > w or uv[:, 1].min() > h:
-            continue  # entirely off-image
-        if np.any(uv < lo) or np.any(uv > hi):
-            uv = _clip_polygon_rect(uv, lo, hi)
-            if uv.shape[0] < 3:
-                continue
-        pts = np.round(uv * scale).astype(np.int32)
-        cv2.fillPoly(canvas, [pts], float(tau[i]), lineType=cv2.LINE_8, shift=_SHIFT)
-    touched = ~np.isnan(canvas)
-    return np.nan_to_num(canvas, nan=0.0), touched
+        uv = pixels[i]
+        if uv is not None:
+            pts = np.round(uv * scale).astype(np.int32)
+            cv2.fillPoly(canvas, [pts], float(tau[i]), lineType=cv2.LINE_8, shift=_SHIFT)
+    touched = canvas >= 0.0
+    return np.maximum(canvas, 0.0), touched
 
 
 def segment_labels(

@@ -1,0 +1,263 @@
+"""Learner: separates two feature clusters, objectives, threading (real thread, bounded waits)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+import torch
+
+from wvn.config import WVNConfig, load_config_dict
+from wvn.errors import InputError
+from wvn.learning.learner import Batch, Learner
+
+E = 16
+_centres = np.random.default_rng(7).normal(size=(2, E)).astype(np.float32)
+TRAV, OTHER = _centres[0], _centres[0] + 2.0 * _centres[1]
+
+
+def cluster(centre: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    return (centre + 0.3 * rng.normal(size=(n, E))).astype(np.float32)
+
+
+def two_clusters(n_nodes: int, rng: np.random.Generator) -> Batch:
+    """Per node: 30 segments of the traversed cluster (20 supervised at 0.9), 70 of a far cluster."""
+    feats = np.concatenate([np.concatenate([cluster(TRAV, 30, rng), cluster(OTHER, 70, rng)])
+                            for _ in range(n_nodes)])
+    labels = np.tile(np.r_[np.full(20, 0.9), np.zeros(80)], n_nodes).astype(np.float32)
+    return Batch(feats, labels)
+
+
+def cfg_with(**learning: object) -> WVNConfig:
+    return load_config_dict({"learning": dict(learning)})
+
+
+def wait_until(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.002)
+    return cond()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    """Steps run in this thread: one intra-op thread, as the learner's own thread uses (2 OpenMP
+    threads on 2 shared cores are many times slower)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def trained(one_torch_thread: None) -> Learner:
+    learner = Learner(cfg_with(), E, two_clusters)
+    for _ in range(200):
+        assert learner.step() is not None
+    return learner
+
+
+def test_separates_the_traversed_cluster_from_the_far_one(trained: Learner) -> None:
+    rng = np.random.default_rng(123)
+    near = trained.predict(cluster(TRAV, 200, rng))
+    far = trained.predict(cluster(OTHER, 200, rng))
+    assert near.traversability.mean() > 0.75 and far.traversability.mean() < 0.1
+    assert near.confidence.mean() > 0.8 and far.confidence.mean() < 0.05
+    assert near.traversable.float().mean() > 0.95
+    # the adaptive threshold lets through about the FPR budget (0.15) of the unconfident segments
+    assert far.traversable.float().mean() < 0.3
+    assert trained.steps == 200 and len(trained.history) == 200
+    assert trained.history[-1] < trained.history[0]
+
+
+def test_adaptive_threshold_is_read_at_the_fpr(trained: Learner) -> None:
+    batch = two_clusters(8, np.random.default_rng(5))
+    pred = trained.predict(batch.features)
+    neg = pred.traversability[(torch.as_tensor(batch.labels) == 0) & (pred.confidence < 0.5)]
+    fpr = (neg >= trained.threshold).float().mean().item()
+    assert trained.threshold != 0.5 and 0.05 < fpr < 0.3
+
+
+def test_same_seed_same_run_and_reset_reproduces_it() -> None:
+    a = Learner(cfg_with(), E, two_clusters)
+    b = Learner(cfg_with(), E, two_clusters)
+    for _ in range(5):
+        a.step()
+        b.step()
+    assert a.history == b.history
+    a.reset()
+    assert a.steps == 0 and a.history == [] and a.threshold == 0.5
+    for _ in range(5):
+        a.step()
+    assert a.history == b.history
+
+
+def test_threshold_updates_every_n_steps() -> None:
+    learner = Learner(cfg_with(threshold_update_every=4), E, two_clusters)
+    thresholds = [learner.step().threshold for _ in range(8)]  # type: ignore[union-attr]
+    assert thresholds[:3] == [0.5] * 3 and thresholds[3] != 0.5
+    assert thresholds[4:7] == [thresholds[3]] * 3
+
+
+def test_trav_objective_regresses_everything_unsupervised_to_zero() -> None:
+    learner = Learner(cfg_with(objective="trav"), E, two_clusters)
+    for _ in range(150):
+        result = learner.step()
+    assert result is not None and result.mu is None and result.threshold == 0.5
+    near = learner.predict(cluster(TRAV, 200, np.random.default_rng(0)))
+    # 20 of the 30 traversed segments per node are supervised at 0.9: the optimum is 0.6
+    assert 0.5 < near.traversability.mean() < 0.7
+    assert bool((near.confidence == 1).all()) and near.threshold == 0.5
+
+
+def test_anomaly_objective_masks_by_confidence() -> None:
+    learner = Learner(cfg_with(objective="anomaly"), E, two_clusters)
+    trav_head = learner.model.trav_head.weight.detach().clone()
+    for _ in range(150):
+        learner.step()
+    assert torch.equal(learner.model.trav_head.weight, trav_head)  # w_trav = 0
+    rng = np.random.default_rng(0)
+    near, far = learner.predict(cluster(TRAV, 100, rng)), learner.predict(cluster(OTHER, 100, rng))
+    assert torch.equal(near.traversable, near.confidence > 0.5)
+    assert torch.equal(near.traversability, near.confidence)
+    assert near.traversable.float().mean() > 0.9 and far.traversable.float().mean() < 0.05
+
+
+def test_fixed_threshold() -> None:
+    learner = Learner(cfg_with(threshold="fixed", fixed_threshold=0.3), E, two_clusters)
+    for _ in range(12):
+        learner.step()
+    assert learner.threshold == 0.3
+
+
+def test_no_batch_or_no_supervision_makes_no_step() -> None:
+    empty = Learner(cfg_with(), E, lambda n, rng: None)
+    assert empty.step() is None and empty.steps == 0
+    unlabelled = Learner(cfg_with(), E, lambda n, rng: Batch(np.zeros((3, E), np.float32),
+                                                             np.zeros(3, np.float32)))
+    assert unlabelled.step() is None and unlabelled.steps == 0
+
+
+def test_malformed_batches_are_rejected() -> None:
+    bad_dim = Learner(cfg_with(), E, lambda n, rng: Batch(np.zeros((3, E + 1)), np.ones(3)))
+    with pytest.raises(InputError, match=rf"shape \(N, {E}\), got \(3, {E + 1}\)"):
+        bad_dim.step()
+    bad_labels = Learner(cfg_with(), E, lambda n, rng: Batch(np.zeros((3, E)), np.ones(2)))
+    with pytest.raises(InputError, match=r"labels must have shape \(3,\), got \(2,\)"):
+        bad_labels.step()
+    nan = np.zeros((3, E))
+    nan[1, 2] = np.nan
+    with pytest.raises(InputError, match="finite"):
+        Learner(cfg_with(), E, lambda n, rng: Batch(nan, np.ones(3))).step()
+    with pytest.raises(InputError, match=rf"\(N, {E}\), got \(2, 3\)"):
+        bad_dim.predict(np.zeros((2, 3), np.float32))
+
+
+def test_batch_source_gets_batch_size_and_the_seeded_rng() -> None:
+    seen: list[tuple[int, float]] = []
+
+    def source(n: int, rng: np.random.Generator) -> Batch:
+        seen.append((n, float(rng.random())))
+        return two_clusters(n, rng)
+
+    Learner(cfg_with(batch_size=3, seed=11), E, source).step()
+    assert seen == [(3, float(np.random.default_rng(11).random()))]
+
+
+def test_predict_does_not_wait_for_a_running_step() -> None:
+    learner = Learner(cfg_with(), E, two_clusters)
+    learner.step()
+    out: list[object] = []
+    with learner._step_lock:  # a step in progress holds this lock for its whole duration
+        t = threading.Thread(target=lambda: out.append(learner.predict(np.zeros((4, E), np.float32))))
+        t.start()
+        t.join(timeout=2.0)
+    assert not t.is_alive() and len(out) == 1
+
+
+def test_predict_while_the_thread_trains() -> None:
+    learner = Learner(cfg_with(), E, two_clusters)
+    x = cluster(TRAV, 100, np.random.default_rng(3))
+    learner.start()
+    try:
+        assert wait_until(lambda: learner.steps >= 3)
+        seen_steps = set()
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            pred = learner.predict(x)
+            assert pred.traversability.shape == (100,) and bool(torch.isfinite(pred.confidence).all())
+            assert bool(((pred.traversability >= 0) & (pred.traversability <= 1)).all())
+            seen_steps.add(pred.step)
+        assert len(seen_steps) > 1  # the weights were refreshed while predicting
+    finally:
+        assert learner.stop(timeout=2.0)
+    assert not learner.running and learner.error is None
+
+
+def test_pause_resume_reset_stop_are_prompt() -> None:
+    learner = Learner(cfg_with(), E, two_clusters)
+    learner.start()
+    try:
+        assert wait_until(lambda: learner.steps >= 3)
+        learner.pause()
+        frozen = learner.steps
+        time.sleep(0.05)
+        assert learner.steps == frozen and learner.paused and learner.running
+        learner.reset()
+        assert learner.steps == 0
+        time.sleep(0.02)
+        assert learner.steps == 0  # still paused after the reset
+        learner.resume()
+        assert wait_until(lambda: learner.steps >= 2)
+        t0 = time.monotonic()
+    finally:
+        assert learner.stop(timeout=2.0)
+    assert time.monotonic() - t0 < 1.0 and not learner.running
+    stopped_at = learner.steps
+    time.sleep(0.02)
+    assert learner.steps == stopped_at
+    learner.start()  # restartable
+    assert wait_until(lambda: learner.steps > stopped_at)
+    assert learner.stop(timeout=2.0)
+
+
+def test_idle_thread_waits_for_data_and_stops_promptly() -> None:
+    ready = threading.Event()
+    learner = Learner(cfg_with(idle_wait_s=0.01), E,
+                      lambda n, rng: two_clusters(n, rng) if ready.is_set() else None)
+    learner.start()
+    time.sleep(0.05)
+    assert learner.steps == 0
+    ready.set()
+    assert wait_until(lambda: learner.steps >= 1)
+    assert learner.stop(timeout=2.0)
+
+
+def test_a_failing_source_ends_the_thread_and_keeps_the_cause() -> None:
+    calls = []
+
+    def source(n: int, rng: np.random.Generator) -> Batch:
+        calls.append(n)
+        if len(calls) > 2:
+            raise OSError("mission store went away")
+        return two_clusters(n, rng)
+
+    learner = Learner(cfg_with(), E, source)
+    learner.start()
+    assert wait_until(lambda: not learner.running)
+    assert isinstance(learner.error, OSError) and "went away" in str(learner.error)
+    assert learner.steps == 2
+    learner.stop()
+
+
+def test_throttle_limits_the_step_rate() -> None:
+    learner = Learner(cfg_with(max_steps_per_second=50.0), E, two_clusters)
+    learner.start()
+    time.sleep(0.2)
+    assert learner.stop(timeout=2.0)
+    assert 1 <= learner.steps <= 12

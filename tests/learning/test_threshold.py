@@ -1,0 +1,72 @@
+"""Adaptive threshold: the exact rule on known ROCs, and the self-supervised samples."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from wvn.errors import InputError
+from wvn.learning.threshold import adaptive_threshold, roc_samples, threshold_at_fpr
+
+# 5 positives, 4 negatives, sorted by score
+SCORES = np.array([0.95, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2])
+LABELS = np.array([1, 1, 0, 1, 0, 1, 0, 1, 0])
+# threshold: FPR (score >= t) -> 0.95: 0, 0.9: 0, 0.8: .25, 0.7: .25, 0.6: .5, 0.5: .5, 0.4: .75
+
+
+@pytest.mark.parametrize(
+    ("fpr", "expected"),
+    [(0.0, 0.9), (0.1, 0.9), (0.25, 0.7), (0.3, 0.7), (0.5, 0.5), (0.74, 0.5), (0.75, 0.3),
+     (1.0, 0.2)],
+)
+def test_lowest_threshold_within_the_fpr_budget(fpr: float, expected: float) -> None:
+    assert threshold_at_fpr(SCORES, LABELS, fpr) == expected
+
+
+def test_the_rule_matches_its_definition_on_random_data() -> None:
+    rng = np.random.default_rng(0)
+    scores = rng.random(200)
+    labels = (rng.random(200) < scores).astype(int)
+    t = threshold_at_fpr(scores, labels, 0.15)
+    neg = scores[labels == 0]
+    assert (neg >= t).mean() <= 0.15
+    below = scores[scores < t].max()  # the next lower score breaks the budget
+    assert (neg >= below).mean() > 0.15
+
+
+def test_ties_and_order_do_not_matter() -> None:
+    perm = np.random.default_rng(1).permutation(SCORES.size)
+    assert threshold_at_fpr(SCORES[perm], LABELS[perm], 0.3) == 0.7
+    # tied scores are one ROC point: no threshold splits them
+    scores, labels = np.array([0.9, 0.5, 0.5, 0.1]), np.array([1, 1, 0, 0])
+    assert threshold_at_fpr(scores, labels, 0.4) == 0.9
+
+
+def test_budget_unreachable_classifies_nothing() -> None:
+    scores, labels = np.array([0.9, 0.5]), np.array([0, 1])
+    t = threshold_at_fpr(scores, labels, 0.1)
+    assert t > 0.9 and t == np.nextafter(0.9, 1.0)
+
+
+def test_invalid_inputs_are_rejected() -> None:
+    with pytest.raises(InputError, match="positives and negatives, got 2 positives and 0"):
+        threshold_at_fpr(np.array([0.1, 0.2]), np.array([1, 1]), 0.1)
+    with pytest.raises(InputError, match="binary"):
+        threshold_at_fpr(np.array([0.1, 0.2]), np.array([0, 2]), 0.1)
+    with pytest.raises(InputError, match=r"\(2,\) and \(3,\)"):
+        threshold_at_fpr(np.array([0.1, 0.2]), np.array([0, 1, 0]), 0.1)
+    with pytest.raises(InputError, match="fpr must lie"):
+        threshold_at_fpr(np.array([0.1, 0.2]), np.array([0, 1]), 1.5)
+
+
+def test_roc_samples_positives_supervised_negatives_unconfident() -> None:
+    trav = torch.tensor([0.9, 0.8, 0.7, 0.2, 0.1])
+    labels = torch.tensor([0.6, 0.0, 0.0, 1.0, 0.0])
+    conf = torch.tensor([0.1, 0.9, 0.4, 0.0, 0.49])
+    scores, binary = roc_samples(trav, labels, conf)
+    # segment 1 (unsupervised, confident) is neither; a supervised segment is positive whatever c
+    np.testing.assert_allclose(scores, [0.9, 0.7, 0.2, 0.1], rtol=1e-6)
+    assert binary.tolist() == [1, 0, 1, 0]
+    assert adaptive_threshold(trav, labels, conf, 0.5) == pytest.approx(0.2)
+    assert adaptive_threshold(trav, labels, torch.ones(5), 0.5) is None
