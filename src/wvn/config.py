@@ -61,8 +61,9 @@ class BackboneConfig:
     """Standardise each feature channel (running statistics frozen after warm-up) before pooling."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
-    layers: tuple[int, ...] = (3, 5)
-    """EfficientNet-Lite0 MBConv stages (1-7) concatenated as features; (3, 5): 40 + 112 channels."""
+    layers: tuple[int, ...] = (3,)
+    """EfficientNet-Lite0 MBConv stages (1-7) concatenated as features; (3,): 40 channels at
+    stride 8, the best on the RUGD proxy study (``wvn.eval.feature_study``)."""
     feature_stride: int | None = None
     """Output stride of EfficientNet-Lite0 / classical features; ``None``: finest layer's / 8."""
 
@@ -122,6 +123,12 @@ class ScoreConfig:
     Reference: 10 per update at 10 Hz."""
     kf_initial_variance: float = 0.1
     """Variance of the filter's initial state (error 0). Reference: 0.1."""
+
+    def __post_init__(self) -> None:
+        if not self.kf_initial_variance >= 0.0:
+            raise ConfigError(
+                f"score.kf_initial_variance must be >= 0, got {self.kf_initial_variance}"
+            )
 
 
 @dataclass
@@ -216,9 +223,10 @@ class ConfidenceConfig:
     """Confidence from the reconstruction loss (paper III-D.1)."""
 
     method: Literal["gaussian", "linear"] = "gaussian"
-    """``gaussian``: the paper's unnormalised likelihood, ``exp(-(L - mu)^2 / (2 (k_sigma sigma)^2))``
-    and 1 below ``mu``; ``linear``: the reference implementation's ramp, 1 up to
-    ``mu + (k_sigma - 1) sigma``, 0.5 at ``mu + k_sigma sigma``, 0 from ``mu + (k_sigma + 1) sigma``."""
+    """``gaussian``: the paper's unnormalised likelihood,
+    ``exp(-(L - mu)^2 / (2 (k_sigma sigma)^2))``, 1 below ``mu``; ``linear``: the reference
+    implementation's ramp, 1 up to ``mu + (k_sigma - 1) sigma``, 0.5 at ``mu + k_sigma sigma``,
+    0 from ``mu + (k_sigma + 1) sigma``."""
     k_sigma: float = 2.0
     """Scale of the positives' standard deviation (``k_sigma``)."""
     momentum: float = 0.0
@@ -316,7 +324,7 @@ class SimConfig:
     """Seed of the world layout and textures, and of the odometry noise."""
     world_size: float = 44.0
     """Side of the square world, m."""
-    texture_size: int = 1024
+    texture_size: int = 2048
     """Side of the ground texture and of the terrain class map, px."""
     timestep: float = 0.01
     """Physics timestep, s."""
@@ -356,11 +364,11 @@ class SimConfig:
     """Odometry position drift: random-walk standard deviation per metre travelled, m."""
     demo_duration: float = 120.0
     """Length of the simulated demonstration, s (the paper teaches from 2 minutes of driving)."""
-    demo_speed: float = 0.8
+    demo_speed: float = 1.0
     """Forward speed commanded by the demonstration operator, m/s."""
     lookahead: float = 1.0
     """Pure-pursuit lookahead distance of the operator along its route, m."""
-    max_yaw_rate: float = 0.8
+    max_yaw_rate: float = 1.0
     """Largest yaw rate the operator commands, rad/s."""
     n_held_out: int = 24
     """Held-out test viewpoints generated per world."""

@@ -153,6 +153,8 @@ def test_freeze_out_of_range_and_eviction() -> None:
         g.add(_node(i, 0.2 * i, labels=np.full(4, 0.5, np.float32)))
     assert len(g) == 6 and [n.id for n in g.nodes()] == [4, 5, 6, 7, 8, 9]
     assert g.num_valid == 6
+    assert [n.id for n in g.nodes_in_range([0.6, 0.0, 0.0], 0.25)] == [4]  # 3 was evicted
+    assert g.should_add(_at(2.0)) and not g.should_add(_at(1.9))
     frozen = g.freeze_out_of_range([1.8, 0.0, 0.0], 0.45)
     assert frozen == 3  # ids 4, 5, 6 are farther than 0.45 m
     assert [n.frozen for n in g.nodes()] == [True, True, True, False, False, False]
@@ -160,10 +162,10 @@ def test_freeze_out_of_range_and_eviction() -> None:
 
 
 def test_memory_of_a_1400_m_mission() -> None:
-    """7000 nodes (1.4 km at d_mis = 0.2 m), n = 100, E = 200: under 300 MB once frozen."""
+    """7000 nodes (1.4 km at d_mis = 0.2 m), n = 100, E = 200 float16: fits 300 MiB once the
+    nodes out of reprojection range are frozen (and not 300 MiB + 1.4 GB of segmentations)."""
     n, e, size = 100, 200, 448
-    cfg = GraphConfig(d_mis=0.2)
-    g = MissionGraph(cfg)
+    g = MissionGraph(GraphConfig(d_mis=0.2))
     # synthetic payloads shared between nodes keep the test fast; memory_bytes counts each node
     features = torch.zeros(n, e, dtype=torch.float16)
     segments = (np.arange(size * size).reshape(size, size) % n).astype(np.uint8)
@@ -178,13 +180,14 @@ def test_memory_of_a_1400_m_mission() -> None:
             MissionNode(i, 0.1 * i, pose, pose, np.eye(3), segments, features, labels, image=jpeg)
         )
         g.freeze_out_of_range(pose[:3, 3], reach)
-    assert len(g) == 7000
-    assert sum(not nd.frozen for nd in g.nodes()) == 16  # within 3 m: 0, 0.2, ..., 3.0 m behind
+    assert len(g) == 7000 and g.num_valid == 7000
+    in_range = sum(not nd.frozen for nd in g.nodes())
+    assert in_range == 16  # 0, 0.2, ..., 3.0 m behind the robot
     total = g.memory_bytes()
-    assert total < 300e6, total
-    # nearly all of it is features: 7000 * 100 * 200 * 2 B = 280 MB
-    assert total > 7000 * n * e * 2
-    assert g.num_valid == 7000
+    assert total < 300 * 2**20, total
+    # features dominate: 7000 * 100 * 200 * 2 B = 280 MB; per node < 3 kB besides them
+    feats = 7000 * n * e * 2
+    assert feats < total < feats + 7000 * 3000 + in_range * (segments.nbytes + len(jpeg))
 
 
 def test_concurrent_sampling_while_adding() -> None:

@@ -107,7 +107,7 @@ def test_load_uses_weights_only(tmp_path: Path) -> None:
 
     path = tmp_path / "evil.pt"
     torch.save({"format": "wvn.learner", "x": Evil()}, path)
-    with pytest.raises(CheckpointError, match="evil.pt"):
+    with pytest.raises(CheckpointError, match=r"evil\.pt"):
         load_checkpoint(path)
 
 
@@ -135,3 +135,22 @@ def test_save_while_the_thread_trains(tmp_path: Path) -> None:
     for i in range(3):
         state = load_checkpoint(tmp_path / f"c{i}.pt")["learner"]
         assert len(state["history"]) == state["steps"]  # a consistent state, not a torn one
+
+
+def test_a_crash_during_the_write_leaves_the_old_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "c.pt"
+    learner = trained(2)
+    save_checkpoint(path, learner)
+    before = path.read_bytes()
+
+    def crash(obj: object, f: object) -> None:  # fault injection: half a file, then the failure
+        f.write(before[:100])  # type: ignore[attr-defined]
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(torch, "save", crash)
+    with pytest.raises(CheckpointError, match=r"cannot write checkpoint .*c\.pt: No space left"):
+        save_checkpoint(path, learner)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.pt"]

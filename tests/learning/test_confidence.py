@@ -42,7 +42,7 @@ def test_zero_sigma_is_a_step_at_the_mean() -> None:
 
 
 def test_linear_confidence_hand_values() -> None:
-    # mu = 1, sigma = 0.5, k = 2: ramp from lo = 1.5 (c = 1) to hi = 2.5 (c = 0), 0.5 at mu + k sigma
+    # mu = 1, sigma = 0.5, k = 2: ramp from lo = 1.5 (c = 1) to hi = 2.5 (c = 0), 0.5 at 2.0
     loss = torch.tensor([0.0, 1.5, 1.75, 2.0, 2.25, 2.5, 4.0])
     c = linear_confidence(loss, mu=1.0, sigma=0.5, k_sigma=2.0)
     torch.testing.assert_close(c, torch.tensor([1.0, 1.0, 0.75, 0.5, 0.25, 0.0, 0.0]))

@@ -24,9 +24,10 @@ def cluster(centre: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def two_clusters(n_nodes: int, rng: np.random.Generator) -> Batch:
-    """Per node: 30 segments of the traversed cluster (20 supervised at 0.9), 70 of a far cluster."""
-    feats = np.concatenate([np.concatenate([cluster(TRAV, 30, rng), cluster(OTHER, 70, rng)])
-                            for _ in range(n_nodes)])
+    """Per node: 30 segments of the traversed cluster (20 supervised at 0.9), 70 of the far one."""
+    feats = np.concatenate(
+        [np.concatenate([cluster(TRAV, 30, rng), cluster(OTHER, 70, rng)]) for _ in range(n_nodes)]
+    )
     labels = np.tile(np.r_[np.full(20, 0.9), np.zeros(80)], n_nodes).astype(np.float32)
     return Batch(feats, labels)
 
@@ -138,8 +139,9 @@ def test_fixed_threshold() -> None:
 def test_no_batch_or_no_supervision_makes_no_step() -> None:
     empty = Learner(cfg_with(), E, lambda n, rng: None)
     assert empty.step() is None and empty.steps == 0
-    unlabelled = Learner(cfg_with(), E, lambda n, rng: Batch(np.zeros((3, E), np.float32),
-                                                             np.zeros(3, np.float32)))
+    unlabelled = Learner(
+        cfg_with(), E, lambda n, rng: Batch(np.zeros((3, E), np.float32), np.zeros(3, np.float32))
+    )
     assert unlabelled.step() is None and unlabelled.steps == 0
 
 
@@ -174,7 +176,9 @@ def test_predict_does_not_wait_for_a_running_step() -> None:
     learner.step()
     out: list[object] = []
     with learner._step_lock:  # a step in progress holds this lock for its whole duration
-        t = threading.Thread(target=lambda: out.append(learner.predict(np.zeros((4, E), np.float32))))
+        t = threading.Thread(
+            target=lambda: out.append(learner.predict(np.zeros((4, E), np.float32)))
+        )
         t.start()
         t.join(timeout=2.0)
     assert not t.is_alive() and len(out) == 1
@@ -190,7 +194,9 @@ def test_predict_while_the_thread_trains() -> None:
         end = time.monotonic() + 0.3
         while time.monotonic() < end:
             pred = learner.predict(x)
-            assert pred.traversability.shape == (100,) and bool(torch.isfinite(pred.confidence).all())
+            assert pred.traversability.shape == (100,) and bool(
+                torch.isfinite(pred.confidence).all()
+            )
             assert bool(((pred.traversability >= 0) & (pred.traversability <= 1)).all())
             seen_steps.add(pred.step)
         assert len(seen_steps) > 1  # the weights were refreshed while predicting
@@ -228,8 +234,11 @@ def test_pause_resume_reset_stop_are_prompt() -> None:
 
 def test_idle_thread_waits_for_data_and_stops_promptly() -> None:
     ready = threading.Event()
-    learner = Learner(cfg_with(idle_wait_s=0.01), E,
-                      lambda n, rng: two_clusters(n, rng) if ready.is_set() else None)
+    learner = Learner(
+        cfg_with(idle_wait_s=0.01),
+        E,
+        lambda n, rng: two_clusters(n, rng) if ready.is_set() else None,
+    )
     learner.start()
     time.sleep(0.05)
     assert learner.steps == 0

@@ -41,8 +41,9 @@ def test_total_loss_applies_weights_and_averages_reco_over_positives() -> None:
 
 
 def test_no_positive_gives_zero_reco_not_nan() -> None:
-    terms = total_loss(torch.tensor([0.5]), torch.tensor([3.0]), torch.tensor([0.0]),
-                       torch.tensor([0.0]), 1.0, 1.0)
+    terms = total_loss(
+        torch.tensor([0.5]), torch.tensor([3.0]), torch.tensor([0.0]), torch.tensor([0.0]), 1.0, 1.0
+    )
     assert terms.reco.item() == 0.0 and terms.total.item() == pytest.approx(0.25)
 
 

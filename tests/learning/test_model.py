@@ -20,7 +20,9 @@ def test_shapes_and_ranges() -> None:
 
 def test_architecture_is_the_papers() -> None:
     net = TraversabilityNet(feature_dim=100)
-    sizes = [(m.in_features, m.out_features) for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    sizes = [
+        (m.in_features, m.out_features) for m in net.modules() if isinstance(m, torch.nn.Linear)
+    ]
     # shared [256, 32] with the two heads on the 32-unit bottleneck
     assert sizes == [(100, 256), (256, 32), (32, 100), (32, 1)]
     assert net.hidden_sizes == (256, 32)

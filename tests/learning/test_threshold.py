@@ -17,8 +17,16 @@ LABELS = np.array([1, 1, 0, 1, 0, 1, 0, 1, 0])
 
 @pytest.mark.parametrize(
     ("fpr", "expected"),
-    [(0.0, 0.9), (0.1, 0.9), (0.25, 0.7), (0.3, 0.7), (0.5, 0.5), (0.74, 0.5), (0.75, 0.3),
-     (1.0, 0.2)],
+    [
+        (0.0, 0.9),
+        (0.1, 0.9),
+        (0.25, 0.7),
+        (0.3, 0.7),
+        (0.5, 0.5),
+        (0.74, 0.5),
+        (0.75, 0.3),
+        (1.0, 0.2),
+    ],
 )
 def test_lowest_threshold_within_the_fpr_budget(fpr: float, expected: float) -> None:
     assert threshold_at_fpr(SCORES, LABELS, fpr) == expected

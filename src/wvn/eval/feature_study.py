@@ -62,6 +62,7 @@ __all__ = [
     "TEST_FRAMES",
     "TRAIN_FRAMES",
     "Objective",
+    "Split",
     "StudyResult",
     "Variant",
     "default_variants",
@@ -93,6 +94,7 @@ N_SEGMENTS = 100
 COMPACTNESS = 10.0
 
 Objective = Literal["trav", "wvn"]
+Split = Literal["fixed", "loso"]
 
 
 @dataclass(frozen=True)
@@ -129,10 +131,12 @@ class Variant:
 
 @dataclass
 class StudyResult:
-    """Scores of one variant at one input size, standardisation setting and objective."""
+    """Scores of one variant at one input size, split, objective and standardisation setting."""
 
     variant: str
     size: int
+    split: str
+    """``fixed`` (the 8/4 split) or ``loso`` (leave one sequence out, all 12 frames tested)."""
     objective: str
     standardize: bool
     feature_dim: int
@@ -140,19 +144,20 @@ class StudyResult:
     pixel_accuracy: float
     """Accuracy at threshold 0.5 over the lower half of the test frames."""
     auroc: float
-    """AUROC over the lower half of the test frames."""
+    """AUROC over the lower half of the test frames (pixels pooled)."""
     pixel_accuracy_full: float
     """Accuracy at threshold 0.5 over whole test frames."""
     ms_per_image: float
-    """Fastest of a few timed backbone calls on one image (relative: shared CPUs)."""
+    """Fastest of a few timed backbone calls on one image (relative only: shared CPUs)."""
     per_frame_accuracy: dict[str, float] = field(default_factory=dict)
+    """Lower-half accuracy of each test frame."""
 
 
 def default_variants() -> list[Variant]:
     """EfficientNet-Lite0 layer combinations (E <= 192) and the classical baseline."""
     lite: list[tuple[tuple[int, ...], int | None]] = [
-        ((5,), None), ((4, 5), None), ((6,), None), ((3,), None),
-        ((3, 5), None), ((3, 5), 16), ((2, 3, 5), 8),
+        ((5,), None), ((4, 5), None), ((6,), None), ((3,), None), ((2, 3), 8),
+        ((3, 4), None), ((3, 5), None), ((3, 5), 16), ((2, 3, 5), 8),
     ]  # fmt: skip
     return [Variant("efficientnet_lite0", layers, stride) for layers, stride in lite] + [
         Variant("classical")
@@ -288,37 +293,78 @@ def _time_backbone(backbone: Backbone, image: NDArray[np.uint8], repeats: int = 
     return 1000.0 * best
 
 
-def _pool(backbone: Backbone, frames: list[_Frame]) -> tuple[list[NDArray[np.float64]], NDArray[np.float64], NDArray[np.float64], tuple[int, int]]:
-    """Per-frame segment means and the dense per-channel mean and deviation over the frames."""
-    pooled, s1, s2, count = [], 0.0, 0.0, 0
-    fmap: tuple[int, int] = (0, 0)
+@dataclass
+class _Pooled:
+    """One frame's raw segment means ``x`` ``(n, E)`` and its dense per-channel sums."""
+
+    x: NDArray[np.float64]
+    s1: NDArray[np.float64]
+    s2: NDArray[np.float64]
+    count: int
+
+
+def _pool(backbone: Backbone, frames: list[_Frame]) -> tuple[list[_Pooled], tuple[int, int]]:
+    pooled = []
+    fmap = (0, 0)
     for f in frames:
         dense = backbone(_to_tensor(f.image))[0]
         fmap = (int(dense.shape[-2]), int(dense.shape[-1]))
         flat = dense.reshape(dense.shape[0], -1).double()
-        s1 = s1 + flat.sum(dim=1).numpy()
-        s2 = s2 + (flat**2).sum(dim=1).numpy()
-        count += flat.shape[1]
-        pooled.append(segment_means(dense, f.segments, f.n_segments))
-    mean = np.asarray(s1) / count
-    std = np.sqrt(np.maximum(np.asarray(s2) / count - mean**2, 0.0)) + 1e-6
-    return pooled, mean, std, fmap
+        pooled.append(
+            _Pooled(
+                segment_means(dense, f.segments, f.n_segments),
+                flat.sum(dim=1).numpy(),
+                (flat**2).sum(dim=1).numpy(),
+                int(flat.shape[1]),
+            )
+        )
+    return pooled, fmap
 
 
-def _evaluate(
-    model: LogisticRegression, frames: list[_Frame], x_test: list[NDArray[np.float64]]
+def _folds(names: Sequence[str], split: Split) -> list[tuple[list[int], list[int]]]:
+    """``(train, test)`` frame indices: the fixed split, or one fold per sequence (``NAME_ID``)."""
+    if split == "fixed":
+        return [([names.index(n) for n in TRAIN_FRAMES], [names.index(n) for n in TEST_FRAMES])]
+    seq = [n.rsplit("_", 1)[0] for n in names]
+    return [
+        ([i for i, s in enumerate(seq) if s != g], [i for i, s in enumerate(seq) if s == g])
+        for g in sorted(set(seq))
+    ]
+
+
+def _score(
+    frames: list[_Frame],
+    pooled: list[_Pooled],
+    labels: list[NDArray[np.float64]],
+    folds: list[tuple[list[int], list[int]]],
+    objective: Objective,
+    standardize: bool,
 ) -> tuple[float, float, float, dict[str, float]]:
+    """Train per fold, predict its test frames; metrics over all test frames pooled."""
     scores, truth, per_frame = [], [], {}
     correct_full, n_full = 0, 0
-    for f, x in zip(frames, x_test, strict=True):
-        prob = model.predict_proba(x)[:, 1][f.segments]
-        m = f.valid.copy()
-        m[: f.valid.shape[0] // 2] = False
-        scores.append(prob[m])
-        truth.append(f.traversable[m])
-        per_frame[f.name] = float(((prob[m] >= 0.5) == f.traversable[m]).mean())
-        correct_full += int(((prob >= 0.5) == f.traversable)[f.valid].sum())
-        n_full += int(f.valid.sum())
+    for train, test in folds:
+        if standardize:
+            count = sum(pooled[i].count for i in train)
+            mean = sum(pooled[i].s1 for i in train) / count
+            var = sum(pooled[i].s2 for i in train) / count - mean**2
+            std = np.sqrt(np.maximum(var, 0.0)) + 1e-6
+        else:
+            mean, std = np.zeros(1), np.ones(1)
+        x = (np.concatenate([pooled[i].x for i in train]) - mean) / std
+        y = np.concatenate([labels[i] for i in train])
+        neg = 1.0 - positive_confidence(x, y) if objective == "wvn" else None
+        model = fit_soft_logreg(x, y, negative_weight=neg)
+        for i in test:
+            f = frames[i]
+            prob = model.predict_proba((pooled[i].x - mean) / std)[:, 1][f.segments]
+            lower = f.valid.copy()
+            lower[: f.valid.shape[0] // 2] = False
+            scores.append(prob[lower])
+            truth.append(f.traversable[lower])
+            per_frame[f.name] = float(((prob[lower] >= 0.5) == f.traversable[lower]).mean())
+            correct_full += int(((prob >= 0.5) == f.traversable)[f.valid].sum())
+            n_full += int(f.valid.sum())
     s, t = np.concatenate(scores), np.concatenate(truth)
     return float(((s >= 0.5) == t).mean()), float(roc_auc_score(t, s)), correct_full / n_full, per_frame
 
@@ -327,62 +373,72 @@ def run_study(
     root: Path,
     variants: Sequence[Variant] | None = None,
     sizes: Sequence[int] = (224, 448),
+    splits: Sequence[Split] = ("fixed", "loso"),
     objectives: Sequence[Objective] = ("trav", "wvn"),
     standardize: Sequence[bool] = (True,),
     log: bool = True,
 ) -> list[StudyResult]:
-    """Run the protocol of the module docstring: one result per variant, size, standardisation, objective."""
+    """Run the protocol of the module docstring: one result per variant, size, split, objective
+    and standardisation setting."""
     ds = RugdDataset(root)
+    names = [*TRAIN_FRAMES, *TEST_FRAMES]
     variants = list(variants) if variants is not None else default_variants()
     results = []
     for size in sizes:
-        train = _prepare(ds, TRAIN_FRAMES, size)
-        test = _prepare(ds, TEST_FRAMES, size)
+        frames = _prepare(ds, names, size)
         path = path_trapezoid(size, size)
-        y = np.concatenate(
-            [segment_labels(f.segments, f.traversable, f.valid, path, f.n_segments) for f in train]
-        )
+        labels = [segment_labels(f.segments, f.traversable, f.valid, path, f.n_segments) for f in frames]
         for v in variants:
             backbone = build_backbone(v.config(size))
-            ms = _time_backbone(backbone, train[0].image)
-            x_train, mean, std, fmap = _pool(backbone, train)
-            x_test, _, _, _ = _pool(backbone, test)
-            for standard in standardize:
-                m, s = (mean, std) if standard else (0.0, 1.0)
-                xtr = (np.concatenate(x_train) - m) / s
-                xte = [(x - m) / s for x in x_test]
-                for objective in objectives:
-                    neg = positive_confidence(xtr, y) if objective == "wvn" else None
-                    model = fit_soft_logreg(xtr, y, negative_weight=None if neg is None else 1.0 - neg)
-                    acc, auc, acc_full, per_frame = _evaluate(model, test, xte)
-                    r = StudyResult(
-                        v.label, size, objective, standard, backbone.feature_dim, fmap,
-                        acc, auc, acc_full, ms, per_frame,
-                    )  # fmt: skip
-                    results.append(r)
-                    if log:
-                        print(_row(r), file=sys.stderr, flush=True)
+            ms = _time_backbone(backbone, frames[0].image)
+            pooled, fmap = _pool(backbone, frames)
+            for split in splits:
+                folds = _folds(names, split)
+                for standard in standardize:
+                    for objective in objectives:
+                        acc, auc, acc_full, per_frame = _score(
+                            frames, pooled, labels, folds, objective, standard
+                        )
+                        r = StudyResult(
+                            v.label, size, split, objective, standard, backbone.feature_dim,
+                            fmap, acc, auc, acc_full, ms, per_frame,
+                        )  # fmt: skip
+                        results.append(r)
+                        if log:
+                            print(
+                                f"{r.variant} {size} {split} {objective} std={standard}: "
+                                f"acc {acc:.3f} auroc {auc:.3f} acc_all {acc_full:.3f}",
+                                file=sys.stderr,
+                                flush=True,
+                            )
     return results
 
 
-HEADER = (
-    f"{'variant':<18} {'size':>4} {'obj':>4} {'std':>3} {'E':>4} {'map':>7} "
-    f"{'acc':>6} {'auroc':>6} {'acc_all':>7} {'ms':>6}"
-)
-
-
-def _row(r: StudyResult) -> str:
-    fmap = f"{r.feature_map[0]}x{r.feature_map[1]}"
-    return (
-        f"{r.variant:<18} {r.size:>4} {r.objective:>4} {'y' if r.standardize else 'n':>3} "
-        f"{r.feature_dim:>4} {fmap:>7} {r.pixel_accuracy:>6.3f} {r.auroc:>6.3f} "
-        f"{r.pixel_accuracy_full:>7.3f} {r.ms_per_image:>6.1f}"
-    )
+_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("fixed", "trav"), ("fixed", "wvn"), ("loso", "trav"), ("loso", "wvn"),
+)  # fmt: skip
 
 
 def format_table(results: Sequence[StudyResult]) -> str:
-    """The results as a fixed-width text table, one row per result."""
-    return "\n".join([HEADER, *(_row(r) for r in results)])
+    """Fixed-width table: one row per variant, size and standardisation; ``acc/auroc`` per
+    ``split-objective`` column, then ``acc_all`` of the fixed split's ``trav`` objective."""
+    keys: dict[tuple[str, int, bool], dict[tuple[str, str], StudyResult]] = {}
+    for r in results:
+        keys.setdefault((r.variant, r.size, r.standardize), {})[(r.split, r.objective)] = r
+    head = f"{'variant':<16} {'size':>4} {'std':>3} {'E':>4} {'map':>5} {'ms':>6}"
+    head += "".join(f" {f'{s}-{o}':>11}" for s, o in _COLUMNS) + f" {'acc_all':>7}"
+    lines = [head, " " * 42 + "".join(f" {'acc auroc':>11}" for _ in _COLUMNS)]
+    for (variant, size, std), row in keys.items():
+        any_r = next(iter(row.values()))
+        fmap = f"{any_r.feature_map[0]}x{any_r.feature_map[1]}"
+        line = f"{variant:<16} {size:>4} {'y' if std else 'n':>3} {any_r.feature_dim:>4} {fmap:>5} {any_r.ms_per_image:>6.1f}"
+        for col in _COLUMNS:
+            r = row.get(col)
+            line += f" {r.pixel_accuracy:.3f} {r.auroc:.3f}" if r else f" {'-':>11}"
+        full = row.get(("fixed", "trav"))
+        line += f" {full.pixel_accuracy_full:>7.3f}" if full else f" {'-':>7}"
+        lines.append(line)
+    return "\n".join(lines)
 
 
 def _default_root() -> Path:

@@ -4,8 +4,10 @@ Each mission node keeps what learning needs for good (per-segment features ``f_n
 their supervision ``tau_n``) and, while the robot is still within the reprojection range, what
 relabelling needs (the segmentation ``M`` and, optionally, the image as JPEG). Once a node leaves
 that range it can never be relabelled, so :meth:`MissionGraph.freeze` drops its segmentation and
-image (keeping an optional thumbnail). A 1.4 km mission at ``d_mis = 0.2`` m (7000 nodes) with
-``n = 100`` segments and ``E = 200`` features then holds ~280 MB, almost all of it features.
+image (keeping an optional thumbnail). A 1.4 km mission at ``d_mis = 0.2`` m (7000 nodes)
+with ``n = 100`` segments and ``E = 200`` float16 features then holds ~302 MB (288 MiB): 280 MB of
+features, ~18 MB of labels, poses and object overhead, and ~4 MB of segmentations and JPEGs of the
+16 nodes still in reprojection range (3 m, 448 x 448).
 
 Thread model: one re-entrant lock guards the graph; a background learner may :meth:`sample` while
 the main thread adds and relabels nodes. Labels are replaced, never written in place, so a sampled
@@ -29,10 +31,10 @@ from wvn.geometry import check_pose
 
 __all__ = ["MissionGraph", "MissionNode", "compact_segments"]
 
-_NODE_OVERHEAD = 1200
-"""Bytes per node beyond its payload, counted by :meth:`MissionGraph.memory_bytes`: ~820 B of
-Python objects, array headers and graph indices (``tracemalloc`` over 5000 nodes, CPython 3.11)
-plus ~400 B of torch tensor and storage structures, which ``tracemalloc`` does not see."""
+_NODE_OVERHEAD = 1900
+"""Bytes per node beyond its payload, counted by :meth:`MissionGraph.memory_bytes`: Python objects,
+array and tensor headers, allocator slack and the graph's indices (process RSS growth over 6000
+added nodes minus their payload, CPython 3.11, glibc, torch 2.x: 1.86 kB)."""
 _STATE_VERSION = 1
 
 
@@ -65,7 +67,10 @@ def _compact_features(features: object) -> torch.Tensor:
     if not isinstance(features, torch.Tensor) or features.ndim != 2:
         raise InputError(f"features must be a (n, E) torch tensor, got {type(features).__name__}")
     f = features.detach().to("cpu", torch.float16)
-    if not torch.isfinite(f).all():
+    # min/max propagate NaN and, unlike isfinite, need no (n, E) temporary (heap fragmentation
+    # from those adds ~0.7 kB per node over a mission)
+    v = f.numpy()
+    if f.numel() and not (np.isfinite(v.min()) and np.isfinite(v.max())):
         raise InputError("features contain NaN or infinite values (or overflow float16)")
     # A view into a larger tensor would keep the whole storage alive: copy it out.
     if not f.is_contiguous() or f.untyped_storage().nbytes() > f.numel() * f.element_size():
@@ -184,6 +189,9 @@ class MissionGraph:
         self._valid_pos: dict[int, int] = {}
         self._last_position: NDArray[np.float64] | None = None
         self._shared_K: NDArray[np.float64] | None = None
+        # base positions in insertion order, for vectorised range queries
+        self._pos = np.empty((64, 3))
+        self._pos_ids: list[int] = []
 
     # ------------------------------------------------------------------ adding
     def should_add(self, T_world_base: ArrayLike) -> bool:
@@ -214,19 +222,32 @@ class MissionGraph:
             else:
                 node.K.setflags(write=False)
                 self._shared_K = node.K
-            self._nodes[node.id] = node
-            if not node.frozen:
-                self._active[node.id] = node
-            self._set_valid(node.id, node.supervised)
+            self._insert(node)
             self._last_position = node.position.copy()
             limit = self.cfg.max_mission_nodes
             while limit is not None and len(self._nodes) > limit:
                 self._remove(next(iter(self._nodes)))
 
+    def _insert(self, node: MissionNode) -> None:
+        self._nodes[node.id] = node
+        if not node.frozen:
+            self._active[node.id] = node
+        self._set_valid(node.id, node.supervised)
+        n = len(self._pos_ids)
+        if n == self._pos.shape[0]:
+            self._pos = np.concatenate([self._pos, np.empty_like(self._pos)])
+        self._pos[n] = node.position
+        self._pos_ids.append(node.id)
+
     def _remove(self, node_id: int) -> None:
+        """Drop a node; only the oldest is ever removed (eviction)."""
         self._nodes.pop(node_id)
         self._active.pop(node_id, None)
         self._set_valid(node_id, False)
+        i = self._pos_ids.index(node_id)
+        del self._pos_ids[i]
+        n = len(self._pos_ids)
+        self._pos[i:n] = self._pos[i + 1 : n + 1]
 
     def _set_valid(self, node_id: int, valid: bool) -> None:
         if valid and node_id not in self._valid_pos:
@@ -262,12 +283,9 @@ class MissionGraph:
         """
         p = _check_position(position)
         with self._lock:
-            nodes = list(self._nodes.values())
-        if not nodes:
-            return []
-        pos = np.stack([n.T_world_base[:3, 3] for n in nodes])
-        near = np.linalg.norm(pos - p, axis=1) <= radius
-        return [n for n, keep in zip(nodes, near, strict=True) if keep]
+            n = len(self._pos_ids)
+            near = np.flatnonzero(np.linalg.norm(self._pos[:n] - p, axis=1) <= radius)
+            return [self._nodes[self._pos_ids[int(i)]] for i in near]
 
     @property
     def num_valid(self) -> int:
@@ -327,8 +345,8 @@ class MissionGraph:
         return len(far)
 
     def memory_bytes(self) -> int:
-        """Approximate bytes held: every node's payload (a shared ``K`` once) plus ~1.2 kB of
-        object overhead per node."""
+        """Approximate bytes held: every node's payload (a shared ``K`` once) plus ~1.9 kB of
+        object and allocator overhead per node."""
         with self._lock:
             nodes = list(self._nodes.values())
         total = sum(n.payload_bytes() - n.K.nbytes + _NODE_OVERHEAD for n in nodes)
@@ -397,9 +415,5 @@ class MissionGraph:
         with self._lock:
             self._clear()
             for node in built:
-                self._nodes[node.id] = node
-                if not node.frozen:
-                    self._active[node.id] = node
-                self._set_valid(node.id, node.supervised)
+                self._insert(node)
             self._last_position = None if last is None else last.numpy().astype(np.float64)
-

@@ -27,9 +27,9 @@ caller's ``no_grad`` does not leak into training.
 Threads: the background thread calls ``torch.set_num_threads(cfg.learning.num_threads)`` (default
 1) on itself. With torch's OpenMP backend that setting belongs to the calling thread, so the
 caller's threads (backbone, inference) keep theirs. One thread is the right default on a small
-machine: on 2 shared cores, two OpenMP threads per step were 2x (one busy core) to 20x (loaded
-machine) slower than one, because each parallel region waits for the slowest thread. Steps taken
-with :meth:`Learner.step` from the caller's thread use the caller's setting.
+machine: on 2 shared cores, a step with two OpenMP threads took 2x (one core busy elsewhere) to
+over 10x (loaded machine) as long as with one, as each parallel region waits for its slowest
+thread. Steps taken with :meth:`Learner.step` from the caller's thread use the caller's setting.
 """
 
 from __future__ import annotations
@@ -176,6 +176,8 @@ class Learner:
             raise ConfigError(f"learning.max_steps_per_second must be > 0 or None, got {mps}")
         self.cfg = cfg
         self.feature_dim = int(feature_dim)
+        self.device = torch.device(cfg.backbone.device)
+        """Where the model lives and predictions are returned (``cfg.backbone.device``)."""
         self._batch_source = batch_source
         self._step_lock = threading.Lock()
         self._snapshot_lock = threading.Lock()
@@ -194,7 +196,7 @@ class Learner:
         lc = self.cfg.learning
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(lc.seed)
-            self.model = TraversabilityNet(self.feature_dim, lc.hidden)
+            self.model = TraversabilityNet(self.feature_dim, lc.hidden).to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=lc.lr)
         self.confidence = ConfidenceGenerator(self.cfg.confidence)
         self._rng = np.random.default_rng(lc.seed)
@@ -257,8 +259,8 @@ class Learner:
         t1 = time.perf_counter()
         if batch is None:
             return None
-        x = _as_float_tensor(batch.features, "Batch.features")
-        y = _as_float_tensor(batch.labels, "Batch.labels")
+        x = _as_float_tensor(batch.features, "Batch.features").to(self.device)
+        y = _as_float_tensor(batch.labels, "Batch.labels").to(self.device)
         check_features(x, self.feature_dim)
         if y.shape != (x.shape[0],):
             raise InputError(f"Batch.labels must have shape ({x.shape[0]},), got {tuple(y.shape)}")
@@ -314,11 +316,12 @@ class Learner:
         """Traversability and confidence of ``(N, E)`` segment features.
 
         Safe to call from any thread while training runs: it reads the last published snapshot.
+        The tensors are on :attr:`device`.
 
         Raises:
             InputError: ``features`` is not ``(N, E)``.
         """
-        x = _as_float_tensor(features, "features")
+        x = _as_float_tensor(features, "features").to(self.device)
         check_features(x, self.feature_dim)
         snap = self._current()
         objective = self.cfg.learning.objective
@@ -451,7 +454,7 @@ class Learner:
                 f"this learner has hidden={self.model.hidden_sizes}"
             )
         lc = self.cfg.learning
-        model = TraversabilityNet(self.feature_dim, lc.hidden)
+        model = TraversabilityNet(self.feature_dim, lc.hidden).to(self.device)
         optimizer = torch.optim.Adam(model.parameters(), lr=lc.lr)
         confidence = ConfidenceGenerator(self.cfg.confidence)
         rng = np.random.default_rng()

@@ -18,12 +18,21 @@ Example:
 from __future__ import annotations
 
 import os
+import sys
+import warnings
 
+if "MUJOCO_GL" not in os.environ and "mujoco" in sys.modules:
+    warnings.warn(
+        "mujoco was imported before wvn.sim with MUJOCO_GL unset, so it will try a windowed GL "
+        "backend; import wvn.sim first or export MUJOCO_GL=egl for offscreen rendering",
+        RuntimeWarning,
+        stacklevel=2,
+    )
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from wvn.sim.camera import camera_extrinsic, sim_camera  # noqa: E402
-from wvn.sim.layout import PRESETS, Layout, WorldObject  # noqa: E402
-from wvn.sim.operator import (  # noqa: E402
+from wvn.sim.camera import camera_extrinsic, sim_camera
+from wvn.sim.layout import PRESETS, Layout, WorldObject
+from wvn.sim.operator import (
     DemonstrationOperator,
     SimSample,
     best_horizon_row,
@@ -32,8 +41,9 @@ from wvn.sim.operator import (  # noqa: E402
     horizon_baseline,
     horizon_row,
 )
-from wvn.sim.simulator import Frame, RenderError, Simulator  # noqa: E402
-from wvn.sim.terrain import (  # noqa: E402
+from wvn.sim.recorder import SimRecorder, gt_to_mono8, record_demonstration
+from wvn.sim.simulator import Frame, RenderError, Simulator
+from wvn.sim.terrain import (
     GT_TRAVERSABLE,
     GT_UNKNOWN,
     GT_UNTRAVERSABLE,
@@ -41,7 +51,7 @@ from wvn.sim.terrain import (  # noqa: E402
     TerrainClass,
     classes_to_gt,
 )
-from wvn.sim.worlds import World, build_world  # noqa: E402
+from wvn.sim.worlds import World, build_world
 
 __all__ = [
     "GT_TRAVERSABLE",
@@ -53,6 +63,7 @@ __all__ = [
     "Frame",
     "Layout",
     "RenderError",
+    "SimRecorder",
     "SimSample",
     "Simulator",
     "TerrainClass",
@@ -63,8 +74,10 @@ __all__ = [
     "camera_extrinsic",
     "classes_to_gt",
     "demonstrate",
+    "gt_to_mono8",
     "held_out_views",
     "horizon_baseline",
     "horizon_row",
+    "record_demonstration",
     "sim_camera",
 ]

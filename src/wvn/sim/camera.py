@@ -27,7 +27,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 OPTICAL_TO_MUJOCO = np.diag([1.0, -1.0, -1.0])
-"""``R_cam_mjcam``: rotation from MuJoCo's camera frame (looks along -z, y up) to the optical frame."""
+"""``R_cam_mjcam``: from MuJoCo's camera frame (looks along -z, y up) to the optical frame."""
 
 
 def camera_extrinsic(position: tuple[float, float, float], pitch_deg: float) -> FloatArray:
@@ -51,8 +51,10 @@ def sim_camera(cfg: SimConfig) -> CameraInfo:
     return CameraInfo.from_fov(cfg.image_height, cfg.image_width, cfg.hfov_deg, T)
 
 
-def backproject(K: FloatArray, rows: NDArray[np.int64], cols: NDArray[np.int64], depth: FloatArray) -> FloatArray:
-    """Camera-frame points ``(N, 3)`` seen at pixel centres ``(rows, cols)`` ``(N,)`` at z-depth ``(N,)``."""
+def backproject(
+    K: FloatArray, rows: NDArray[np.int64], cols: NDArray[np.int64], depth: FloatArray
+) -> FloatArray:
+    """Camera-frame points ``(N, 3)`` seen at pixel centres ``(rows, cols)``, z-depths ``(N,)``."""
     x = (cols + 0.5 - K[0, 2]) / K[0, 0] * depth
     y = (rows + 0.5 - K[1, 2]) / K[1, 1] * depth
     return np.stack([x, y, depth], axis=1)

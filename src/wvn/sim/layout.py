@@ -63,7 +63,10 @@ class WorldObject:
 
     def __post_init__(self) -> None:
         if self.kind not in ("tree", "fir", "bush", "rock", "tall_grass", "mud"):
-            raise InputError(f"WorldObject.kind must be tree, fir, bush, rock, tall_grass or mud, got {self.kind!r}")
+            raise InputError(
+                "WorldObject.kind must be tree, fir, bush, rock, tall_grass or mud, "
+                f"got {self.kind!r}"
+            )
         if not self.radius > 0:
             raise InputError(f"WorldObject.radius must be > 0, got {self.radius}")
 
@@ -105,7 +108,12 @@ class Layout:
 
     def height_at(self, x: FloatArray | float, y: FloatArray | float) -> FloatArray:
         """Terrain height, m, at world points (any broadcastable shapes), bilinear in the grid."""
-        return bilinear(self.heights, self.size, np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+        return bilinear(
+            self.heights,
+            self.size,
+            np.asarray(x, dtype=np.float64),
+            np.asarray(y, dtype=np.float64),
+        )
 
     def class_at(self, x: FloatArray | float, y: FloatArray | float) -> NDArray[np.uint8]:
         """Ground :class:`TerrainClass` at world points (nearest class-map cell)."""
@@ -134,21 +142,40 @@ class _Style:
 
 
 _STYLES: dict[str, _Style] = {
-    "hilly": _Style(max_slope=0.16, path_width=1.2, n_trees=22, n_bushes=30, n_rocks=10, n_grass=16, n_mud=5),
+    "hilly": _Style(
+        max_slope=0.16, path_width=1.2, n_trees=22, n_bushes=30, n_rocks=10, n_grass=16, n_mud=5
+    ),
     "forest": _Style(
-        max_slope=0.09, path_width=1.0, n_firs=50, n_trees=4, n_bushes=26, n_rocks=16, n_grass=14, n_mud=4,
-        grass_radius=(1.0, 2.5), tint=(0.85, 0.9, 0.85),
+        max_slope=0.09,
+        path_width=1.0,
+        n_firs=50,
+        n_trees=4,
+        n_bushes=26,
+        n_rocks=16,
+        n_grass=14,
+        n_mud=4,
+        grass_radius=(1.0, 2.5),
+        tint=(0.85, 0.9, 0.85),
     ),
     "grass-lake": _Style(
-        max_slope=0.08, path_width=1.6, n_trees=8, n_firs=5, n_bushes=10, n_rocks=6, n_grass=24, n_mud=3,
-        grass_radius=(1.8, 4.2), lake_radius=4.5, tint=(1.05, 1.05, 0.95),
+        max_slope=0.08,
+        path_width=1.6,
+        n_trees=8,
+        n_firs=5,
+        n_bushes=10,
+        n_rocks=6,
+        n_grass=18,
+        n_mud=3,
+        grass_radius=(1.8, 3.6),
+        lake_radius=4.5,
+        tint=(1.05, 1.05, 0.95),
     ),
     "flat": _Style(max_slope=0.0, path_width=0.0),
 }
 
 
 def bilinear(grid: FloatArray, size: float, x: FloatArray, y: FloatArray) -> FloatArray:
-    """Bilinear sample of a node grid ``(N, N)`` spanning ``[-size/2, size/2]^2`` at points ``x, y``."""
+    """Bilinear sample of a node grid ``(N, N)`` spanning ``[-size/2, size/2]^2`` at ``x, y``."""
     n = grid.shape[0]
     fx = np.clip((x + size / 2) / size * (n - 1), 0.0, n - 1 - 1e-9)
     fy = np.clip((y + size / 2) / size * (n - 1), 0.0, n - 1 - 1e-9)
@@ -174,7 +201,7 @@ def _rng(preset: str, seed: int) -> np.random.Generator:
 
 
 def _elevation(rng: np.random.Generator, style: _Style, size: float) -> FloatArray:
-    n = int(round(size / ELEVATION_CELL)) + 1
+    n = round(size / ELEVATION_CELL) + 1
     if style.max_slope == 0.0:
         return np.zeros((n, n))
     h = fractal_noise(rng, (n, n), cells=2, octaves=4, persistence=0.45).astype(np.float64)
@@ -187,7 +214,11 @@ def _loop(rng: np.random.Generator, size: float, min_radius: float) -> FloatArra
     """A closed, smooth, roughly elliptic loop ``(P, 2)`` around the world centre."""
     theta = np.linspace(0.0, 2 * np.pi, 720, endpoint=False)
     a2, a3 = rng.uniform(0.05, 0.12), rng.uniform(0.03, 0.08)
-    r = 1 + a2 * np.sin(2 * theta + rng.uniform(0, 2 * np.pi)) + a3 * np.sin(3 * theta + rng.uniform(0, 2 * np.pi))
+    r = (
+        1
+        + a2 * np.sin(2 * theta + rng.uniform(0, 2 * np.pi))
+        + a3 * np.sin(3 * theta + rng.uniform(0, 2 * np.pi))
+    )
     r0 = max(0.3 * size, min_radius / (1 - a2 - a3))
     centre = rng.uniform(-0.02 * size, 0.02 * size, 2)
     pts = centre + r0 * r[:, None] * np.stack([np.cos(theta), np.sin(theta)], axis=1)
@@ -202,7 +233,7 @@ def _normals(route: FloatArray) -> FloatArray:
 
 
 def _detour(path: FloatArray, centre: int, half_len: float, offset: float) -> FloatArray:
-    """Lateral offsets ``(P,)`` of a smooth bump leaving a closed path by ``offset`` m around ``centre``."""
+    """Lateral offsets ``(P,)`` of a smooth bump off a closed path, ``offset`` m at ``centre``."""
     n = len(path)
     ds = np.arange(n) - centre
     ds = (ds + n // 2) % n - n // 2
@@ -212,17 +243,27 @@ def _detour(path: FloatArray, centre: int, half_len: float, offset: float) -> Fl
 
 
 def _paint_blob(
-    rng: np.random.Generator, target: NDArray[np.uint8], size: float, cx: float, cy: float, r: float,
-    value: int, keep: int | None = None,
+    rng: np.random.Generator,
+    target: NDArray[np.uint8],
+    size: float,
+    cx: float,
+    cy: float,
+    r: float,
+    value: int,
+    keep: int | None = None,
 ) -> None:
-    """Set ``target`` ``(T, T)`` to ``value`` inside a blob with a wobbly border around ``(cx, cy)``.
+    """Set ``target`` ``(T, T)`` to ``value`` in a blob with a wobbly border around ``(cx, cy)``.
 
     Cells holding ``keep`` are left as they are.
     """
     t = target.shape[0]
     cell = size / t
-    j0, j1 = (int(np.clip((v + size / 2) / cell, 0, t)) for v in (cx - 1.3 * r, cx + 1.3 * r + cell))
-    i0, i1 = (int(np.clip((v + size / 2) / cell, 0, t)) for v in (cy - 1.3 * r, cy + 1.3 * r + cell))
+    j0, j1 = (
+        int(np.clip((v + size / 2) / cell, 0, t)) for v in (cx - 1.3 * r, cx + 1.3 * r + cell)
+    )
+    i0, i1 = (
+        int(np.clip((v + size / 2) / cell, 0, t)) for v in (cy - 1.3 * r, cy + 1.3 * r + cell)
+    )
     dx = -size / 2 + (np.arange(j0, j1) + 0.5) * cell - cx
     dy = -size / 2 + (np.arange(i0, i1) + 0.5) * cell - cy
     theta = np.arctan2(dy[:, None], dx[None, :])
@@ -249,7 +290,11 @@ class _Placer:
     """Rejection sampling of objects away from the route and from each other."""
 
     def __init__(
-        self, rng: np.random.Generator, size: float, route: FloatArray, class_map: NDArray[np.uint8],
+        self,
+        rng: np.random.Generator,
+        size: float,
+        route: FloatArray,
+        class_map: NDArray[np.uint8],
         keepout: Sequence[tuple[float, float, float]] = (),
     ) -> None:
         self.rng = rng
@@ -274,17 +319,27 @@ class _Placer:
         if not blocking:
             return True
         return all(
-            o.kind not in BLOCKING_KINDS or np.hypot(o.x - x, o.y - y) >= r + o.radius + gap for o in self.objects
+            o.kind not in BLOCKING_KINDS or np.hypot(o.x - x, o.y - y) >= r + o.radius + gap
+            for o in self.objects
         )
 
     def place(
-        self, kind: ObjectKind, radius: tuple[float, float], route_gap: tuple[float, float], gap: float,
-        height: tuple[float, float] = (0.0, 0.0), avoid: Sequence[int] = (), tries: int = 300,
+        self,
+        kind: ObjectKind,
+        radius: tuple[float, float],
+        route_gap: tuple[float, float],
+        gap: float,
+        height: tuple[float, float] = (0.0, 0.0),
+        avoid: Sequence[int] = (),
+        tries: int = 300,
     ) -> WorldObject | None:
         margin = 1.5
         for _ in range(tries):
             r = float(self.rng.uniform(*radius))
-            x, y = (float(v) for v in self.rng.uniform(-self.size / 2 + margin, self.size / 2 - margin, 2))
+            x, y = (
+                float(v)
+                for v in self.rng.uniform(-self.size / 2 + margin, self.size / 2 - margin, 2)
+            )
             if not route_gap[0] <= self.route_distance(x, y) - r <= route_gap[1]:
                 continue
             if not self.free(x, y, r, gap, kind in BLOCKING_KINDS):
@@ -298,7 +353,11 @@ class _Placer:
 
 
 def generate_layout(
-    preset: str, seed: int, size: float, texture_size: int, n_held_out: int = 24,
+    preset: str,
+    seed: int,
+    size: float,
+    texture_size: int,
+    n_held_out: int = 24,
     extra_objects: Sequence[WorldObject] = (),
 ) -> Layout:
     """Seeded layout of a world preset (one of :data:`PRESETS`).
@@ -333,7 +392,9 @@ def generate_layout(
     if preset == "flat":
         theta = np.linspace(-np.pi / 2, 1.5 * np.pi, 503, endpoint=False)
         path = np.zeros((0, 2))
-        route = resample_polyline(np.stack([8 * np.cos(theta), 8 + 8 * np.sin(theta)], axis=1), 0.1, True)
+        route = resample_polyline(
+            np.stack([8 * np.cos(theta), 8 + 8 * np.sin(theta)], axis=1), 0.1, True
+        )
     else:
         min_r = (lake[2] * 1.3 + 4.0) if lake else 0.0
         path = _loop(rng, size, min_r)
@@ -354,10 +415,19 @@ def generate_layout(
         offsets = _detour(path, i_grass, 6.0, side * 2.8) + _detour(path, i_tree, 3.0, -side * 1.6)
         route = path + normals * offsets[:, None]
         gx, gy = route[i_grass]
-        layout_rng_objects.append(WorldObject("tall_grass", float(gx), float(gy), float(rng.uniform(2.0, 2.4)),
-                                              float(rng.uniform(0.8, 1.1))))
+        layout_rng_objects.append(
+            WorldObject(
+                "tall_grass",
+                float(gx),
+                float(gy),
+                float(rng.uniform(2.0, 2.4)),
+                float(rng.uniform(1.0, 1.3)),
+            )
+        )
         tx, ty = path[i_tree] - normals[i_tree] * side * 0.1
-        layout_rng_objects.append(WorldObject("tree" if preset != "forest" else "fir", float(tx), float(ty), 0.2))
+        layout_rng_objects.append(
+            WorldObject("tree" if preset != "forest" else "fir", float(tx), float(ty), 0.2)
+        )
 
     keepout = [(lake[0], lake[1], lake[2] * 1.05)] if lake is not None else []
     placer = _Placer(rng, size, route if preset != "flat" else np.zeros((0, 2)), class_map, keepout)
@@ -365,7 +435,9 @@ def generate_layout(
     dirt = (int(TerrainClass.DIRT_PATH),)
     # trees beside the route: the operator passes close to them
     for _ in range(3 if len(path) else 0):
-        placer.place("fir" if preset == "forest" else "tree", (0.15, 0.25), (0.9, 1.4), 2.0, avoid=dirt)
+        placer.place(
+            "fir" if preset == "forest" else "tree", (0.15, 0.25), (0.9, 1.4), 2.0, avoid=dirt
+        )
     for _ in range(round(style.n_trees * area)):
         placer.place("tree", (0.12, 0.22), (1.2, np.inf), 2.0, avoid=dirt)
     for _ in range(round(style.n_firs * area)):
@@ -375,7 +447,9 @@ def generate_layout(
     for _ in range(round(style.n_rocks * area)):
         placer.place("rock", (0.25, 0.6), (0.9, np.inf), 0.5, avoid=dirt)
     for _ in range(round(style.n_grass * area)):
-        placer.place("tall_grass", style.grass_radius, (-np.inf, np.inf), 0.0, height=(0.7, 1.2), avoid=dirt)
+        placer.place(
+            "tall_grass", style.grass_radius, (-np.inf, np.inf), 0.0, height=(1.0, 1.5), avoid=dirt
+        )
     for k in range(round(style.n_mud * area)):
         # some mud lies right beside the route, where the demonstration's camera sees it
         gap = (1.0, 2.0) if k < 2 else (1.0, np.inf)
@@ -384,25 +458,49 @@ def generate_layout(
 
     for o in objects:
         if o.kind == "tall_grass":
-            _paint_blob(rng, class_map, size, o.x, o.y, o.radius, TerrainClass.TALL_GRASS, TerrainClass.DIRT_PATH)
+            _paint_blob(
+                rng,
+                class_map,
+                size,
+                o.x,
+                o.y,
+                o.radius,
+                TerrainClass.TALL_GRASS,
+                TerrainClass.DIRT_PATH,
+            )
     for o in objects:
         if o.kind == "mud":
             _paint_blob(rng, class_map, size, o.x, o.y, o.radius, TerrainClass.MUD)
-    if water_level is not None:
+    if water_level is not None and lake is not None:
         h_cells = cv2.resize(heights.astype(np.float32), (t, t), interpolation=cv2.INTER_LINEAR)
-        class_map[(h_cells < water_level + 0.06) & (h_cells >= water_level)] = TerrainClass.MUD
-        class_map[h_cells < water_level] = TerrainClass.WATER
+        centres = -size / 2 + (np.arange(t) + 0.5) * (size / t)
+        in_lake = np.hypot(centres[None, :] - lake[0], centres[:, None] - lake[1]) < 1.1 * lake[2]
+        class_map[in_lake & (h_cells < water_level + 0.06) & (h_cells >= water_level)] = (
+            TerrainClass.MUD
+        )
+        class_map[in_lake & (h_cells < water_level)] = TerrainClass.WATER
 
     result = Layout(
-        preset=preset, seed=seed, size=size, heights=heights, class_map=class_map, path=path,
-        route=resample_polyline(route, 0.1, closed=True), objects=tuple(objects), held_out=(),
-        water_level=water_level, lake=lake, tint=style.tint,
+        preset=preset,
+        seed=seed,
+        size=size,
+        heights=heights,
+        class_map=class_map,
+        path=path,
+        route=resample_polyline(route, 0.1, closed=True),
+        objects=tuple(objects),
+        held_out=(),
+        water_level=water_level,
+        lake=lake,
+        tint=style.tint,
     )
     views = _held_out(rng, result, n_held_out)
     return Layout(**{**result.__dict__, "held_out": views})
 
 
-def _carve_lake(heights: FloatArray, size: float, lake: tuple[float, float, float]) -> tuple[FloatArray, float]:
+def _carve_lake(
+    heights: FloatArray, size: float, lake: tuple[float, float, float]
+) -> tuple[FloatArray, float]:
     """Flatten the land around the lake, dig its bowl; returns new heights and the water level."""
     n = heights.shape[0]
     g = np.linspace(-size / 2, size / 2, n)
@@ -420,11 +518,10 @@ def _carve_lake(heights: FloatArray, size: float, lake: tuple[float, float, floa
 
 
 def _held_out(rng: np.random.Generator, layout: Layout, n: int) -> tuple[FloatArray, ...]:
-    """Ground poses ``(4, 4)`` facing tall grass, mud, trees, bushes, rocks or water at close range."""
+    """Ground poses ``(4, 4)`` facing tall grass, mud, trees, bushes, rocks or water up close."""
     by_kind: dict[str, list[WorldObject]] = {}
     for o in layout.objects:
         by_kind.setdefault("tree" if o.kind == "fir" else o.kind, []).append(o)
-    targets: list[tuple[str, float, float, float]] = []
     order = ["tall_grass", "mud", "tree", "bush", "tall_grass", "rock", "mud", "water"]
     blocking = [o for o in layout.objects if o.kind in BLOCKING_KINDS]
     traversable = (TerrainClass.DIRT_PATH, TerrainClass.SHORT_GRASS, TerrainClass.TALL_GRASS)
@@ -443,7 +540,7 @@ def _held_out(rng: np.random.Generator, layout: Layout, n: int) -> tuple[FloatAr
                 continue
             o = pool[int(rng.integers(len(pool)))]
             tx, ty, tr = o.x, o.y, o.radius
-        near = {"tree": (2.0, 4.5), "water": (1.0, 3.0)}.get(kind, (0.8, 2.6))
+        near = {"tree": (1.0, 2.5), "water": (0.3, 1.5), "mud": (0.3, 1.2)}.get(kind, (0.6, 1.8))
         d = tr + float(rng.uniform(*near))
         bearing = float(rng.uniform(-np.pi, np.pi))
         x, y = tx - d * np.cos(bearing), ty - d * np.sin(bearing)

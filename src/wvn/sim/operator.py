@@ -50,7 +50,13 @@ class DemonstrationOperator:
         InputError: ``route`` is not ``(M, 2)`` with ``M >= 3``.
     """
 
-    def __init__(self, route: FloatArray, speed: float = 0.8, lookahead: float = 1.0, max_yaw_rate: float = 0.8) -> None:
+    def __init__(
+        self,
+        route: FloatArray,
+        speed: float = 0.8,
+        lookahead: float = 1.0,
+        max_yaw_rate: float = 0.8,
+    ) -> None:
         route = np.asarray(route, dtype=np.float64)
         if route.ndim != 2 or route.shape[1] != 2 or len(route) < 3:
             raise InputError(f"route must be (M, 2) with M >= 3 points, got shape {route.shape}")
@@ -75,7 +81,9 @@ class DemonstrationOperator:
         """Distance driven along the route, m (laps included; 0 before the first command)."""
         if self._i is None:
             return 0.0
-        length = float(np.sum(np.linalg.norm(np.diff(self.route, axis=0, append=self.route[:1]), axis=1)))
+        length = float(
+            np.sum(np.linalg.norm(np.diff(self.route, axis=0, append=self.route[:1]), axis=1))
+        )
         return self._laps * length + self._i / len(self.route) * length
 
     def command(self, t: float, T_world_base: FloatArray) -> FloatArray:
@@ -104,7 +112,13 @@ class DemonstrationOperator:
         if abs(alpha) > math.pi / 2:  # facing away: turn on the spot
             return np.array([0.0, 0.0, math.copysign(self.max_yaw_rate, alpha)])
         v = self.speed * max(0.3, math.cos(alpha))
-        wz = float(np.clip(2.0 * v * math.sin(alpha) / max(math.hypot(bx, by), 1e-6), -self.max_yaw_rate, self.max_yaw_rate))
+        wz = float(
+            np.clip(
+                2.0 * v * math.sin(alpha) / max(math.hypot(bx, by), 1e-6),
+                -self.max_yaw_rate,
+                self.max_yaw_rate,
+            )
+        )
         return np.array([v, 0.0, wz])
 
 
@@ -147,7 +161,9 @@ def demonstrate(
     control_rate = s.control_rate if control_rate is None else control_rate
     camera_rate = s.camera_rate if camera_rate is None else camera_rate
     if not control_rate > 0 or not camera_rate > 0:
-        raise InputError(f"rates must be > 0, got control_rate={control_rate}, camera_rate={camera_rate}")
+        raise InputError(
+            f"rates must be > 0, got control_rate={control_rate}, camera_rate={camera_rate}"
+        )
     dt = 1.0 / control_rate
     every = max(1, round(control_rate / camera_rate))
     for k in range(round(duration * control_rate)):
@@ -177,7 +193,9 @@ def horizon_row(camera: CameraInfo) -> float:
     """Image row (continuous) where the horizon of a level base projects in ``camera``."""
     forward = camera.T_base_cam[:3, :3].T @ np.array([1.0, 0.0, 0.0])
     if forward[2] <= 1e-9:
-        raise InputError(f"the camera does not look forward: optical axis . base x = {forward[2]:.3f}")
+        raise InputError(
+            f"the camera does not look forward: optical axis . base x = {forward[2]:.3f}"
+        )
     return float(camera.K[1, 2] + camera.K[1, 1] * forward[1] / forward[2])
 
 
@@ -187,12 +205,15 @@ def horizon_baseline(height: int, width: int, row: float) -> NDArray[np.uint8]:
     if height < 1 or width < 1:
         raise InputError(f"image size must be positive, got {height}x{width}")
     below = (np.arange(height) + 0.5) > row
-    return np.repeat(np.where(below, GT_TRAVERSABLE, GT_UNTRAVERSABLE).astype(np.uint8)[:, None], width, axis=1)
+    return np.repeat(
+        np.where(below, GT_TRAVERSABLE, GT_UNTRAVERSABLE).astype(np.uint8)[:, None], width, axis=1
+    )
 
 
 def best_horizon_row(gts: Sequence[NDArray[np.uint8]]) -> int:
     """The horizon row (0..H) whose :func:`horizon_baseline` scores the highest pixel accuracy over
-    the known pixels of ground-truth images ``(H, W)`` (1 traversable, 0 untraversable, 255 unknown).
+    the known pixels of ground-truth images ``(H, W)`` (1 traversable, 0 untraversable, 255
+    unknown).
 
     Raises:
         InputError: no images, or images of different sizes.
@@ -201,10 +222,14 @@ def best_horizon_row(gts: Sequence[NDArray[np.uint8]]) -> int:
         raise InputError("best_horizon_row needs at least one ground-truth image, got none")
     shapes = {np.shape(g) for g in gts}
     if len(shapes) != 1 or len(next(iter(shapes))) != 2:
-        raise InputError(f"ground-truth images must all be (H, W) of one size, got shapes {sorted(shapes)}")
+        raise InputError(
+            f"ground-truth images must all be (H, W) of one size, got shapes {sorted(shapes)}"
+        )
     stack = np.stack(gts)
     trav = ((stack == GT_TRAVERSABLE).sum(axis=(0, 2))).astype(np.float64)
     untrav = ((stack != GT_TRAVERSABLE) & (stack != GT_UNKNOWN)).sum(axis=(0, 2)).astype(np.float64)
     # row r: rows < r predicted untraversable, rows >= r traversable
-    correct = np.concatenate([[0.0], np.cumsum(untrav)]) + np.concatenate([np.cumsum(trav[::-1])[::-1], [0.0]])
+    correct = np.concatenate([[0.0], np.cumsum(untrav)]) + np.concatenate(
+        [np.cumsum(trav[::-1])[::-1], [0.0]]
+    )
     return int(np.argmax(correct))

@@ -26,9 +26,9 @@ from wvn.errors import WVNError
 from wvn.geometry import CameraInfo, check_pose, check_vector, yaw_of
 from wvn.sim.camera import OPTICAL_TO_MUJOCO, backproject, sim_camera
 from wvn.sim.terrain import TerrainClass, classes_to_gt
-from wvn.sim.worlds import CAMERA_NAME, GROUND_GEOM, World
+from wvn.sim.worlds import CAMERA_NAME, GROUND_GEOM, World, vertical_fov_deg
 
-__all__ = ["Frame", "RenderError", "Simulator", "robot_mjcf"]
+__all__ = ["Frame", "RenderError", "Simulator", "gl_backend", "robot_mjcf"]
 
 FloatArray = NDArray[np.float64]
 _GRAVITY = 9.81
@@ -37,6 +37,16 @@ _GROUND = 254  # class-image value of ground pixels before the class map is look
 
 class RenderError(WVNError):
     """Offscreen rendering could not start (no usable OpenGL backend)."""
+
+
+def gl_backend() -> str:
+    """Module of the OpenGL context class MuJoCo uses (``mujoco.egl``, ``mujoco.osmesa``, ...)."""
+    try:
+        from mujoco.rendering.classic import gl_context
+
+        return str(gl_context.GLContext.__module__)
+    except (ImportError, AttributeError):
+        return "unknown"
 
 
 @dataclass(frozen=True)
@@ -75,8 +85,9 @@ def robot_mjcf(cfg: WVNConfig) -> tuple[str, str]:
 <joint name="robot_y" type="slide" axis="0 1 0"/>
 <joint name="robot_z" type="slide" axis="0 0 1" armature="1e6"/>
 <joint name="robot_yaw" type="hinge" axis="0 0 1"/>
-<geom name="robot_body" type="box" size="{r.length / 2} {r.width / 2} 0.2" pos="0 0 {0.3 - r.base_to_ground}"
- mass="{s.robot_mass}" group="3" contype="2" conaffinity="2" friction="0.6 0.005 0.0001" rgba="0.9 0.5 0.1 1"/>
+<geom name="robot_body" type="box" size="{r.length / 2} {r.width / 2} 0.2"
+ pos="0 0 {0.3 - r.base_to_ground}" mass="{s.robot_mass}" group="3" contype="2" conaffinity="2"
+ friction="0.6 0.005 0.0001" rgba="0.9 0.5 0.1 1"/>
 </body>"""
     return body, ""
 
@@ -98,18 +109,32 @@ class Simulator:
         self.world = world
         self.cfg = cfg or WVNConfig()
         body, actuators = robot_mjcf(self.cfg)
-        self.model = mujoco.MjModel.from_xml_string(world.compose(body, actuators), dict(world.assets))
+        self.model = mujoco.MjModel.from_xml_string(
+            world.compose(body, actuators), dict(world.assets)
+        )
         self.data = mujoco.MjData(self.model)
         self.camera: CameraInfo = sim_camera(self.cfg.sim)
-        jid = {n: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"robot_{n}") for n in "x y z yaw".split()}
+        jid = {
+            n: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"robot_{n}")
+            for n in ["x", "y", "z", "yaw"]
+        }
         self._q = {n: int(self.model.jnt_qposadr[j]) for n, j in jid.items()}
         self._v = {n: int(self.model.jnt_dofadr[j]) for n, j in jid.items()}
         self._cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
+        # this configuration's camera and timestep win over those the world was built with
+        s = self.cfg.sim
+        self.model.cam_fovy[self._cam_id] = 1.03 * vertical_fov_deg(
+            s.hfov_deg, s.image_height, s.image_width
+        )
+        self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, s.image_width)
+        self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, s.image_height)
+        self.model.opt.timestep = s.timestep
         self._geom_class = np.full(self.model.ngeom, TerrainClass.SKY, dtype=np.uint8)
         for name, cls in world.geom_classes.items():
             self._geom_class[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, name)] = cls
-        self._geom_class[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, GROUND_GEOM)] = _GROUND
-        s = self.cfg.sim
+        self._geom_class[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, GROUND_GEOM)] = (
+            _GROUND
+        )
         self._damping = {
             int(TerrainClass.MUD): s.mud_damping,
             int(TerrainClass.WATER): s.water_damping,
@@ -122,7 +147,7 @@ class Simulator:
 
     # ------------------------------------------------------------------ physics
     def reset(self, T_world_base: FloatArray | None = None) -> None:
-        """Place the robot at rest at ``T_world_base`` (its x, y and yaw; ``None``: the route's start)
+        """Place the robot at rest at ``T_world_base`` (its x, y, yaw; ``None``: the route's start)
         on the terrain, rewind time to 0 and restart the odometry noise."""
         T = self.world.start if T_world_base is None else check_pose(T_world_base, "T_world_base")
         mujoco.mj_resetData(self.model, self.data)
@@ -136,7 +161,7 @@ class Simulator:
     def _base_height(self, x: float, y: float) -> float:
         ground = float(self.world.height_at(x, y))
         level = self.world.layout.water_level
-        if level is not None:
+        if level is not None and int(self.world.class_at(x, y)) == TerrainClass.WATER:
             ground = max(ground, level)  # wades at the surface
         return ground + self.cfg.robot.base_to_ground
 
@@ -161,7 +186,9 @@ class Simulator:
             force *= s.max_force / norm
         torque = float(np.clip(s.kv_angular * (cmd[2] - d.qvel[vyaw]), -s.max_torque, s.max_torque))
         damping = self._damping.get(int(self.world.class_at(x, y)), 0.0)
-        m.dof_damping[vx] = m.dof_damping[vy] = damping  # implicit in the integrator: stable when large
+        m.dof_damping[vx] = m.dof_damping[vy] = (
+            damping  # implicit in the integrator: stable when large
+        )
         m.dof_damping[vyaw] = 0.05 * damping
         e = 0.2
         hx = self.world.height_at(np.array([x + e, x - e, x, x]), np.array([y, y, y + e, y - e]))
@@ -199,7 +226,7 @@ class Simulator:
         return np.array([c * wx + s * wy, -s * wx + c * wy, 0.0, 0.0, 0.0, v[self._v["yaw"]]])
 
     def odometry(self) -> tuple[FloatArray, FloatArray]:
-        """Odometry as a state estimator reports it: ``T_world_base`` ``(4, 4)`` (with drift) and the
+        """Odometry as a state estimator reports it: ``T_world_base`` ``(4, 4)`` (with drift), the
         measured twist ``(6,)`` in the base frame (with white noise of ``sim.twist_noise``)."""
         T = self.pose()
         T[:2, 3] += self._drift
@@ -214,12 +241,11 @@ class Simulator:
             try:
                 self._renderer = mujoco.Renderer(self.model, self.camera.height, self.camera.width)
             except Exception as exc:  # backend failures surface as many exception types
-                import os
-
                 raise RenderError(
-                    f"offscreen rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {exc}. "
-                    "Install the Mesa packages (tools/setup.sh) and use MUJOCO_GL=egl or osmesa, set before "
-                    "mujoco is first imported"
+                    f"offscreen rendering failed with MuJoCo's GL backend {gl_backend()!r}: {exc}. "
+                    "MuJoCo picks its backend from MUJOCO_GL when it is first imported: import "
+                    "wvn.sim before mujoco, or export MUJOCO_GL=egl (or osmesa); the Debian Mesa "
+                    "packages of tools/setup.sh provide both"
                 ) from exc
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = True
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
@@ -256,8 +282,15 @@ class Simulator:
             pts = backproject(self.camera.K, rows, cols, depth[rows, cols].astype(np.float64))
             world = pts @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
             classes[rows, cols] = self.world.class_at(world[:, 0], world[:, 1])
-        return Frame(rgb=rgb, depth=depth, classes=classes, gt=classes_to_gt(classes), camera=self.camera,
-                     T_world_base=T_world_base.copy(), t=self.time)
+        return Frame(
+            rgb=rgb,
+            depth=depth,
+            classes=classes,
+            gt=classes_to_gt(classes),
+            camera=self.camera,
+            T_world_base=T_world_base.copy(),
+            t=self.time,
+        )
 
     def close(self) -> None:
         """Free the renderer's OpenGL context (the simulator can still step)."""
@@ -269,6 +302,9 @@ class Simulator:
         return self
 
     def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
     ) -> None:
         self.close()

@@ -44,7 +44,9 @@ class TerrainClass(IntEnum):
     SKY = 8
 
 
-TRAVERSABLE_CLASSES = frozenset({TerrainClass.DIRT_PATH, TerrainClass.SHORT_GRASS, TerrainClass.TALL_GRASS})
+TRAVERSABLE_CLASSES = frozenset(
+    {TerrainClass.DIRT_PATH, TerrainClass.SHORT_GRASS, TerrainClass.TALL_GRASS}
+)
 """Classes the simulated robot can walk on or through."""
 
 _GT_OF_CLASS = np.full(256, GT_UNKNOWN, dtype=np.uint8)

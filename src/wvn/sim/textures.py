@@ -40,7 +40,11 @@ OBJECT_TEXTURES = ("bark", "leaves", "fruit_leaves", "fir", "bush", "rock", "wat
 
 
 def fractal_noise(
-    rng: np.random.Generator, shape: tuple[int, int], cells: int = 4, octaves: int = 4, persistence: float = 0.5
+    rng: np.random.Generator,
+    shape: tuple[int, int],
+    cells: int = 4,
+    octaves: int = 4,
+    persistence: float = 0.5,
 ) -> FloatImage:
     """Smooth multi-octave value noise ``(H, W)`` in ``[0, 1]``.
 
@@ -59,31 +63,39 @@ def fractal_noise(
     return (out - lo) / max(hi - lo, 1e-6)
 
 
-def streak_noise(rng: np.random.Generator, shape: tuple[int, int], length: int, width: int = 1) -> FloatImage:
-    """Noise ``(H, W)`` in ``[0, 1]`` stretched into vertical streaks about ``length`` pixels long."""
+def streak_noise(
+    rng: np.random.Generator, shape: tuple[int, int], length: int, width: int = 1
+) -> FloatImage:
+    """Noise ``(H, W)`` in ``[0, 1]`` stretched into vertical streaks ``length`` pixels long."""
     h, w = shape
     grid = rng.random((max(2, h // max(length, 1)), max(2, w // max(width, 1))), dtype=np.float32)
-    return cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR)
+    return np.asarray(cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR), dtype=np.float32)
 
 
-def _speckles(rng: np.random.Generator, shape: tuple[int, int], density: float, radius: int) -> FloatImage:
+def _speckles(
+    rng: np.random.Generator, shape: tuple[int, int], density: float, radius: int
+) -> FloatImage:
     """Binary dots ``(H, W)`` (float 0/1): a fraction ``density`` of seeds grown to ``radius``."""
     seeds = (rng.random(shape) < density).astype(np.uint8)
     if radius > 0:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
-        seeds = cv2.dilate(seeds, kernel)
+        return np.asarray(cv2.dilate(seeds, kernel), dtype=np.float32)
     return seeds.astype(np.float32)
 
 
-def _mix(base: tuple[float, float, float], other: tuple[float, float, float], t: FloatImage) -> FloatImage:
+def _mix(
+    base: tuple[float, float, float], other: tuple[float, float, float], t: FloatImage
+) -> FloatImage:
     """Per-pixel blend ``(H, W, 3)`` of two colours by weight ``t`` ``(H, W)`` in ``[0, 1]``."""
     a = np.asarray(base, dtype=np.float32)
     b = np.asarray(other, dtype=np.float32)
     return a + (b - a) * t[..., None]
 
 
-def _class_pattern(cls: TerrainClass, rng: np.random.Generator, shape: tuple[int, int], texel_m: float) -> FloatImage:
-    """Surface ``(H, W, 3)`` float RGB of one ground class; ``texel_m`` is the texel size in metres."""
+def _class_pattern(
+    cls: TerrainClass, rng: np.random.Generator, shape: tuple[int, int], texel_m: float
+) -> FloatImage:
+    """Surface ``(H, W, 3)`` float RGB of one ground class; ``texel_m``: texel size, m."""
     base = GROUND_COLOURS[cls]
     px = max(1, round(0.05 / texel_m))  # texels per 5 cm, so grain sizes stay metric
     if cls is TerrainClass.DIRT_PATH:
@@ -97,7 +109,12 @@ def _class_pattern(cls: TerrainClass, rng: np.random.Generator, shape: tuple[int
         return _blend(img, (0.15, 0.30, 0.10), 0.8 * _speckles(rng, shape, 0.01, 0))
     if cls is TerrainClass.TALL_GRASS:
         img = _mix(base, (0.55, 0.50, 0.25), fractal_noise(rng, shape, cells=12, octaves=3))
-        return img * (0.6 + 0.6 * streak_noise(rng, shape, length=6 * px, width=max(1, px // 3)))[..., None]
+        return (
+            img
+            * (0.6 + 0.6 * streak_noise(rng, shape, length=6 * px, width=max(1, px // 3)))[
+                ..., None
+            ]
+        )
     if cls is TerrainClass.MUD:
         wet = np.clip((fractal_noise(rng, shape, cells=6, octaves=4) - 0.55) * 5.0, 0.0, 1.0)
         img = _mix(base, (0.30, 0.22, 0.15), fractal_noise(rng, shape, cells=24, octaves=2))
@@ -118,7 +135,7 @@ def ground_texture(
     texel_m: float,
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0),
 ) -> NDArray[np.uint8]:
-    """Ground texture ``(T, T, 3)`` uint8 for a class map ``(T, T)`` of :class:`TerrainClass` values.
+    """Ground texture ``(T, T, 3)`` uint8 of a class map ``(T, T)`` of :class:`TerrainClass`.
 
     Each class gets its own pattern; boundaries are blended over a few texels and a large-scale
     brightness variation, multiplied by ``tint``, spans the whole ground. Row and column order are
@@ -133,14 +150,26 @@ def ground_texture(
     present = [TerrainClass(int(c)) for c in np.unique(class_map)]
     unknown = [c.name for c in present if c not in GROUND_COLOURS]
     if unknown:
-        raise InputError(f"class_map holds classes with no ground pattern: {unknown}; allowed {list(GROUND_COLOURS)}")
+        raise InputError(
+            f"class_map holds classes with no ground pattern: {unknown}; "
+            f"allowed {list(GROUND_COLOURS)}"
+        )
     sigma = max(1.0, 0.04 / texel_m)
     out = np.zeros((*shape, 3), dtype=np.float32)
     total = np.zeros(shape, dtype=np.float32)
+    pad = int(3 * sigma) + 1
     for cls in present:
-        weight = cv2.GaussianBlur((class_map == cls).astype(np.float32), (0, 0), sigma)
-        out += _class_pattern(cls, rng, shape, texel_m) * weight[..., None]
-        total += weight
+        mask = class_map == cls
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        # patterns are drawn only over the class's bounding box: most classes cover little ground
+        box = (
+            slice(max(rows[0] - pad, 0), rows[-1] + pad + 1),
+            slice(max(cols[0] - pad, 0), cols[-1] + pad + 1),
+        )
+        weight = cv2.GaussianBlur(mask[box].astype(np.float32), (0, 0), sigma)
+        crop = (int(weight.shape[0]), int(weight.shape[1]))
+        out[box] += _class_pattern(cls, rng, crop, texel_m) * weight[..., None]
+        total[box] += weight
     out /= np.maximum(total, 1e-6)[..., None]
     shade = 0.8 + 0.4 * fractal_noise(rng, shape, cells=3, octaves=3)
     out *= shade[..., None] * np.asarray(tint, dtype=np.float32)
@@ -155,28 +184,52 @@ def object_texture(kind: str, rng: np.random.Generator, size: int = 128) -> NDAr
     """
     shape = (size, size)
     if kind == "bark":
-        img = _mix((0.36, 0.27, 0.19), (0.22, 0.17, 0.13), streak_noise(rng, shape, length=size // 3, width=2))
-        img = _blend(img, (0.12, 0.09, 0.07), 0.9 * (streak_noise(rng, shape, size // 2, 1) > 0.85).astype(np.float32))
+        img = _mix(
+            (0.36, 0.27, 0.19),
+            (0.22, 0.17, 0.13),
+            streak_noise(rng, shape, length=size // 3, width=2),
+        )
+        img = _blend(
+            img,
+            (0.12, 0.09, 0.07),
+            0.9 * (streak_noise(rng, shape, size // 2, 1) > 0.85).astype(np.float32),
+        )
     elif kind in ("leaves", "fruit_leaves"):
-        img = _mix((0.18, 0.40, 0.12), (0.38, 0.58, 0.20), fractal_noise(rng, shape, cells=8, octaves=3))
+        img = _mix(
+            (0.18, 0.40, 0.12), (0.38, 0.58, 0.20), fractal_noise(rng, shape, cells=8, octaves=3)
+        )
         img = _blend(img, (0.08, 0.20, 0.06), 0.8 * _speckles(rng, shape, 0.02, 1))
         if kind == "fruit_leaves":
             img = _blend(img, (0.85, 0.25, 0.08), _speckles(rng, shape, 0.0015, 3))
             img = _blend(img, (0.95, 0.60, 0.10), _speckles(rng, shape, 0.0008, 3))
     elif kind == "fir":
-        img = _mix((0.06, 0.20, 0.12), (0.14, 0.30, 0.18), fractal_noise(rng, shape, cells=16, octaves=3))
+        img = _mix(
+            (0.06, 0.20, 0.12), (0.14, 0.30, 0.18), fractal_noise(rng, shape, cells=16, octaves=3)
+        )
         img *= (0.7 + 0.6 * streak_noise(rng, shape, length=4))[..., None]
     elif kind == "bush":
-        img = _mix((0.14, 0.30, 0.18), (0.26, 0.45, 0.25), fractal_noise(rng, shape, cells=12, octaves=2))
+        img = _mix(
+            (0.14, 0.30, 0.18), (0.26, 0.45, 0.25), fractal_noise(rng, shape, cells=12, octaves=2)
+        )
         img = _blend(img, (0.40, 0.58, 0.30), 0.9 * _speckles(rng, shape, 0.01, 2))
         img = _blend(img, (0.25, 0.18, 0.12), 0.8 * _speckles(rng, shape, 0.004, 1))
     elif kind == "rock":
-        img = _mix((0.47, 0.46, 0.44), (0.62, 0.61, 0.58), fractal_noise(rng, shape, cells=6, octaves=4))
+        img = _mix(
+            (0.47, 0.46, 0.44), (0.62, 0.61, 0.58), fractal_noise(rng, shape, cells=6, octaves=4)
+        )
         img *= (0.85 + 0.3 * rng.random(shape, dtype=np.float32))[..., None]
-        img = _blend(img, (0.62, 0.63, 0.38), 0.8 * (fractal_noise(rng, shape, cells=10, octaves=2) > 0.8).astype(np.float32))
+        img = _blend(
+            img,
+            (0.62, 0.63, 0.38),
+            0.8 * (fractal_noise(rng, shape, cells=10, octaves=2) > 0.8).astype(np.float32),
+        )
     elif kind == "water":
         ripple = 0.5 + 0.5 * np.sin(np.linspace(0, 24 * np.pi, size, dtype=np.float32))[:, None]
-        img = _mix((0.16, 0.28, 0.38), (0.42, 0.55, 0.62), 0.35 * ripple * fractal_noise(rng, shape, cells=4))
+        img = _mix(
+            (0.16, 0.28, 0.38),
+            (0.42, 0.55, 0.62),
+            (0.35 * ripple * fractal_noise(rng, shape, cells=4)).astype(np.float32),
+        )
     else:
         raise InputError(f"unknown object texture {kind!r}; choose one of {list(OBJECT_TEXTURES)}")
     return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
@@ -184,7 +237,9 @@ def object_texture(kind: str, rng: np.random.Generator, size: int = 128) -> NDAr
 
 def encode_png(image: NDArray[np.uint8]) -> bytes:
     """PNG bytes of an RGB image ``(H, W, 3)`` uint8 (lossless, so textures round-trip exactly)."""
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok, buf = cv2.imencode(
+        ".png", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    )
     if not ok:
         raise InputError(f"could not encode an image of shape {image.shape} as PNG")
     return buf.tobytes()

@@ -5,8 +5,8 @@ document with its textures as in-memory PNG assets, plus what the MJCF does not 
 class map, the geom -> class table, the operator's route, held-out viewpoints). The same
 ``(preset, seed, config)`` always gives the same MJCF text and the same asset bytes.
 
-Collision groups: obstacles (tree trunks, bushes, rocks) have ``contype = conaffinity = 2``, like the
-robot; the ground, tree canopies, water and tall grass have 0, so the robot passes through tall
+Collision groups: obstacles (tree trunks, bushes, rocks) have ``contype = conaffinity = 2``, like
+the robot; the ground, tree canopies, water and tall grass have 0, so the robot passes through tall
 grass (visual only) and is blocked by obstacles.
 """
 
@@ -45,6 +45,7 @@ ROBOT_MARKER = "<!-- robot -->"
 _ACTUATOR_MARKER = "<!-- actuators -->"
 _SKY_TOP = (0.42, 0.60, 0.86)
 _SKY_HORIZON = (0.80, 0.86, 0.92)
+_BLADE_DENSITY = 80.0  # blades per m^2 of tall grass
 _GRASS_SHADES = ((0.62, 0.66, 0.27), (0.50, 0.58, 0.22), (0.72, 0.70, 0.36))
 
 
@@ -107,7 +108,9 @@ class World:
     def compose(self, robot_body: str = "", actuators: str = "") -> str:
         """The world MJCF with a robot's ``<body>`` XML and its actuator elements inserted."""
         xml = self.mjcf.replace(ROBOT_MARKER, robot_body, 1)
-        return xml.replace(_ACTUATOR_MARKER, f"<actuator>{actuators}</actuator>" if actuators else "", 1)
+        return xml.replace(
+            _ACTUATOR_MARKER, f"<actuator>{actuators}</actuator>" if actuators else "", 1
+        )
 
 
 def vertical_fov_deg(hfov_deg: float, height: int, width: int) -> float:
@@ -141,10 +144,17 @@ def build_world(
     cfg = cfg or SimConfig()
     preset = cfg.world if preset is None else preset
     seed = cfg.seed if seed is None else seed
-    layout = generate_layout(preset, seed, cfg.world_size, cfg.texture_size, cfg.n_held_out, extra_objects)
+    layout = generate_layout(
+        preset, seed, cfg.world_size, cfg.texture_size, cfg.n_held_out, extra_objects
+    )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7, len(preset)]))
     mjcf, assets, classes = _assemble(layout, rng, cfg)
-    return World(layout=layout, mjcf=mjcf, assets=MappingProxyType(assets), geom_classes=MappingProxyType(classes))
+    return World(
+        layout=layout,
+        mjcf=mjcf,
+        assets=MappingProxyType(assets),
+        geom_classes=MappingProxyType(classes),
+    )
 
 
 def _f(*values: float) -> str:
@@ -187,37 +197,61 @@ class _Builder:
         radius = float(rng.uniform(1.0, 1.6))
         crown = o.height - 1.4 * radius if o.height > 0 else float(rng.uniform(1.4, 2.0))
         half = (crown + 0.5 * radius) / 2
-        self.geom(f"{name}_trunk", TerrainClass.TREE,
-                  f'type="cylinder" size="{_f(o.radius, half + 0.1)}" pos="{_f(o.x, o.y, z0 + half - 0.1)}" '
-                  f'material="{self.pick("bark", 2)}"', blocking=True)
+        self.geom(
+            f"{name}_trunk",
+            TerrainClass.TREE,
+            f'type="cylinder" size="{_f(o.radius, half + 0.1)}" '
+            f'pos="{_f(o.x, o.y, z0 + half - 0.1)}" '
+            f'material="{self.pick("bark", 2)}"',
+            blocking=True,
+        )
         leaves = "fruit_leaves" if fruit else "leaves"
         zc = z0 + crown + 0.7 * radius
-        self.geom(f"{name}_crown0", TerrainClass.TREE,
-                  f'type="ellipsoid" size="{_f(radius, radius, 0.75 * radius)}" pos="{_f(o.x, o.y, zc)}" '
-                  f'material="{self.pick(leaves, 3)}"', blocking=False)
+        self.geom(
+            f"{name}_crown0",
+            TerrainClass.TREE,
+            f'type="ellipsoid" size="{_f(radius, radius, 0.75 * radius)}" pos="{_f(o.x, o.y, zc)}" '
+            f'material="{self.pick(leaves, 3)}"',
+            blocking=False,
+        )
         for k in range(int(rng.integers(1, 3))):
             a = float(rng.uniform(0, 2 * math.pi))
             dx, dy = 0.55 * radius * math.cos(a), 0.55 * radius * math.sin(a)
             r2 = 0.6 * radius
-            self.geom(f"{name}_crown{k + 1}", TerrainClass.TREE,
-                      f'type="ellipsoid" size="{_f(r2, r2, 0.8 * r2)}" '
-                      f'pos="{_f(o.x + dx, o.y + dy, zc + float(rng.uniform(-0.2, 0.4)) * radius)}" '
-                      f'material="{self.pick(leaves, 3)}"', blocking=False)
+            self.geom(
+                f"{name}_crown{k + 1}",
+                TerrainClass.TREE,
+                f'type="ellipsoid" size="{_f(r2, r2, 0.8 * r2)}" '
+                f'pos="{_f(o.x + dx, o.y + dy, zc + float(rng.uniform(-0.2, 0.4)) * radius)}" '
+                f'material="{self.pick(leaves, 3)}"',
+                blocking=False,
+            )
 
     def fir(self, o: WorldObject) -> None:
         rng, name, z0 = self.rng, self.name("fir"), self.ground(o)
         total = o.height if o.height > 0 else float(rng.uniform(5.0, 9.0))
         base = float(rng.uniform(1.0, 1.5))
         radius = float(rng.uniform(0.22, 0.3)) * total
-        self.geom(f"{name}_trunk", TerrainClass.TREE,
-                  f'type="cylinder" size="{_f(o.radius, total / 2)}" pos="{_f(o.x, o.y, z0 + total / 2 - 0.1)}" '
-                  f'material="{self.pick("bark", 2)}"', blocking=True)
+        self.geom(
+            f"{name}_trunk",
+            TerrainClass.TREE,
+            f'type="cylinder" size="{_f(o.radius, total / 2)}" '
+            f'pos="{_f(o.x, o.y, z0 + total / 2 - 0.1)}" '
+            f'material="{self.pick("bark", 2)}"',
+            blocking=True,
+        )
         verts, faces = _fir_mesh(rng, base, total, radius)
-        self.assets.append(f'<mesh name="{name}_mesh" vertex="{_f(*verts.ravel())}" '
-                           f'face="{" ".join(map(str, faces.ravel()))}" inertia="shell"/>')
-        self.geom(f"{name}_crown", TerrainClass.TREE,
-                  f'type="mesh" mesh="{name}_mesh" pos="{_f(o.x, o.y, z0)}" material="{self.pick("fir", 2)}"',
-                  blocking=False)
+        self.assets.append(
+            f'<mesh name="{name}_mesh" vertex="{_f(*verts.ravel())}" '
+            f'face="{" ".join(map(str, faces.ravel()))}" inertia="shell"/>'
+        )
+        self.geom(
+            f"{name}_crown",
+            TerrainClass.TREE,
+            f'type="mesh" mesh="{name}_mesh" pos="{_f(o.x, o.y, z0)}" '
+            f'material="{self.pick("fir", 2)}"',
+            blocking=False,
+        )
 
     def bush(self, o: WorldObject) -> None:
         rng, name, z0 = self.rng, self.name("bush"), self.ground(o)
@@ -226,10 +260,14 @@ class _Builder:
             a, d = float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(0.0, 0.45)) * o.radius
             sx = float(rng.uniform(0.45, 0.6)) * o.radius
             sz = float(rng.uniform(0.45, 0.55)) * height
-            self.geom(f"{name}_{k}", TerrainClass.BUSH,
-                      f'type="ellipsoid" size="{_f(sx, sx * float(rng.uniform(0.8, 1.0)), sz)}" '
-                      f'pos="{_f(o.x + d * math.cos(a), o.y + d * math.sin(a), z0 + 0.8 * sz)}" '
-                      f'quat="{_f(*_quat_z(a))}" material="{self.pick("bush", 3)}"', blocking=True)
+            self.geom(
+                f"{name}_{k}",
+                TerrainClass.BUSH,
+                f'type="ellipsoid" size="{_f(sx, sx * float(rng.uniform(0.8, 1.0)), sz)}" '
+                f'pos="{_f(o.x + d * math.cos(a), o.y + d * math.sin(a), z0 + 0.8 * sz)}" '
+                f'quat="{_f(*_quat_z(a))}" material="{self.pick("bush", 3)}"',
+                blocking=True,
+            )
 
     def rock(self, o: WorldObject) -> None:
         rng, name, z0 = self.rng, self.name("rock"), self.ground(o)
@@ -237,16 +275,24 @@ class _Builder:
         if o.height > 0:
             sz = o.height / 0.8
         yaw, tilt = float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(-0.2, 0.2))
-        q = (math.cos(yaw / 2) * math.cos(tilt / 2), math.sin(tilt / 2) * math.cos(yaw / 2),
-             math.sin(tilt / 2) * math.sin(yaw / 2), math.sin(yaw / 2) * math.cos(tilt / 2))
-        self.geom(name, TerrainClass.ROCK,
-                  f'type="ellipsoid" size="{_f(o.radius, sy, sz)}" pos="{_f(o.x, o.y, z0 + 0.2 * sz)}" '
-                  f'quat="{_f(*q)}" material="{self.pick("rock", 3)}"', blocking=True)
+        q = (
+            math.cos(yaw / 2) * math.cos(tilt / 2),
+            math.sin(tilt / 2) * math.cos(yaw / 2),
+            math.sin(tilt / 2) * math.sin(yaw / 2),
+            math.sin(yaw / 2) * math.cos(tilt / 2),
+        )
+        self.geom(
+            name,
+            TerrainClass.ROCK,
+            f'type="ellipsoid" size="{_f(o.radius, sy, sz)}" pos="{_f(o.x, o.y, z0 + 0.2 * sz)}" '
+            f'quat="{_f(*q)}" material="{self.pick("rock", 3)}"',
+            blocking=True,
+        )
 
     def tall_grass(self, o: WorldObject) -> None:
         rng, name = self.rng, self.name("grass")
         height = o.height if o.height > 0 else 1.0
-        n = int(34 * math.pi * o.radius**2)
+        n = int(_BLADE_DENSITY * math.pi * o.radius**2)
         r = o.radius * 1.3 * np.sqrt(rng.random(n))
         a = rng.uniform(0, 2 * math.pi, n)
         x, y = o.x + r * np.cos(a), o.y + r * np.sin(a)
@@ -262,10 +308,16 @@ class _Builder:
                 continue
             verts, faces = _blade_mesh(rng, x[sel] - o.x, y[sel] - o.y, z[sel], height)
             mesh = f"{name}_{k}_mesh"
-            self.assets.append(f'<mesh name="{mesh}" vertex="{_f(*verts.ravel())}" '
-                               f'face="{" ".join(map(str, faces.ravel()))}" inertia="shell"/>')
-            self.geom(f"{name}_{k}", TerrainClass.TALL_GRASS,
-                      f'type="mesh" mesh="{mesh}" pos="{_f(o.x, o.y, 0.0)}" material="blades{k}"', blocking=False)
+            self.assets.append(
+                f'<mesh name="{mesh}" vertex="{_f(*verts.ravel())}" '
+                f'face="{" ".join(map(str, faces.ravel()))}" inertia="shell"/>'
+            )
+            self.geom(
+                f"{name}_{k}",
+                TerrainClass.TALL_GRASS,
+                f'type="mesh" mesh="{mesh}" pos="{_f(o.x, o.y, 0.0)}" material="blades{k}"',
+                blocking=False,
+            )
 
 
 def _blade_mesh(
@@ -315,18 +367,32 @@ def _fir_mesh(
     return np.vstack(verts), np.vstack(faces)
 
 
-def _assemble(layout: Layout, rng: np.random.Generator, cfg: SimConfig) -> tuple[str, dict[str, bytes], dict[str, TerrainClass]]:
+def _assemble(
+    layout: Layout, rng: np.random.Generator, cfg: SimConfig
+) -> tuple[str, dict[str, bytes], dict[str, TerrainClass]]:
     """MJCF text, PNG assets and geom classes of a layout."""
     b = _Builder(layout, rng)
     assets: dict[str, bytes] = {
-        "ground.png": encode_png(np.flipud(ground_texture(layout.class_map, rng, layout.texel, layout.tint)))
+        "ground.png": encode_png(
+            np.flipud(ground_texture(layout.class_map, rng, layout.texel, layout.tint))
+        )
     }
-    for kind, variants in (("bark", 2), ("leaves", 3), ("fruit_leaves", 3), ("fir", 2), ("bush", 3), ("rock", 3)):
+    for kind, variants in (
+        ("bark", 2),
+        ("leaves", 3),
+        ("fruit_leaves", 3),
+        ("fir", 2),
+        ("bush", 3),
+        ("rock", 3),
+    ):
         assets[f"{kind}.png"] = encode_png(object_texture(kind, rng))
         b.assets.append(f'<texture name="{kind}" type="cube" file="{kind}.png"/>')
         for v in range(variants):
             tint = np.clip(1.0 + rng.normal(0.0, 0.08, 3), 0.7, 1.2)
-            b.assets.append(f'<material name="{kind}{v}" texture="{kind}" rgba="{_f(*tint, 1.0)}" specular="0.05"/>')
+            b.assets.append(
+                f'<material name="{kind}{v}" texture="{kind}" rgba="{_f(*tint, 1.0)}" '
+                'specular="0.05"/>'
+            )
     for k, shade in enumerate(_GRASS_SHADES):
         b.assets.append(f'<material name="blades{k}" rgba="{_f(*shade, 1.0)}" specular="0.1"/>')
 
@@ -351,10 +417,15 @@ def _assemble(layout: Layout, rng: np.random.Generator, cfg: SimConfig) -> tuple
     if layout.lake is not None and layout.water_level is not None:
         assets["water.png"] = encode_png(object_texture("water", rng, 256))
         b.assets.append('<texture name="water" type="2d" file="water.png"/>')
-        b.assets.append('<material name="water" texture="water" texrepeat="6 6" specular="0.4" shininess="0.6"/>')
+        b.assets.append(
+            '<material name="water" texture="water" texrepeat="6 6" specular="0.4" '
+            'shininess="0.6"/>'
+        )
         lx, ly, lr = layout.lake
-        water = (f'<geom name="water" type="plane" size="{_f(1.15 * lr, 1.15 * lr, 1.0)}" '
-                 f'pos="{_f(lx, ly, layout.water_level)}" material="water" contype="0" conaffinity="0"/>')
+        water = (
+            f'<geom name="water" type="plane" size="{_f(1.15 * lr, 1.15 * lr, 1.0)}" '
+            f'pos="{_f(lx, ly, layout.water_level)}" material="water" contype="0" conaffinity="0"/>'
+        )
         b.classes["water"] = TerrainClass.WATER
 
     extent = half
@@ -367,19 +438,24 @@ def _assemble(layout: Layout, rng: np.random.Generator, cfg: SimConfig) -> tuple
 <global offwidth="{max(cfg.image_width, 640)}" offheight="{max(cfg.image_height, 480)}"/>
 <quality shadowsize="0"/>
 <headlight ambient="0.38 0.38 0.38" diffuse="0.3 0.3 0.3" specular="0 0 0"/>
-<map znear="{0.03 / extent:.6g}" zfar="{2.0 * layout.size / extent:.6g}" fogstart="{12.0 / extent:.6g}" fogend="{40.0 / extent:.6g}"/>
+<map znear="{0.03 / extent:.6g}" zfar="{2.0 * layout.size / extent:.6g}"
+ fogstart="{12.0 / extent:.6g}" fogend="{40.0 / extent:.6g}"/>
 <rgba fog="{_f(*_SKY_HORIZON, 1.0)}" haze="{_f(*_SKY_HORIZON, 1.0)}"/>
 </visual>
 <asset>
-<texture name="sky" type="skybox" builtin="gradient" rgb1="{_f(*_SKY_TOP)}" rgb2="{_f(*_SKY_HORIZON)}" width="256" height="256"/>
+<texture name="sky" type="skybox" builtin="gradient" rgb1="{_f(*_SKY_TOP)}"
+ rgb2="{_f(*_SKY_HORIZON)}" width="256" height="256"/>
 <texture name="ground" type="2d" file="ground.png"/>
 <material name="ground" texture="ground" texrepeat="1 1" specular="0" shininess="0"/>
-<hfield name="terrain" nrow="{n}" ncol="{n}" size="{_f(half, half, h_range)} 0.5" elevation="{' '.join(f'{v:.4f}' for v in elevation.ravel())}"/>
+<hfield name="terrain" nrow="{n}" ncol="{n}" size="{_f(half, half, h_range)} 0.5"
+ elevation="{" ".join(f"{v:.4f}" for v in elevation.ravel())}"/>
 {chr(10).join(b.assets)}
 </asset>
 <worldbody>
-<light name="sun" directional="true" pos="0 0 50" dir="-0.35 0.25 -1" diffuse="0.75 0.73 0.68" specular="0.1 0.1 0.1" castshadow="false"/>
-<geom name="{GROUND_GEOM}" type="hfield" hfield="terrain" pos="0 0 {h_min:.4f}" material="ground" contype="0" conaffinity="0"/>
+<light name="sun" directional="true" pos="0 0 50" dir="-0.35 0.25 -1" diffuse="0.75 0.73 0.68"
+ specular="0.1 0.1 0.1" castshadow="false"/>
+<geom name="{GROUND_GEOM}" type="hfield" hfield="terrain" pos="0 0 {h_min:.4f}" material="ground"
+ contype="0" conaffinity="0"/>
 {water}
 {chr(10).join(b.body)}
 <camera name="{CAMERA_NAME}" pos="0 0 1" fovy="{fovy:.6f}"/>

@@ -165,8 +165,11 @@ def _erode_convex(polys: FloatArray, r: float = 0.5) -> tuple[FloatArray, NDArra
         x = (d_prev * normals[..., 1] - offsets * n_prev[..., 1]) / det
         y = (n_prev[..., 0] * offsets - normals[..., 0] * d_prev) / det
     out = np.stack([x, y], axis=2)
-    area2 = np.sum(out[..., 0] * np.roll(out[..., 1], -1, axis=1)
-                   - np.roll(out[..., 0], -1, axis=1) * out[..., 1], axis=1)
+    area2 = np.sum(
+        out[..., 0] * np.roll(out[..., 1], -1, axis=1)
+        - np.roll(out[..., 0], -1, axis=1) * out[..., 1],
+        axis=1,
+    )
     # erosion keeps every edge direction; a flipped or vanished polygon has nothing left
     nxt_out = np.roll(out, -1, axis=1) - out
     flipped = np.any(np.einsum("mpj,mpj->mp", nxt_out, edges) <= 0, axis=1)
@@ -254,7 +257,8 @@ def reproject_track(
         uv_all = p[..., :2] / p[..., 2:3]
     inside = front & np.all((uv_all >= lo) & (uv_all <= hi), axis=(1, 2))
     on_image = (
-        np.all(uv_all.max(axis=1) >= 0, axis=1) & (uv_all[..., 0].min(axis=1) <= w)
+        np.all(uv_all.max(axis=1) >= 0, axis=1)
+        & (uv_all[..., 0].min(axis=1) <= w)
         & (uv_all[..., 1].min(axis=1) <= h)
     )
     fast = np.flatnonzero(inside & on_image)

@@ -275,7 +275,7 @@ class EfficientNetLite0Backbone(Backbone):
 
     def __init__(
         self,
-        layers: tuple[int, ...] = (3, 5),
+        layers: tuple[int, ...] = (3,),
         stride: int | None = None,
         weights: str | Path | None = None,
         pretrained: bool = True,
