@@ -206,17 +206,16 @@ class WVNPipeline:
 
     def _predict_extracted(self, ex: ExtractedFeatures, size: tuple[int, int]) -> Prediction:
         out = self.learner.predict(self.extractor.normalize(ex.features))
-        trav_seg = out.traversability.float()
-        conf_seg = out.confidence.float()
+        trav_seg = out.traversability.float().cpu()
+        conf_seg = out.confidence.float().cpu()
         trav = segments_to_pixels(trav_seg, ex.segments).numpy().astype(np.float32)
         conf = segments_to_pixels(conf_seg, ex.segments).numpy().astype(np.float32)
         trav_full = _upsample(trav, size)
         conf_full = _upsample(conf, size)
-        threshold = float(self.learner.threshold)
-        if self.cfg.learning.objective == "anomaly":
-            mask = conf_full > 0.5
-        else:
-            mask = trav_full > threshold
+        threshold = float(out.threshold)
+        # score >= threshold is traversable (the ROC rule; for the anomaly objective the learner
+        # reports the confidence as traversability with threshold 0.5)
+        mask = trav_full >= threshold
         return Prediction(
             traversability=trav_full,
             confidence=conf_full,
@@ -333,7 +332,7 @@ class WVNPipeline:
                     f"{saved.backbone.input_size}, this pipeline uses {self.cfg.backbone.name} at "
                     f"{self.cfg.backbone.input_size}"
                 )
-        self.learner.load_state_dict(state)
+        self.learner.load_state_dict(state["learner"])
         std = state.get("extra", {}).get("standardizer")
         if std is not None and self.extractor.standardizer is not None:
             self.extractor.standardizer.load_state_dict(std)

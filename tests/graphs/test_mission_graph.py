@@ -195,13 +195,20 @@ def test_concurrent_sampling_while_adding() -> None:
     errors: list[BaseException] = []
     stop = threading.Event()
 
+    seen = [0]
+    labelled = np.array([0.0, 0.0, 0.7, 0.0], np.float32)
+
     def learner() -> None:
         rng = np.random.default_rng(1)
         try:
             while not stop.is_set():
                 for node in g.sample(8, rng):
-                    assert node.supervised and node.labels.shape == (4,)
-                    assert node.labels.max() > 0
+                    # the main thread may relabel a node right after it was sampled, but a
+                    # label vector is never seen half written
+                    labels = node.labels
+                    assert labels.shape == (4,)
+                    assert np.array_equal(labels, labelled) or not labels.any()
+                    seen[0] += 1
         except BaseException as exc:  # pragma: no cover - reported below
             errors.append(exc)
 
@@ -210,7 +217,7 @@ def test_concurrent_sampling_while_adding() -> None:
     try:
         for i in range(400):
             g.add(_node(i, 0.2 * i))
-            g.update_labels(g.nodes()[-1], [0.0, 0.0, 0.7, 0.0] if i % 2 else np.zeros(4))
+            g.update_labels(g.nodes()[-1], labelled if i % 2 else np.zeros(4))
             if i > 3:
                 old = g.get(i - 3)
                 assert old is not None
@@ -220,7 +227,9 @@ def test_concurrent_sampling_while_adding() -> None:
         stop.set()
         thread.join(timeout=10)
     assert not errors, errors
+    assert seen[0] > 0
     assert g.num_valid == 2  # 397 and 399: labelled, and not yet 3 steps old
+    assert all(n.supervised for n in g.sample(8, np.random.default_rng(0)))
 
 
 def test_state_dict_round_trip_weights_only() -> None:

@@ -1,4 +1,4 @@
-"""The simulated camera: optical-frame convention, projection of a known object, depth, ground truth."""
+"""The simulated camera: optical frame, projection of a known object, depth, ground truth."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 
 pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
 
-from wvn.config import CameraConfig, SimConfig, WVNConfig  # noqa: E402
-from wvn.geometry import invert, project, transform_points  # noqa: E402
-from wvn.sim import (  # noqa: E402
+from wvn.config import CameraConfig, SimConfig, WVNConfig
+from wvn.geometry import invert, project, transform_points
+from wvn.sim import (
     GT_TRAVERSABLE,
     GT_UNKNOWN,
     GT_UNTRAVERSABLE,
@@ -20,7 +20,7 @@ from wvn.sim import (  # noqa: E402
     camera_extrinsic,
     classes_to_gt,
 )
-from wvn.sim.camera import backproject  # noqa: E402
+from wvn.sim.camera import backproject
 
 pytestmark = pytest.mark.sim
 
@@ -60,26 +60,33 @@ def test_frame_layout_and_camera_info(sim: Simulator) -> None:
     assert frame.gt.shape == (H, W) and frame.gt.dtype == np.uint8
     assert frame.camera is sim.camera
     assert (frame.camera.height, frame.camera.width) == (H, W)
-    assert frame.camera.K[0, 0] == pytest.approx(W / 2 / np.tan(np.radians(sim.cfg.sim.hfov_deg) / 2))
+    assert frame.camera.K[0, 0] == pytest.approx(
+        W / 2 / np.tan(np.radians(sim.cfg.sim.hfov_deg) / 2)
+    )
     assert frame.camera.K[0, 2] == W / 2 and frame.camera.K[1, 2] == H / 2
     assert np.array_equal(frame.gt, classes_to_gt(frame.classes))
     assert set(np.unique(frame.gt)) <= {GT_TRAVERSABLE, GT_UNTRAVERSABLE, GT_UNKNOWN}
 
 
 def test_a_known_trunk_projects_where_K_and_the_extrinsic_say(sim: Simulator) -> None:
-    T = _pose(-1.0, -0.8, 0.15)
+    T = _pose(-1.0, -0.8, 0.7)  # the trunk appears well right of the image centre
     frame = sim.render_from(T)
     T_cam_world = invert(T @ frame.camera.T_base_cam)
     tree = (frame.classes == TerrainClass.TREE) & (frame.depth < 6.0)
     for z in (0.3, 0.6, 0.9):
-        uv, ok = project(frame.camera.K, transform_points(T_cam_world, np.array([[TREE.x, TREE.y, z]])))
-        assert ok[0]
+        uv, ok = project(
+            frame.camera.K, transform_points(T_cam_world, np.array([[TREE.x, TREE.y, z]]))
+        )
+        assert ok[0] and uv[0, 0] > 0.7 * W
         row = int(uv[0, 1])
         cols = np.flatnonzero(tree[row])
         assert len(cols) >= 3
         assert (cols.min() + cols.max() + 1) / 2 == pytest.approx(uv[0, 0], abs=1.0)
     # the trunk meets the ground where its foot projects (the foot is on the flat ground, z = 0)
-    foot, _ = project(frame.camera.K, transform_points(T_cam_world, np.array([[TREE.x - TREE.radius, TREE.y, 0.0]])))
+    foot, _ = project(
+        frame.camera.K,
+        transform_points(T_cam_world, np.array([[TREE.x - TREE.radius, TREE.y, 0.0]])),
+    )
     col = int(foot[0, 0])
     lowest = np.flatnonzero(tree[:, col - 1 : col + 2].any(axis=1)).max() + 1
     assert lowest == pytest.approx(foot[0, 1], abs=1.5)
@@ -89,7 +96,8 @@ def test_ground_truth_marks_a_tree_straight_ahead(sim: Simulator) -> None:
     frame = sim.render_from(_pose(0.0, 0.0))
     K, c = frame.camera.K, W // 2
     T_cam_world = invert(frame.camera.T_base_cam)
-    (u, v_foot), _ = project(K, transform_points(T_cam_world, np.array([[TREE.x - TREE.radius, 0.0, 0.0]])))[0][0], None
+    foot = transform_points(T_cam_world, np.array([[TREE.x - TREE.radius, 0.0, 0.0]]))
+    u, v_foot = project(K, foot)[0][0]
     centre = frame.gt[: int(v_foot) - 1, c - 2 : c + 2]
     assert u == pytest.approx(W / 2, abs=0.5)
     assert np.all(centre == GT_UNTRAVERSABLE)  # trunk and crown fill the centre columns

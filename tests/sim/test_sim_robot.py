@@ -1,4 +1,4 @@
-"""The robot's velocity tracking comes from physics: trees stop it, mud drags it, tall grass does not."""
+"""Velocity tracking comes from physics: trees stop the robot, mud drags it, tall grass does not."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import pytest
 
 pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
 
-from wvn.config import SimConfig, WVNConfig  # noqa: E402
-from wvn.errors import InputError  # noqa: E402
-from wvn.sim import Simulator, TerrainClass, WorldObject, build_world  # noqa: E402
-from wvn.supervision.score import TraversabilityScorer, velocity_error  # noqa: E402
+from wvn.config import SimConfig, WVNConfig
+from wvn.errors import InputError
+from wvn.sim import Simulator, TerrainClass, WorldObject, build_world
+from wvn.supervision.score import TraversabilityScorer, velocity_error
 
 pytestmark = pytest.mark.sim
 
@@ -35,7 +35,7 @@ def sim() -> Simulator:
 
 
 def _drive(sim: Simulator, start: np.ndarray, seconds: float, v: float = 1.0):
-    """Command ``v`` m/s straight ahead at 10 Hz; returns (x, measured vx, score, class) per tick."""
+    """Command ``v`` m/s straight ahead at 10 Hz; (x, measured vx, score, class) per tick."""
     sim.reset(start)
     scorer = TraversabilityScorer(sim.cfg.score)
     cmd = np.array([v, 0.0, 0.0])

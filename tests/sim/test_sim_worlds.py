@@ -7,13 +7,12 @@ import pytest
 
 pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
 
-import mujoco  # noqa: E402
+import mujoco
 
-import wvn.sim  # noqa: E402
-
-from wvn.config import SimConfig, WVNConfig, load_config_dict  # noqa: E402
-from wvn.errors import InputError  # noqa: E402
-from wvn.sim import (  # noqa: E402
+import wvn.sim
+from wvn.config import SimConfig, WVNConfig, load_config_dict
+from wvn.errors import InputError
+from wvn.sim import (
     PRESETS,
     Simulator,
     TerrainClass,
@@ -21,7 +20,7 @@ from wvn.sim import (  # noqa: E402
     build_world,
     held_out_views,
 )
-from wvn.sim.layout import BLOCKING_KINDS  # noqa: E402
+from wvn.sim.layout import BLOCKING_KINDS
 
 pytestmark = pytest.mark.sim
 
@@ -71,7 +70,7 @@ def test_every_preset_compiles_with_its_own_scenery(preset: str) -> None:
 def test_unknown_preset_and_bad_object_are_rejected() -> None:
     with pytest.raises(InputError, match="unknown world preset 'moon'"):
         build_world("moon", 0, SMALL)
-    with pytest.raises(InputError, match="WorldObject.kind must be"):
+    with pytest.raises(InputError, match=r"WorldObject\.kind must be"):
         WorldObject("lamp", 0.0, 0.0, 1.0)  # type: ignore[arg-type]
     with pytest.raises(InputError, match="radius must be > 0"):
         WorldObject("tree", 0.0, 0.0, 0.0)
@@ -89,7 +88,12 @@ def test_tall_grass_is_visual_only_and_obstacles_collide() -> None:
         if name.endswith("_trunk") or cls in (TerrainClass.BUSH, TerrainClass.ROCK):
             assert collides, name
         seen.add(cls)
-    assert {TerrainClass.TALL_GRASS, TerrainClass.TREE, TerrainClass.BUSH, TerrainClass.ROCK} <= seen
+    assert {
+        TerrainClass.TALL_GRASS,
+        TerrainClass.TREE,
+        TerrainClass.BUSH,
+        TerrainClass.ROCK,
+    } <= seen
 
 
 def test_terrain_heights_match_the_mujoco_heightfield() -> None:
@@ -102,7 +106,9 @@ def test_terrain_heights_match_the_mujoco_heightfield() -> None:
     checked = 0
     for x, y in rng.uniform(-20, 20, (40, 2)):
         gid = np.zeros(1, np.int32)
-        dist = mujoco.mj_ray(model, data, np.array([x, y, 20.0]), np.array([0, 0, -1.0]), None, 1, -1, gid)
+        dist = mujoco.mj_ray(
+            model, data, np.array([x, y, 20.0]), np.array([0, 0, -1.0]), None, 1, -1, gid
+        )
         if gid[0] != ground:
             continue
         assert 20.0 - dist == pytest.approx(float(world.height_at(x, y)), abs=0.03)
@@ -112,7 +118,7 @@ def test_terrain_heights_match_the_mujoco_heightfield() -> None:
 
 
 def test_ground_texture_lines_up_with_the_class_map() -> None:
-    """Seen from straight above, the mud's brown texture covers the pixels the class map calls mud."""
+    """Seen from above, the brown mud texture covers the pixels the class map calls mud."""
     cfg = load_config_dict(
         {
             "sim": {

@@ -123,7 +123,7 @@ class Simulator:
         self._cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
         # this configuration's camera and timestep win over those the world was built with
         s = self.cfg.sim
-        self.model.cam_fovy[self._cam_id] = 1.03 * vertical_fov_deg(
+        self.model.cam_fovy[self._cam_id] = vertical_fov_deg(
             s.hfov_deg, s.image_height, s.image_width
         )
         self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, s.image_width)

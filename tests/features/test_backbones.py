@@ -1,0 +1,355 @@
+"""Feature backbones: EfficientNet-Lite0 (ImageNet weights), DINO / DINOv2 ViT-S, classical; and
+the helpers of the proxy feature study."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import skimage.color
+import skimage.data
+import torch
+import torch.nn.functional as F
+
+from wvn.config import BackboneConfig, load_config_dict
+from wvn.errors import CheckpointError, ConfigError, InputError, WeightsNotFoundError
+from wvn.eval.feature_study import (
+    Variant,
+    fit_soft_logreg,
+    format_table,
+    path_trapezoid,
+    positive_confidence,
+    run_study,
+    segment_labels,
+    segment_means,
+)
+from wvn.features.backbones import Backbone, build_backbone
+from wvn.features.backbones.classical import ClassicalBackbone, classical_features, rgb_to_lab
+from wvn.features.backbones.efficientnet_lite import (
+    EfficientNetLite0,
+    EfficientNetLite0Backbone,
+    SameConv2d,
+    load_lite0_weights,
+    resample_to,
+)
+from wvn.features.backbones.vit import (
+    VIT_SPECS,
+    Attention,
+    VisionTransformer,
+    ViTBackbone,
+    interpolate_pos_embed,
+)
+
+CAT_CLASSES = range(281, 286)  # ImageNet tabby, tiger cat, Persian, Siamese, Egyptian cat
+
+
+# ---------------------------------------------------------------- EfficientNet-Lite0
+
+
+@pytest.fixture(scope="module")
+def lite0() -> EfficientNetLite0:
+    net = EfficientNetLite0()
+    load_lite0_weights(net)
+    return net.eval()
+
+
+def test_lite0_classifies_chelsea_as_a_cat(lite0: EfficientNetLite0) -> None:
+    img = torch.from_numpy(skimage.data.chelsea()).permute(2, 0, 1)[None].float() / 255.0
+    x = F.interpolate(img, size=(224, 224), mode="bilinear", antialias=True, align_corners=False)
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+    with torch.no_grad():
+        top5 = lite0((x - mean) / std).topk(5).indices[0].tolist()
+    assert top5[0] in CAT_CLASSES, top5
+    assert sum(c in CAT_CLASSES for c in top5) >= 3, top5
+
+
+def test_same_padding_is_tensorflow_style() -> None:
+    conv = SameConv2d(1, 1, 3, stride=2)
+    conv.weight.data.fill_(1.0)
+    out = conv(torch.ones(1, 1, 4, 4))
+    # TF SAME pads 0 before and 1 after: the first window lies fully inside, the last half out.
+    assert out.shape == (1, 1, 2, 2)
+    assert out[0, 0, 0, 0].item() == 9.0
+    assert out[0, 0, 1, 1].item() == 4.0
+    assert SameConv2d(1, 1, 5, stride=2)(torch.ones(1, 1, 7, 9)).shape[-2:] == (4, 5)
+
+
+def test_lite0_weight_errors(tmp_path: Path, lite0: EfficientNetLite0) -> None:
+    with pytest.raises(WeightsNotFoundError, match=r"nope\.pth"):
+        load_lite0_weights(EfficientNetLite0(), tmp_path / "nope.pth")
+    good = tmp_path / "good.pth"
+    torch.save(lite0.state_dict(), good)
+    truncated = tmp_path / "truncated.pth"
+    truncated.write_bytes(good.read_bytes()[:100_000])
+    with pytest.raises(CheckpointError, match=r"truncated\.pth.*truncated or not a torch file"):
+        load_lite0_weights(EfficientNetLite0(), truncated)
+    state = dict(lite0.state_dict())
+    state["_fc.extra"] = state.pop("_fc.bias")
+    bad = tmp_path / "bad.pth"
+    torch.save(state, bad)
+    with pytest.raises(CheckpointError, match=r"do not match.*_fc\.bias"):
+        load_lite0_weights(EfficientNetLite0(), bad)
+
+
+@pytest.mark.parametrize(
+    ("layers", "stride", "size", "expected"),
+    [
+        ((3,), None, (448, 448), (40, 8, (56, 56))),
+        ((5,), None, (224, 224), (112, 16, (14, 14))),
+        ((3, 5), None, (100, 150), (152, 8, (13, 19))),
+        ((3, 5), 16, (224, 224), (152, 16, (14, 14))),
+        ((2, 3, 5), 8, (64, 96), (176, 8, (8, 12))),
+    ],
+)
+def test_lite0_backbone_shapes(
+    layers: tuple[int, ...], stride: int | None, size: tuple[int, int], expected: tuple[int, int, tuple[int, int]]
+) -> None:
+    net = build_backbone(BackboneConfig(layers=layers, feature_stride=stride), random_init=True)
+    dim, s, hw = expected
+    assert (net.feature_dim, net.stride, net.output_size(*size)) == (dim, s, hw)
+    out = net(torch.rand(1, 3, *size))
+    assert out.shape == (1, dim, *hw) and out.dtype == torch.float32
+
+
+def test_lite0_multiscale_is_the_stages_concatenated() -> None:
+    torch.manual_seed(0)
+    x = torch.rand(1, 3, 96, 128)
+    both = build_backbone(BackboneConfig(layers=(3, 5)))(x)
+    s3 = build_backbone(BackboneConfig(layers=(3,)))(x)
+    s5 = build_backbone(BackboneConfig(layers=(5,)))(x)
+    assert torch.allclose(both[:, :40], s3, atol=1e-5)
+    up = F.interpolate(s5, size=s3.shape[-2:], mode="bilinear", align_corners=False)
+    assert torch.allclose(both[:, 40:], up, atol=1e-5)
+    assert both[:, 40:].std() > 0.01  # the pretrained features are not degenerate
+
+
+def test_resample_to_pools_or_upsamples() -> None:
+    x = torch.arange(16.0).view(1, 1, 4, 4)
+    assert torch.equal(resample_to(x, (2, 2)), F.avg_pool2d(x, 2))
+    assert resample_to(x, (8, 8)).shape == (1, 1, 8, 8)
+
+
+def test_backbones_are_frozen_and_stay_in_eval() -> None:
+    net = build_backbone(BackboneConfig(), random_init=True)
+    parent = torch.nn.Sequential(net)
+    parent.train()
+    assert not net.training and not any(m.training for m in net.modules())
+    assert not any(p.requires_grad for p in net.parameters())
+    assert not build_backbone(BackboneConfig(name="classical")).training
+
+
+def test_backbone_rejects_bad_images() -> None:
+    net = build_backbone(BackboneConfig(name="classical"))
+    with pytest.raises(InputError, match=r"floating point.*uint8"):
+        net(torch.zeros(1, 3, 32, 32, dtype=torch.uint8))
+    with pytest.raises(InputError, match=r"\(B, 3, H, W\), got \(3, 32, 32\)"):
+        net(torch.zeros(3, 32, 32))
+    vit = build_backbone(BackboneConfig(name="dino_vits16"), random_init=True)
+    with pytest.raises(InputError, match="at least 16x16"):
+        vit(torch.zeros(1, 3, 8, 64))
+
+
+def test_config_errors() -> None:
+    with pytest.raises(ConfigError, match=r"backbone\.layers"):
+        load_config_dict({"backbone": {"layers": [3, 9]}})
+    with pytest.raises(ConfigError, match=r"backbone\.feature_stride.*got 12"):
+        BackboneConfig(feature_stride=12)
+    with pytest.raises(ConfigError, match=r"backbone\.name must be one of .*'resnet'"):
+        build_backbone(BackboneConfig(name="resnet"))  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------- ViT-S (DINO, DINOv2)
+
+
+def _official_keys(layer_scale: bool, mask_token: bool) -> set[str]:
+    keys = {"cls_token", "pos_embed", "patch_embed.proj.weight", "patch_embed.proj.bias"}
+    keys |= {"norm.weight", "norm.bias"} | ({"mask_token"} if mask_token else set())
+    parts = ["norm1", "attn.qkv", "attn.proj", "norm2", "mlp.fc1", "mlp.fc2"]
+    for i in range(12):
+        keys |= {f"blocks.{i}.{p}.{wb}" for p in parts for wb in ("weight", "bias")}
+        if layer_scale:
+            keys |= {f"blocks.{i}.ls1.gamma", f"blocks.{i}.ls2.gamma"}
+    return keys
+
+
+@pytest.mark.parametrize(
+    ("name", "n_keys", "pos_tokens", "patch"),
+    [("dino_vits8", 150, 785, 8), ("dino_vits16", 150, 197, 16), ("dinov2_vits14", 175, 1370, 14)],
+)
+def test_vit_state_dict_matches_official_format(name: str, n_keys: int, pos_tokens: int, patch: int) -> None:
+    spec = VIT_SPECS[name]
+    state = VisionTransformer(spec).state_dict()
+    assert set(state) == _official_keys(spec.layer_scale, spec.mask_token)
+    assert len(state) == n_keys
+    assert state["pos_embed"].shape == (1, pos_tokens, 384)
+    assert state["patch_embed.proj.weight"].shape == (384, 3, patch, patch)
+    assert state["blocks.11.attn.qkv.weight"].shape == (1152, 384)
+    assert state["blocks.0.mlp.fc1.weight"].shape == (1536, 384)
+    assert sum(v.numel() for k, v in state.items() if k != "pos_embed") == pytest.approx(21.6e6, rel=0.03)
+
+
+@pytest.mark.parametrize(("name", "size", "grid"), [("dino_vits16", (64, 100), (4, 6)), ("dinov2_vits14", (70, 90), (5, 6))])
+def test_vit_checkpoint_round_trip_and_forward(
+    tmp_path: Path, name: str, size: tuple[int, int], grid: tuple[int, int]
+) -> None:
+    torch.manual_seed(1)
+    src = VisionTransformer(VIT_SPECS[name])
+    path = tmp_path / VIT_SPECS[name].checkpoint
+    torch.save(src.state_dict(), path)
+    net = build_backbone(BackboneConfig(name=name, weights=str(path)))  # type: ignore[arg-type]
+    assert isinstance(net, ViTBackbone)
+    loaded = net.vit.state_dict()
+    assert all(torch.equal(loaded[k], v) for k, v in src.state_dict().items())
+    out = net(torch.rand(2, 3, *size))
+    assert out.shape == (2, 384, *grid) and net.output_size(*size) == grid
+    assert net.stride == VIT_SPECS[name].patch
+    # Dense features are the normalised last-layer patch tokens in raster order.
+    x = torch.rand(1, 3, *size)
+    from wvn.features.backbones.base import IMAGENET_MEAN, IMAGENET_STD, normalize
+
+    with torch.no_grad():
+        tokens = src(normalize(x, IMAGENET_MEAN, IMAGENET_STD))
+    assert torch.allclose(net(x)[0, :, 1, 2], tokens[0, 1 + 1 * grid[1] + 2], atol=1e-5)
+
+
+def test_random_init_vits8_without_weights() -> None:
+    net = build_backbone(BackboneConfig(name="dino_vits8"), random_init=True)
+    assert (net.feature_dim, net.stride) == (384, 8)
+    assert net(torch.rand(1, 3, 48, 64)).shape == (1, 384, 6, 8)
+
+
+def test_vit_checkpoint_errors(tmp_path: Path) -> None:
+    missing = tmp_path / "none.pth"
+    with pytest.raises(WeightsNotFoundError, match=r"none\.pth.*dino_deitsmall8_pretrain\.pth"):
+        ViTBackbone("dino_vits8", missing)
+    with pytest.raises(WeightsNotFoundError, match=r"needs backbone\.weights.*dinov2_vits14_pretrain"):
+        ViTBackbone("dinov2_vits14", None)
+    state = VisionTransformer(VIT_SPECS["dino_vits16"]).state_dict()
+    good = tmp_path / "good.pth"
+    torch.save(state, good)
+    cut = tmp_path / "cut.pth"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match=r"cut\.pth \(truncated or not a torch file\)"):
+        ViTBackbone("dino_vits16", cut)
+    renamed = dict(state)
+    renamed["blocks.0.attn.qkv.w"] = renamed.pop("blocks.0.attn.qkv.weight")
+    torch.save(renamed, tmp_path / "renamed.pth")
+    with pytest.raises(CheckpointError, match=r"missing keys \['blocks\.0\.attn\.qkv\.weight'\]; unexpected"):
+        ViTBackbone("dino_vits16", tmp_path / "renamed.pth")
+    # A DINO ViT-S/16 file given for ViT-S/8: patch and position shapes differ.
+    with pytest.raises(CheckpointError, match=r"shape mismatches.*patch_embed\.proj\.weight"):
+        ViTBackbone("dino_vits8", good)
+    torch.save({"teacher": {"x": 1}}, tmp_path / "wrapped.pth")
+    with pytest.raises(CheckpointError, match=r"plain state dict.*\['teacher'\]"):
+        ViTBackbone("dino_vits16", tmp_path / "wrapped.pth")
+
+
+def test_pos_embed_interpolation() -> None:
+    torch.manual_seed(0)
+    pos = torch.randn(1, 1 + 14 * 14, 8)
+    assert interpolate_pos_embed(pos, 14, 14) is pos
+    out = interpolate_pos_embed(pos, 20, 9)
+    assert out.shape == (1, 1 + 20 * 9, 8)
+    assert torch.equal(out[:, 0], pos[:, 0])
+    const = torch.ones(1, 1 + 14 * 14, 8) * torch.arange(8.0)
+    assert torch.allclose(interpolate_pos_embed(const, 28, 28), torch.ones(1, 1 + 28 * 28, 8) * torch.arange(8.0), atol=1e-5)
+
+
+def test_attention_matches_the_explicit_formula() -> None:
+    torch.manual_seed(0)
+    attn = Attention(12, 3)
+    x = torch.randn(2, 5, 12)
+    q, k, v = attn.qkv(x).reshape(2, 5, 3, 3, 4).permute(2, 0, 3, 1, 4)
+    w = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(4), dim=-1)
+    expected = attn.proj((w @ v).transpose(1, 2).reshape(2, 5, 12))
+    assert torch.allclose(attn(x), expected, atol=1e-5)
+
+
+def test_dinov2_layer_scale_is_applied() -> None:
+    net = VisionTransformer(VIT_SPECS["dinov2_vits14"])
+    block = net.blocks[0]
+    for ls in (block.ls1, block.ls2):
+        ls.gamma.data.zero_()  # type: ignore[union-attr]
+    x = torch.randn(1, 4, 384)
+    assert torch.equal(block(x), x)
+
+
+# ---------------------------------------------------------------- classical
+
+
+def test_rgb_to_lab_matches_skimage() -> None:
+    rgb = np.random.default_rng(0).random((5, 7, 3))
+    ours = rgb_to_lab(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0].permute(1, 2, 0).numpy()
+    assert np.allclose(ours, skimage.color.rgb2lab(rgb), atol=0.02)
+
+
+def test_classical_shapes_and_orientation() -> None:
+    net = build_backbone(BackboneConfig(name="classical"))
+    assert isinstance(net, ClassicalBackbone) and net.feature_dim == 54 and net.stride == 8
+    assert net(torch.rand(2, 3, 50, 67)).shape == (2, 54, 7, 9)
+    assert build_backbone(BackboneConfig(name="classical", feature_stride=4))(torch.rand(1, 3, 32, 32)).shape == (1, 54, 8, 8)
+    cols = torch.arange(64.0)
+    vertical = ((cols // 4) % 2).view(1, 1, 1, 64).expand(1, 3, 64, 64).contiguous()
+    horizontal = vertical.transpose(2, 3)
+    hv = classical_features(vertical)[0, 6:14, 4, 4]  # fine orientation histogram (8 bins)
+    hh = classical_features(horizontal)[0, 6:14, 4, 4]
+    assert torch.allclose(hv[[0, 7]], torch.tensor([0.5, 0.5]), atol=0.02)  # x-gradients: 0 rad
+    assert torch.allclose(hh[[3, 4]], torch.tensor([0.5, 0.5]), atol=0.02)  # y-gradients: pi/2
+    flat = classical_features(torch.full((1, 3, 32, 32), 0.3))[0]
+    assert torch.allclose(flat[3:27], torch.zeros(24, 4, 4), atol=1e-4)  # no spread, no texture
+
+
+# ---------------------------------------------------------------- feature-study helpers
+
+
+def test_path_trapezoid() -> None:
+    m = path_trapezoid(100, 200)
+    assert not m[:60].any() and m[60:].any()
+    bottom = np.flatnonzero(m[-1])
+    assert bottom.min() == pytest.approx(60, abs=1) and bottom.max() == pytest.approx(139, abs=1)
+    assert m[61].sum() < m[99].sum()
+
+
+def test_segment_means_and_labels() -> None:
+    seg = np.array([[0, 0, 1, 1], [0, 0, 1, 1], [2, 2, 2, 2], [2, 2, 2, 2]])
+    feats = torch.tensor([[[1.0, 3.0], [5.0, 5.0]]])  # (E=1, 2, 2): constant per 2x2 block
+    assert np.allclose(segment_means(feats, seg, 3)[:, 0], [1.0, 3.0, 5.0], atol=1e-6)
+    with pytest.raises(InputError, match=r"segment labels must lie in \[0, 2\)"):
+        segment_means(feats, seg, 2)
+    trav = np.zeros((4, 4), bool)
+    trav[2:, :1] = True
+    path = np.zeros((4, 4), bool)
+    path[2:, :2] = True
+    valid = np.ones((4, 4), bool)
+    assert np.allclose(segment_labels(seg, trav, valid, path, 4), [0.0, 0.0, 0.5, 0.0])
+
+
+def test_soft_logreg_and_confidence() -> None:
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal(2.0, 0.5, (40, 3)), rng.normal(-2.0, 0.5, (60, 3))])
+    y = np.r_[np.full(40, 0.9), np.zeros(60)]
+    model = fit_soft_logreg(x, y)
+    assert model.predict_proba(np.array([[2.0, 2.0, 2.0], [-2.0, -2.0, -2.0]]))[:, 1].round().tolist() == [1.0, 0.0]
+    conf = positive_confidence(x, y, rank=1)
+    assert conf[:40].mean() > 0.8 and conf[40:].mean() < 0.05
+
+
+def test_feature_study_runs_on_rugd(shared_data: Path) -> None:
+    results = run_study(
+        shared_data / "rugd", [Variant("classical")], sizes=(224,), splits=("fixed",), objectives=("trav",), log=False
+    )
+    assert len(results) == 1
+    r = results[0]
+    assert (r.variant, r.size, r.feature_dim, r.feature_map) == ("classical", 224, 54, (28, 28))
+    assert 0.6 < r.auroc <= 1.0 and 0.0 < r.pixel_accuracy <= 1.0
+    assert set(r.per_frame_accuracy) == {"park-2_02001", "trail-11_02001", "trail-3_02001", "trail-4_02001"}
+    assert "classical" in format_table(results)
+
+
+def test_backbone_base_is_abstract() -> None:
+    with pytest.raises(TypeError):
+        Backbone()  # type: ignore[abstract]
+    assert isinstance(EfficientNetLite0Backbone(pretrained=False), Backbone)
