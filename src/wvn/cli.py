@@ -57,7 +57,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from wvn.sim.demo import run_demo
 
     cfg = _config(args)
-    metrics = run_demo(cfg, world=args.world, seed=args.seed, out_dir=Path(args.out), progress=not args.quiet)
+    metrics = run_demo(
+        cfg, world=args.world, seed=args.seed, out_dir=Path(args.out), progress=not args.quiet
+    )
     print(json.dumps(metrics, indent=2))
     return 0
 
@@ -81,7 +83,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, help="YAML configuration file")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named configuration")
     p.add_argument(
-        "--set", action="append", metavar="SECTION.KEY=VALUE", help="override one configuration value"
+        "--set",
+        action="append",
+        metavar="SECTION.KEY=VALUE",
+        help="override one configuration value",
     )
 
 
@@ -105,8 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="per-stage timings, throughput beside learning, memory")
     bench.add_argument("--device", default="cpu")
-    bench.add_argument("--backbone", default="efficientnet_lite0",
-                       help="efficientnet_lite0, vit_s8_random (ViT-S/8 shape, random weights), classical")
+    bench.add_argument(
+        "--backbone",
+        default="efficientnet_lite0",
+        help="efficientnet_lite0, vit_s8_random (ViT-S/8 shape, random weights), classical",
+    )
     bench.add_argument("--frames", type=int, default=30)
     bench.add_argument("--json", type=Path, default=None)
     bench.set_defaults(func=_cmd_bench)

@@ -48,9 +48,9 @@ __all__ = [
 class BackboneConfig:
     """Frozen pretrained feature extractor (paper III-A)."""
 
-    name: Literal["efficientnet_lite0", "dino_vits8", "dino_vits16", "dinov2_vits14", "classical"] = (
-        "efficientnet_lite0"
-    )
+    name: Literal[
+        "efficientnet_lite0", "dino_vits8", "dino_vits16", "dinov2_vits14", "classical"
+    ] = "efficientnet_lite0"
     """Which backbone produces the dense features ``F``."""
     weights: str | None = None
     """Path to a local weight file. Required for the DINO backbones; ``None`` for EfficientNet-Lite0
@@ -72,7 +72,8 @@ class BackboneConfig:
             raise ConfigError(f"backbone.layers must be stages in 1..7, got {self.layers}")
         if self.feature_stride is not None and self.feature_stride not in (2, 4, 8, 16, 32):
             raise ConfigError(
-                f"backbone.feature_stride must be 2, 4, 8, 16, 32 or None, got {self.feature_stride}"
+                "backbone.feature_stride must be 2, 4, 8, 16, 32 or None, "
+                f"got {self.feature_stride}"
             )
 
 
@@ -81,7 +82,7 @@ class SegmentationConfig:
     """Weak segmentation ``M`` and per-segment pooling (paper III-A)."""
 
     method: Literal["slic", "grid", "pixel"] = "slic"
-    """``slic`` superpixels (the paper), a regular ``grid`` of cells, or ``pixel``-wise (no pooling)."""
+    """``slic`` superpixels (the paper), a regular ``grid`` of cells, or ``pixel``-wise blocks."""
     n_segments: int = 100
     """Number of segments per image (the paper uses 100)."""
     compactness: float = 10.0
@@ -159,10 +160,22 @@ class CameraConfig:
     """Default camera mounting when a log or simulator does not provide one."""
 
     T_base_cam: tuple[float, ...] = (
-        0.0, 0.0, 1.0, 0.4,
-        -1.0, 0.0, 0.0, 0.0,
-        0.0, -1.0, 0.0, 0.6,
-        0.0, 0.0, 0.0, 1.0,
+        0.0,
+        0.0,
+        1.0,
+        0.4,
+        -1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        -1.0,
+        0.0,
+        0.6,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
     )
     """Row-major ``(4, 4)`` pose of the optical frame in the base frame (forward-looking camera)."""
 
@@ -279,7 +292,7 @@ class TopicsConfig:
     camera_info: str = "/wvn/camera/camera_info"
     """sensor_msgs/CameraInfo."""
     odometry: str = "/wvn/odometry"
-    """nav_msgs/Odometry: pose of the base in the world, and the measured twist in the base frame."""
+    """nav_msgs/Odometry: pose of the base in the world, measured twist in the base frame."""
     command: str = "/wvn/cmd_vel"
     """geometry_msgs/TwistStamped: the commanded twist in the base frame."""
     ground_truth: str = "/wvn/camera/traversability_gt"
@@ -374,14 +387,33 @@ class SimConfig:
     """Held-out test viewpoints generated per world."""
 
     def __post_init__(self) -> None:
-        positive = ("world_size", "timestep", "hfov_deg", "camera_rate", "control_rate",
-                    "robot_mass", "kv_linear", "kv_angular", "max_force", "max_torque",
-                    "demo_speed", "lookahead", "max_yaw_rate")
+        positive = (
+            "world_size",
+            "timestep",
+            "hfov_deg",
+            "camera_rate",
+            "control_rate",
+            "robot_mass",
+            "kv_linear",
+            "kv_angular",
+            "max_force",
+            "max_torque",
+            "demo_speed",
+            "lookahead",
+            "max_yaw_rate",
+        )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"sim.{name} must be > 0, got {getattr(self, name)}")
-        non_negative = ("mud_damping", "water_damping", "tall_grass_damping", "twist_noise",
-                        "position_drift", "demo_duration", "n_held_out")
+        non_negative = (
+            "mud_damping",
+            "water_damping",
+            "tall_grass_damping",
+            "twist_noise",
+            "position_drift",
+            "demo_duration",
+            "n_held_out",
+        )
         for name in non_negative:
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"sim.{name} must be >= 0, got {getattr(self, name)}")
@@ -426,9 +458,13 @@ def validate(cfg: WVNConfig) -> None:
     """Check rules within and across sections; raise :class:`ConfigError` naming the field."""
     h, w = cfg.backbone.input_size
     if h < 32 or w < 32:
-        raise ConfigError(f"backbone.input_size must be at least 32x32, got {cfg.backbone.input_size}")
+        raise ConfigError(
+            f"backbone.input_size must be at least 32x32, got {cfg.backbone.input_size}"
+        )
     if cfg.segmentation.n_segments < 1:
-        raise ConfigError(f"segmentation.n_segments must be >= 1, got {cfg.segmentation.n_segments}")
+        raise ConfigError(
+            f"segmentation.n_segments must be >= 1, got {cfg.segmentation.n_segments}"
+        )
     for name in ("d_sup", "d_mis"):
         _positive(f"graph.{name}", getattr(cfg.graph, name))
     if cfg.graph.n_sup < 2:
@@ -449,10 +485,13 @@ def validate(cfg: WVNConfig) -> None:
     if not 0.0 <= cfg.confidence.momentum < 1.0:
         raise ConfigError(f"confidence.momentum must lie in [0, 1), got {cfg.confidence.momentum}")
     if len(cfg.camera.T_base_cam) != 16:
-        raise ConfigError(f"camera.T_base_cam must have 16 values, got {len(cfg.camera.T_base_cam)}")
+        raise ConfigError(
+            f"camera.T_base_cam must have 16 values, got {len(cfg.camera.T_base_cam)}"
+        )
     if cfg.backbone.name.startswith("dino") and cfg.backbone.weights is None:
         raise ConfigError(
-            f"backbone.weights must name a local checkpoint file for backbone.name={cfg.backbone.name!r}"
+            "backbone.weights must name a local checkpoint file for "
+            f"backbone.name={cfg.backbone.name!r}"
         )
 
 
@@ -484,11 +523,13 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{key} must be a list, got {type(value).__name__}")
         item = args[0] if args else Any
-        if len(args) == 2 and args[1] is Ellipsis or len(args) == 1:
+        if (len(args) == 2 and args[1] is Ellipsis) or len(args) == 1:
             return tuple(_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{key} must have {len(args)} values, got {len(value)}")
-        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+        return tuple(
+            _coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{key} must be a number, got {value!r}")
@@ -532,7 +573,9 @@ def load_config_dict(data: dict[str, Any] | None) -> WVNConfig:
     return cfg
 
 
-def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> WVNConfig:
+def load_config(
+    path: str | Path | None = None, overrides: dict[str, Any] | None = None
+) -> WVNConfig:
     """Load a YAML file (``yaml.safe_load``), apply nested ``overrides``, and validate.
 
     Raises:
@@ -558,7 +601,9 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
 def merge_dicts(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in extra.items():
-        out[k] = merge_dicts(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = (
+            merge_dicts(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        )
     return out
 
 
@@ -579,7 +624,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "realtime": {"backbone": {"input_size": [224, 224]}},
 }
-"""Named configurations: ``default`` (quality) and ``realtime`` (224x224 input, for 10 Hz on a CPU)."""
+"""Named configurations: ``default`` (quality) and ``realtime`` (224x224 input, 10 Hz on a CPU)."""
 
 
 def preset(name: str) -> WVNConfig:

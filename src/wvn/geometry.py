@@ -49,7 +49,7 @@ def check_pose(pose: object, name: str = "pose") -> FloatArray:
 
 
 def check_vector(vec: object, size: int, name: str) -> FloatArray:
-    """Return ``vec`` as a finite float64 array of shape ``(size,)``, or raise :class:`InputError`."""
+    """Return ``vec`` as a finite float64 ``(size,)`` array, or raise :class:`InputError`."""
     arr = np.asarray(vec, dtype=np.float64).reshape(-1)
     if arr.shape != (size,):
         raise InputError(f"{name} must have {size} values, got shape {np.shape(vec)}")
@@ -100,7 +100,9 @@ def yaw_of(T: FloatArray) -> float:
     return float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def project(K: FloatArray, points_cam: FloatArray, min_depth: float = 1e-3) -> tuple[FloatArray, NDArray[np.bool_]]:
+def project(
+    K: FloatArray, points_cam: FloatArray, min_depth: float = 1e-3
+) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Project camera-frame points ``(N, 3)`` with pinhole ``K`` ``(3, 3)``.
 
     Returns pixel coordinates ``(N, 2)`` as (u, v) = (column, row) and a mask ``(N,)`` of the points
@@ -135,7 +137,9 @@ class CameraInfo:
         if K.shape != (3, 3) or not np.all(np.isfinite(K)):
             raise InputError(f"camera K must be a finite (3, 3) matrix, got {np.shape(self.K)}")
         if K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise InputError(f"camera focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+            raise InputError(
+                f"camera focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}"
+            )
         if self.height <= 0 or self.width <= 0:
             raise InputError(f"camera size must be positive, got {self.height}x{self.width}")
         object.__setattr__(self, "K", K)

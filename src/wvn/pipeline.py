@@ -78,7 +78,8 @@ def _upsample(values: NDArray[np.float32], size: tuple[int, int]) -> NDArray[np.
     h, w = size
     if values.shape == (h, w):
         return values
-    return cv2.resize(values, (w, h), interpolation=cv2.INTER_LINEAR)
+    out: NDArray[np.float32] = cv2.resize(values, (w, h), interpolation=cv2.INTER_LINEAR)
+    return out
 
 
 class WVNPipeline:
@@ -88,7 +89,9 @@ class WVNPipeline:
     background thread (:meth:`start_learning`), sampling mission nodes concurrently.
     """
 
-    def __init__(self, cfg: WVNConfig | None = None, extractor: FeatureExtractor | None = None) -> None:
+    def __init__(
+        self, cfg: WVNConfig | None = None, extractor: FeatureExtractor | None = None
+    ) -> None:
         self.cfg = cfg if cfg is not None else WVNConfig()
         torch.manual_seed(self.cfg.learning.seed)
         self.extractor = extractor or FeatureExtractor(self.cfg.backbone, self.cfg.segmentation)
@@ -118,7 +121,8 @@ class WVNPipeline:
             v_command: commanded base twist, same layout.
 
         Raises:
-            InputError: NaN/inf values, wrong shapes, or time going backwards. Nothing is updated then.
+            InputError: NaN/inf values, wrong shapes, or time going backwards. Nothing is
+                updated then.
         """
         pose = check_pose(T_world_base, "T_world_base")
         v_meas = _planar_twist(v_measured, "v_measured")
@@ -191,7 +195,10 @@ class WVNPipeline:
         extracted = self.extractor(rgb)
         size = self.cfg.backbone.input_size
         S_small = cv2.resize(S, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
-        m_small = cv2.resize(mask.astype(np.uint8), (size[1], size[0]), interpolation=cv2.INTER_NEAREST) > 0
+        m_small = (
+            cv2.resize(mask.astype(np.uint8), (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
+            > 0
+        )
         labels = segment_labels(S_small, m_small, extracted.segments.numpy(), extracted.n_segments)
         node = self._make_node(t, np.eye(4), None, extracted, labels=labels)
         self.mission_graph.add(node)
@@ -303,11 +310,25 @@ class WVNPipeline:
         for node in self.mission_graph.nodes_in_range(pose[:3, 3], self.reproject_range):
             if node.segments is None:
                 continue
-            S, touched = reproject_track(polygons, poly_scores, node.K, node.T_world_cam, h, w)
+            S, touched = reproject_track(
+                polygons,
+                poly_scores,
+                node.K,
+                node.T_world_cam,
+                h,
+                w,
+                overlap=self.cfg.graph.overlap,
+            )
             if not touched.any():
                 continue
             n = node.features.shape[0]
-            self.mission_graph.update_labels(node, segment_labels(S, touched, node.segments, n))
+            labels = segment_labels(S, touched, node.segments, n)
+            # segments the current track no longer reaches keep what an earlier track gave them
+            # (on a curved path the oldest footprints in front of a node leave the ring buffer)
+            hit = np.bincount(node.segments[touched].ravel(), minlength=n)[:n] > 0
+            self.mission_graph.update_labels(
+                node, np.where(hit, labels, node.labels).astype(np.float32)
+            )
             count += 1
         self.mission_graph.freeze_out_of_range(pose[:3, 3], self.reproject_range)
         return count
@@ -326,7 +347,10 @@ class WVNPipeline:
         saved_cfg = state.get("extra", {}).get("config")
         if saved_cfg is not None:
             saved = load_config_dict(saved_cfg)
-            if saved.backbone.name != self.cfg.backbone.name or saved.backbone.input_size != self.cfg.backbone.input_size:
+            if (
+                saved.backbone.name != self.cfg.backbone.name
+                or saved.backbone.input_size != self.cfg.backbone.input_size
+            ):
                 raise CheckpointError(
                     f"checkpoint {path} was written for backbone {saved.backbone.name} at "
                     f"{saved.backbone.input_size}, this pipeline uses {self.cfg.backbone.name} at "

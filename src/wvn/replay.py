@@ -66,12 +66,18 @@ def _gt_metrics(
     gt = gt_mono8 == 255
     acc = pixel_accuracy(mask, gt, valid)
     labels = gt[valid]
-    roc = auroc(traversability[valid], labels) if labels.any() and not labels.all() else float("nan")
+    roc = (
+        auroc(traversability[valid], labels) if labels.any() and not labels.all() else float("nan")
+    )
     return float(acc), float(roc)
 
 
-def replay(log: str | Path, out_dir: str | Path, cfg: WVNConfig | None = None,
-           pipeline: WVNPipeline | None = None) -> dict[str, Any]:
+def replay(
+    log: str | Path,
+    out_dir: str | Path,
+    cfg: WVNConfig | None = None,
+    pipeline: WVNPipeline | None = None,
+) -> dict[str, Any]:
     """Replay ``log`` through a fresh pipeline (or ``pipeline``), writing results under ``out_dir``.
 
     Returns the metrics dictionary that is also written to ``out_dir/metrics.json``.
@@ -111,7 +117,9 @@ def replay(log: str | Path, out_dir: str | Path, cfg: WVNConfig | None = None,
                     stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
             elif isinstance(ev, GroundTruthEvent):
                 if last_pred is not None and abs(last_pred[0] - ev.t) < 1e-6:
-                    acc, roc = _gt_metrics(last_pred[1].traversability, last_pred[1].traversable, ev.mask)
+                    acc, roc = _gt_metrics(
+                        last_pred[1].traversability, last_pred[1].traversable, ev.mask
+                    )
                     stats.pixel_accuracy.append(acc)
                     stats.auroc.append(roc)
                 else:
@@ -140,10 +148,18 @@ def replay(log: str | Path, out_dir: str | Path, cfg: WVNConfig | None = None,
                     acc, roc = _gt_metrics(pred.traversability, pred.traversable, gt)
                     stats.pixel_accuracy.append(acc)
                     stats.auroc.append(roc)
-                if rc.overlay_every and stats.images % rc.overlay_every == 0 and len(stats.overlays) < rc.max_overlays:
+                if (
+                    rc.overlay_every
+                    and stats.images % rc.overlay_every == 0
+                    and len(stats.overlays) < rc.max_overlays
+                ):
                     name = f"overlay_{stats.images:05d}.png"
-                    write_png(out / name, overlay_panel(ev.image, pred.traversability, pred.confidence,
-                                                        threshold=pred.threshold))
+                    write_png(
+                        out / name,
+                        overlay_panel(
+                            ev.image, pred.traversability, pred.confidence, threshold=pred.threshold
+                        ),
+                    )
                     stats.overlays.append(name)
     finally:
         if rc.learning == "thread":
@@ -154,7 +170,7 @@ def replay(log: str | Path, out_dir: str | Path, cfg: WVNConfig | None = None,
         "images": stats.images,
         "odometry_samples": stats.odometry,
         "mission_nodes": len(pipe.mission_graph),
-        "supervised_mission_nodes": sum(1 for n in pipe.mission_graph.nodes if n.supervised),
+        "supervised_mission_nodes": sum(1 for n in pipe.mission_graph.nodes() if n.supervised),
         "learning_steps": stats.learning_steps if rc.learning == "sync" else pipe.learner.steps,
         "threshold": float(pipe.learner.threshold),
         "skipped_images": stats.skipped_images,

@@ -41,6 +41,7 @@ from wvn.features.backbones.vit import (
     ViTBackbone,
     interpolate_pos_embed,
 )
+from wvn.features.backbones.base import IMAGENET_MEAN, IMAGENET_STD, normalize
 
 CAT_CLASSES = range(281, 286)  # ImageNet tabby, tiger cat, Persian, Siamese, Egyptian cat
 
@@ -191,14 +192,24 @@ def test_vit_state_dict_matches_official_format(name: str, n_keys: int, pos_toke
     assert sum(v.numel() for k, v in state.items() if k != "pos_embed") == pytest.approx(21.6e6, rel=0.03)
 
 
+@pytest.fixture(scope="module")
+def vit_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, VisionTransformer]]:
+    """Format-true full-size checkpoints of random ViT-S/16 and DINOv2 ViT-S/14, written once."""
+    out = {}
+    torch.manual_seed(1)
+    for name in ("dino_vits16", "dinov2_vits14"):
+        src = VisionTransformer(VIT_SPECS[name])
+        path = tmp_path_factory.mktemp(name) / VIT_SPECS[name].checkpoint
+        torch.save(src.state_dict(), path)
+        out[name] = (path, src)
+    return out
+
+
 @pytest.mark.parametrize(("name", "size", "grid"), [("dino_vits16", (64, 100), (4, 6)), ("dinov2_vits14", (70, 90), (5, 6))])
 def test_vit_checkpoint_round_trip_and_forward(
-    tmp_path: Path, name: str, size: tuple[int, int], grid: tuple[int, int]
+    vit_checkpoints: dict[str, tuple[Path, VisionTransformer]], name: str, size: tuple[int, int], grid: tuple[int, int]
 ) -> None:
-    torch.manual_seed(1)
-    src = VisionTransformer(VIT_SPECS[name])
-    path = tmp_path / VIT_SPECS[name].checkpoint
-    torch.save(src.state_dict(), path)
+    path, src = vit_checkpoints[name]
     net = build_backbone(BackboneConfig(name=name, weights=str(path)))  # type: ignore[arg-type]
     assert isinstance(net, ViTBackbone)
     loaded = net.vit.state_dict()
@@ -208,8 +219,6 @@ def test_vit_checkpoint_round_trip_and_forward(
     assert net.stride == VIT_SPECS[name].patch
     # Dense features are the normalised last-layer patch tokens in raster order.
     x = torch.rand(1, 3, *size)
-    from wvn.features.backbones.base import IMAGENET_MEAN, IMAGENET_STD, normalize
-
     with torch.no_grad():
         tokens = src(normalize(x, IMAGENET_MEAN, IMAGENET_STD))
     assert torch.allclose(net(x)[0, :, 1, 2], tokens[0, 1 + 1 * grid[1] + 2], atol=1e-5)
@@ -221,27 +230,29 @@ def test_random_init_vits8_without_weights() -> None:
     assert net(torch.rand(1, 3, 48, 64)).shape == (1, 384, 6, 8)
 
 
-def test_vit_checkpoint_errors(tmp_path: Path) -> None:
+def test_vit_checkpoint_errors(tmp_path: Path, vit_checkpoints: dict[str, tuple[Path, VisionTransformer]]) -> None:
     missing = tmp_path / "none.pth"
     with pytest.raises(WeightsNotFoundError, match=r"none\.pth.*dino_deitsmall8_pretrain\.pth"):
         ViTBackbone("dino_vits8", missing)
     with pytest.raises(WeightsNotFoundError, match=r"needs backbone\.weights.*dinov2_vits14_pretrain"):
         ViTBackbone("dinov2_vits14", None)
-    state = VisionTransformer(VIT_SPECS["dino_vits16"]).state_dict()
-    good = tmp_path / "good.pth"
-    torch.save(state, good)
+    good, src = vit_checkpoints["dino_vits16"]
     cut = tmp_path / "cut.pth"
-    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    cut.write_bytes(good.read_bytes()[:1_000_000])
     with pytest.raises(CheckpointError, match=r"cut\.pth \(truncated or not a torch file\)"):
         ViTBackbone("dino_vits16", cut)
-    renamed = dict(state)
-    renamed["blocks.0.attn.qkv.w"] = renamed.pop("blocks.0.attn.qkv.weight")
-    torch.save(renamed, tmp_path / "renamed.pth")
-    with pytest.raises(CheckpointError, match=r"missing keys \['blocks\.0\.attn\.qkv\.weight'\]; unexpected"):
+    state = src.state_dict()
+    partial = {k: v for k, v in state.items() if not k.startswith("blocks.")}
+    partial["blocks.0.attn.qkv.w"] = state["blocks.0.attn.qkv.weight"]
+    torch.save(partial, tmp_path / "renamed.pth")
+    with pytest.raises(CheckpointError, match=r"missing keys \['blocks\.0\.attn\.proj\.bias'.*unexpected keys \['blocks\.0\.attn\.qkv\.w'\]"):
         ViTBackbone("dino_vits16", tmp_path / "renamed.pth")
     # A DINO ViT-S/16 file given for ViT-S/8: patch and position shapes differ.
     with pytest.raises(CheckpointError, match=r"shape mismatches.*patch_embed\.proj\.weight"):
         ViTBackbone("dino_vits8", good)
+    # DINOv2 expects layer scale and the mask token that a DINO file lacks.
+    with pytest.raises(CheckpointError, match=r"missing keys \['blocks\.0\.ls1\.gamma'"):
+        ViTBackbone("dinov2_vits14", good)
     torch.save({"teacher": {"x": 1}}, tmp_path / "wrapped.pth")
     with pytest.raises(CheckpointError, match=r"plain state dict.*\['teacher'\]"):
         ViTBackbone("dino_vits16", tmp_path / "wrapped.pth")
@@ -315,8 +326,11 @@ def test_path_trapezoid() -> None:
 
 def test_segment_means_and_labels() -> None:
     seg = np.array([[0, 0, 1, 1], [0, 0, 1, 1], [2, 2, 2, 2], [2, 2, 2, 2]])
-    feats = torch.tensor([[[1.0, 3.0], [5.0, 5.0]]])  # (E=1, 2, 2): constant per 2x2 block
-    assert np.allclose(segment_means(feats, seg, 3)[:, 0], [1.0, 3.0, 5.0], atol=1e-6)
+    feats = torch.stack([torch.from_numpy(seg).float(), torch.arange(16.0).view(4, 4)])  # (2, 4, 4)
+    means = segment_means(feats, seg, 3)
+    assert np.allclose(means, [[0.0, 2.5], [1.0, 4.5], [2.0, 11.5]], atol=1e-6)
+    constant = segment_means(torch.full((1, 2, 2), 7.0), seg, 3)  # up-sampled 2x2 -> 4x4
+    assert np.allclose(constant, 7.0)
     with pytest.raises(InputError, match=r"segment labels must lie in \[0, 2\)"):
         segment_means(feats, seg, 2)
     trav = np.zeros((4, 4), bool)

@@ -19,6 +19,7 @@ from wvn.sim import (
     WorldObject,
     build_world,
     held_out_views,
+    world_map,
 )
 from wvn.sim.layout import BLOCKING_KINDS
 
@@ -160,3 +161,16 @@ def test_route_and_held_out_views_keep_clear_of_obstacles() -> None:
         assert T[2, 3] == pytest.approx(float(world.height_at(x, y)))
         assert int(world.class_at(x, y)) not in (TerrainClass.MUD, TerrainClass.WATER)
         assert all(np.hypot(o.x - x, o.y - y) > o.radius + 0.5 for o in blocking)
+
+
+def test_world_saves_as_loadable_mjcf_and_draws_a_map(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    world = build_world("grass-lake", 1, SMALL)
+    model = mujoco.MjModel.from_xml_path(str(world.save(tmp_path / "w")))
+    assert model.ngeom == _model(world).ngeom
+    img = world_map(world, 128)
+    assert img.shape == (128, 128, 3) and img.dtype == np.uint8
+    blue = (img[..., 2] > 120) & (img[..., 0] < 80)
+    assert blue.sum() > 100  # the lake
+    assert (img > 200).all(axis=2).sum() > 100  # the route and start in white
+    with pytest.raises(InputError, match="at least 64 px"):
+        world_map(world, 32)

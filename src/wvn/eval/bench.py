@@ -92,7 +92,9 @@ def _time(fn: Callable[[], Any], repeats: int) -> float:
 
 def _camera() -> CameraInfo:
     h, w = CAMERA_SIZE
-    T = np.array([[0.0, 0.0, 1.0, 0.4], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.6], [0, 0, 0, 1.0]])
+    T = np.array(
+        [[0.0, 0.0, 1.0, 0.4], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.6], [0, 0, 0, 1.0]]
+    )
     return CameraInfo.from_fov(h, w, 90.0, T)
 
 
@@ -102,7 +104,9 @@ def _pose(x: float) -> np.ndarray:
     return T
 
 
-def _drive(pipe: WVNPipeline, jpegs: list[bytes], x0: float, cam: CameraInfo) -> tuple[list[float], float]:
+def _drive(
+    pipe: WVNPipeline, jpegs: list[bytes], x0: float, cam: CameraInfo
+) -> tuple[list[float], float]:
     """Feed frames as a robot moving d_mis per frame (a mission node and a reprojection every
     frame: the worst case). Returns per-frame step times (ms) and the final x."""
     d = pipe.cfg.graph.d_mis
@@ -130,8 +134,13 @@ def _bench_config(cfg: WVNConfig, jpegs: list[bytes], frames: int) -> dict[str, 
     _, x = _drive(pipe, jpegs[:10], 0.0, cam)
     pipe.train(5)
 
-    res: dict[str, Any] = {"input_size": list(cfg.backbone.input_size), "camera_size": list(CAMERA_SIZE)}
-    res["decode_resize_ms"] = _time(lambda: resize_image(_decode(jpegs[1]), cfg.backbone.input_size), repeats)
+    res: dict[str, Any] = {
+        "input_size": list(cfg.backbone.input_size),
+        "camera_size": list(CAMERA_SIZE),
+    }
+    res["decode_resize_ms"] = _time(
+        lambda: resize_image(_decode(jpegs[1]), cfg.backbone.input_size), repeats
+    )
     res["backbone_ms"] = _time(lambda: ex.dense(small), repeats)
     seg = segment(small, cfg.segmentation)
     res["segmentation_ms"] = _time(lambda: segment(small, cfg.segmentation), repeats)
@@ -231,8 +240,11 @@ def _markdown(result: dict[str, Any]) -> str:
         lines.append(f"| {name} | {fmt.format(result[key])} | {fmt.format(d[key])} |")
     m = result["machine"]
     lines.append("")
-    lines.append(f"Machine: {m['cpu']}, {m['torch_threads']} torch threads, torch {m['torch']}"
-                 + (f", GPU {m['gpu']}" if "gpu" in m else "") + f"; backbone {result['backbone']} on {result['device']}.")
+    lines.append(
+        f"Machine: {m['cpu']}, {m['torch_threads']} torch threads, torch {m['torch']}"
+        + (f", GPU {m['gpu']}" if "gpu" in m else "")
+        + f"; backbone {result['backbone']} on {result['device']}."
+    )
     return "\n".join(lines)
 
 

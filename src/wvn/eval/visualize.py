@@ -18,15 +18,23 @@ def colorize(values: NDArray[np.floating], colormap: int = cv2.COLORMAP_TURBO) -
     return np.ascontiguousarray(bgr[..., ::-1])
 
 
-def _blend(image: NDArray[np.uint8], color: NDArray[np.uint8], alpha: float = 0.55) -> NDArray[np.uint8]:
-    return (image.astype(np.float32) * (1 - alpha) + color.astype(np.float32) * alpha).astype(np.uint8)
+def _blend(
+    image: NDArray[np.uint8], color: NDArray[np.uint8], alpha: float = 0.55
+) -> NDArray[np.uint8]:
+    return (image.astype(np.float32) * (1 - alpha) + color.astype(np.float32) * alpha).astype(
+        np.uint8
+    )
 
 
 def _label(panel: NDArray[np.uint8], text: str) -> NDArray[np.uint8]:
     out = panel.copy()
     scale = max(0.35, panel.shape[1] / 700.0)
-    cv2.putText(out, text, (4, int(16 * scale / 0.45)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 2)
-    cv2.putText(out, text, (4, int(16 * scale / 0.45)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1)
+    cv2.putText(
+        out, text, (4, int(16 * scale / 0.45)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 2
+    )
+    cv2.putText(
+        out, text, (4, int(16 * scale / 0.45)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1
+    )
     return out
 
 
@@ -51,7 +59,9 @@ def overlay_panel(
     conf = _blend(image, colorize(confidence, cv2.COLORMAP_VIRIDIS))
     panels = [
         _label(image, "image"),
-        _label(trav, "traversability" + (f" (thr {threshold:.2f})" if threshold is not None else "")),
+        _label(
+            trav, "traversability" + (f" (thr {threshold:.2f})" if threshold is not None else "")
+        ),
         _label(conf, "confidence"),
     ]
     if ground_truth is not None:

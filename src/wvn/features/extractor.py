@@ -2,7 +2,8 @@
 
 Composes a frozen backbone, the weak segmentation and the segment-wise mean, with an optional
 per-channel standardisation of the backbone features whose statistics are estimated on the first
-frames and then frozen (the learner sees a fixed input space; the statistics are saved with the model).
+frames and then frozen (the learner sees a fixed input space; the statistics are saved with the
+model).
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ def resize_image(image: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.
         return image
     shrink = h < image.shape[0] or w < image.shape[1]
     interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    return cv2.resize(image, (w, h), interpolation=interp)
+    out: NDArray[np.uint8] = cv2.resize(image, (w, h), interpolation=interp)
+    return out
 
 
 @dataclass
@@ -40,7 +42,8 @@ class ExtractedFeatures:
     Attributes:
         image: ``(h, w, 3)`` uint8, the image at the model input size.
         segments: ``(h, w)`` int64 segment ids in ``[0, n)``.
-        features: ``(n, E)`` float32 raw per-segment embeddings (see :meth:`FeatureExtractor.normalize`).
+        features: ``(n, E)`` float32 raw per-segment embeddings (see
+            :meth:`FeatureExtractor.normalize`).
         n_segments: ``n``.
     """
 
@@ -97,7 +100,12 @@ class FeatureStandardizer:
 
     def state_dict(self) -> dict[str, torch.Tensor | int]:
         with self._lock:
-            return {"sum": self._sum.clone(), "sq": self._sq.clone(), "n": self._n, "count": self.count}
+            return {
+                "sum": self._sum.clone(),
+                "sq": self._sq.clone(),
+                "n": self._n,
+                "count": self.count,
+            }
 
     def load_state_dict(self, state: dict[str, torch.Tensor | int]) -> None:
         with self._lock:
@@ -121,7 +129,9 @@ class FeatureExtractor:
         self.backbone = backbone if backbone is not None else build_backbone(backbone_cfg)
         self.device = torch.device(backbone_cfg.device)
         self.feature_dim = int(self.backbone.feature_dim)
-        self.standardizer = FeatureStandardizer(self.feature_dim) if backbone_cfg.standardize else None
+        self.standardizer = (
+            FeatureStandardizer(self.feature_dim) if backbone_cfg.standardize else None
+        )
 
     def normalize(self, features: torch.Tensor) -> torch.Tensor:
         """Standardise raw per-segment features ``(N, E)`` with the current statistics.

@@ -41,6 +41,7 @@ from wvn.sim.operator import (
     horizon_baseline,
     horizon_row,
 )
+from wvn.sim.overview import world_map
 from wvn.sim.recorder import SimRecorder, gt_to_mono8, record_demonstration
 from wvn.sim.simulator import Frame, RenderError, Simulator
 from wvn.sim.terrain import (
@@ -80,4 +81,5 @@ __all__ = [
     "horizon_row",
     "record_demonstration",
     "sim_camera",
+    "world_map",
 ]

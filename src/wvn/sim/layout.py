@@ -408,26 +408,28 @@ def generate_layout(
         class_map[dist < style.path_width / 2 + edge] = TerrainClass.DIRT_PATH
         normals = _normals(path)
         n = len(path)
-        # the operator leaves the path through a patch of tall grass, and walks around a tree on it
-        i_grass = int(rng.integers(n))
-        i_tree = (i_grass + n // 2 + int(rng.integers(-n // 8, n // 8))) % n
-        side = 1.0 if rng.random() < 0.5 else -1.0
-        offsets = _detour(path, i_grass, 6.0, side * 2.8) + _detour(path, i_tree, 3.0, -side * 1.6)
+        # twice per lap the operator leaves the path through a patch of tall grass, and twice it
+        # walks around a tree standing on the path
+        i0 = int(rng.integers(n))
+        jitter = [int(j) for j in rng.integers(-n // 16, n // 16, size=3)]
+        grass_at = [i0, (i0 + n // 2 + jitter[0]) % n]
+        trees_at = [(i0 + n // 4 + jitter[1]) % n, (i0 + 3 * n // 4 + jitter[2]) % n]
+        sides = [1.0 if rng.random() < 0.5 else -1.0 for _ in range(4)]
+        offsets = np.zeros(n)
+        for i, side in zip(grass_at, sides[:2], strict=True):
+            offsets += _detour(path, i, 7.0, side * 3.0)
+        for i, side in zip(trees_at, sides[2:], strict=True):
+            offsets += _detour(path, i, 3.0, side * 1.6)
         route = path + normals * offsets[:, None]
-        gx, gy = route[i_grass]
-        layout_rng_objects.append(
-            WorldObject(
-                "tall_grass",
-                float(gx),
-                float(gy),
-                float(rng.uniform(2.0, 2.4)),
-                float(rng.uniform(1.0, 1.3)),
+        for i in grass_at:
+            radius, height = float(rng.uniform(2.4, 3.0)), float(rng.uniform(1.0, 1.3))
+            layout_rng_objects.append(
+                WorldObject("tall_grass", float(route[i, 0]), float(route[i, 1]), radius, height)
             )
-        )
-        tx, ty = path[i_tree] - normals[i_tree] * side * 0.1
-        layout_rng_objects.append(
-            WorldObject("tree" if preset != "forest" else "fir", float(tx), float(ty), 0.2)
-        )
+        for i, side in zip(trees_at, sides[2:], strict=True):
+            tx, ty = path[i] - normals[i] * side * 0.1
+            kind: ObjectKind = "fir" if preset == "forest" else "tree"
+            layout_rng_objects.append(WorldObject(kind, float(tx), float(ty), 0.2))
 
     keepout = [(lake[0], lake[1], lake[2] * 1.05)] if lake is not None else []
     placer = _Placer(rng, size, route if preset != "flat" else np.zeros((0, 2)), class_map, keepout)

@@ -83,6 +83,18 @@ def _speckles(
     return seeds.astype(np.float32)
 
 
+def _pebbles(
+    rng: np.random.Generator, shape: tuple[int, int], density: float, sigma: float
+) -> FloatImage:
+    """Soft round dots ``(H, W)`` in ``[0, 1]``: a fraction ``density`` of seeds blurred by
+    ``sigma`` pixels (round where a dilated single pixel would look like a cross)."""
+    seeds = (rng.random(shape) < density).astype(np.float32)
+    dots = cv2.GaussianBlur(seeds, (0, 0), max(sigma, 0.5))
+    return np.asarray(
+        np.clip(dots * (2 * np.pi * max(sigma, 0.5) ** 2), 0.0, 1.0), dtype=np.float32
+    )
+
+
 def _mix(
     base: tuple[float, float, float], other: tuple[float, float, float], t: FloatImage
 ) -> FloatImage:
@@ -101,8 +113,8 @@ def _class_pattern(
     if cls is TerrainClass.DIRT_PATH:
         img = _mix(base, (0.42, 0.33, 0.23), fractal_noise(rng, shape, cells=16, octaves=4))
         img *= (0.85 + 0.3 * rng.random(shape, dtype=np.float32))[..., None]
-        img = _blend(img, (0.72, 0.68, 0.62), _speckles(rng, shape, 0.004, px // 2))
-        return _blend(img, (0.30, 0.24, 0.17), 0.7 * _speckles(rng, shape, 0.002, px // 2))
+        img = _blend(img, (0.66, 0.60, 0.52), 0.8 * _pebbles(rng, shape, 0.003, 0.6 * px))
+        return _blend(img, (0.30, 0.24, 0.17), 0.7 * _pebbles(rng, shape, 0.002, 0.5 * px))
     if cls is TerrainClass.SHORT_GRASS:
         img = _mix(base, (0.45, 0.55, 0.20), fractal_noise(rng, shape, cells=8, octaves=3))
         img *= (0.7 + 0.5 * streak_noise(rng, shape, length=3 * px))[..., None]

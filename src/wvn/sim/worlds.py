@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
@@ -104,6 +105,17 @@ class World:
     def class_at(self, x: FloatArray | float, y: FloatArray | float) -> NDArray[np.uint8]:
         """Ground :class:`TerrainClass` at world points."""
         return self.layout.class_at(x, y)
+
+    def save(self, directory: str | Path) -> Path:
+        """Write the MJCF as ``world.xml`` beside its texture PNGs into ``directory`` (created if
+        needed); returns the XML's path, loadable with ``mujoco.MjModel.from_xml_path``."""
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, data in self.assets.items():
+            (out / name).write_bytes(data)
+        xml = out / "world.xml"
+        xml.write_text(self.mjcf)
+        return xml
 
     def compose(self, robot_body: str = "", actuators: str = "") -> str:
         """The world MJCF with a robot's ``<body>`` XML and its actuator elements inserted."""

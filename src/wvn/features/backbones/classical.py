@@ -68,7 +68,7 @@ def _orientation_maps(lum: Tensor) -> Tensor:
     sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], device=lum.device) / 8
     kernels = torch.stack([sobel, sobel.T]).unsqueeze(1).to(lum.dtype)
     g = F.conv2d(F.pad(lum, (1, 1, 1, 1), mode="replicate"), kernels)
-    mag = torch.sqrt(g[:, :1] ** 2 + g[:, 1:] ** 2 + 1e-12)
+    mag = torch.sqrt(g[:, :1] ** 2 + g[:, 1:] ** 2)
     theta = torch.atan2(g[:, 1:], g[:, :1]) % math.pi  # unsigned orientation
     pos = theta / math.pi * N_ORIENTATIONS - 0.5
     lo = torch.floor(pos)
@@ -88,7 +88,8 @@ def _cell_mean(x: Tensor, stride: int) -> Tensor:
 def _hist_features(votes_cells: Tensor) -> Tensor:
     """Normalise the orientation bins by the summed magnitude; keep the mean magnitude."""
     hist, mag = votes_cells[:, :-1], votes_cells[:, -1:]
-    return torch.cat([hist / (hist.sum(dim=1, keepdim=True) + 1e-6), mag], dim=1)
+    # The floor keeps flat cells' histograms near 0 instead of amplifying rounding noise.
+    return torch.cat([hist / (hist.sum(dim=1, keepdim=True) + 1e-3), mag], dim=1)
 
 
 def classical_features(images: Tensor, stride: int = 8) -> Tensor:

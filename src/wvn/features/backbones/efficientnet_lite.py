@@ -244,7 +244,8 @@ def load_lite0_weights(model: EfficientNetLite0, path: str | Path | None = None)
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
-        raise CheckpointError(f"EfficientNet-Lite0 weights {p} do not match the architecture: {exc}") from exc
+        detail = " ".join(str(exc).split())  # torch's message spans several lines
+        raise CheckpointError(f"EfficientNet-Lite0 weights {p} do not match the architecture: {detail}") from exc
 
 
 def resample_to(x: Tensor, size: tuple[int, int]) -> Tensor:
