@@ -27,6 +27,7 @@ __all__ = [
     "BackboneConfig",
     "CameraConfig",
     "ConfidenceConfig",
+    "DemoConfig",
     "GraphConfig",
     "LearningConfig",
     "ReplayConfig",
@@ -430,6 +431,43 @@ class SimConfig:
 
 
 @dataclass
+class DemoConfig:
+    """The ``wvn demo`` run: online learning during a simulated demonstration, then evaluation.
+
+    The demonstration itself (world, duration, rates, image size, operator) is :class:`SimConfig`.
+    """
+
+    learning: Literal["sync", "thread"] = "sync"
+    """``sync``: ``steps_per_frame`` learning steps after each camera frame, in the caller's
+    thread (reproducible, independent of the machine's speed); ``thread``: the background learner
+    trains while the simulation runs (the step count then depends on the machine)."""
+    steps_per_frame: int = 4
+    """Learning steps after each camera frame in ``sync`` mode (at 2 Hz over 120 s about 950
+    steps, the paper's ~800 steps in 2 minutes of Fig. 8)."""
+    eval_every: int = 25
+    """Evaluate on the held-out views every this many learning steps (the learning curve)."""
+    n_overlays: int = 5
+    """Overlay PNGs written, at evaluation points spread evenly over the run (the last included)."""
+    overlay_views: int = 4
+    """Held-out views shown as rows of each overlay PNG."""
+    input_size: tuple[int, int] | None = None
+    """``(height, width)`` backbone input for the demo; ``None`` keeps ``backbone.input_size``."""
+    torch_threads: int = 0
+    """Torch intra-op threads of the demo's thread (backbone, ``sync`` learning); 0 leaves torch's
+    default."""
+
+    def __post_init__(self) -> None:
+        for name in ("steps_per_frame", "eval_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"demo.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("n_overlays", "overlay_views", "torch_threads"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"demo.{name} must be >= 0, got {getattr(self, name)}")
+        if self.input_size is not None and min(self.input_size) < 32:
+            raise ConfigError(f"demo.input_size must be at least 32x32, got {self.input_size}")
+
+
+@dataclass
 class WVNConfig:
     """Everything wvn needs, with the paper's defaults."""
 
@@ -444,6 +482,7 @@ class WVNConfig:
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    demo: DemoConfig = field(default_factory=DemoConfig)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -26,6 +26,7 @@ from wvn.eval.feature_study import (
     segment_means,
 )
 from wvn.features.backbones import Backbone, build_backbone
+from wvn.features.backbones.base import IMAGENET_MEAN, IMAGENET_STD, normalize
 from wvn.features.backbones.classical import ClassicalBackbone, classical_features, rgb_to_lab
 from wvn.features.backbones.efficientnet_lite import (
     EfficientNetLite0,
@@ -41,7 +42,6 @@ from wvn.features.backbones.vit import (
     ViTBackbone,
     interpolate_pos_embed,
 )
-from wvn.features.backbones.base import IMAGENET_MEAN, IMAGENET_STD, normalize
 
 CAT_CLASSES = range(281, 286)  # ImageNet tabby, tiger cat, Persian, Siamese, Egyptian cat
 
@@ -106,7 +106,10 @@ def test_lite0_weight_errors(tmp_path: Path, lite0: EfficientNetLite0) -> None:
     ],
 )
 def test_lite0_backbone_shapes(
-    layers: tuple[int, ...], stride: int | None, size: tuple[int, int], expected: tuple[int, int, tuple[int, int]]
+    layers: tuple[int, ...],
+    stride: int | None,
+    size: tuple[int, int],
+    expected: tuple[int, int, tuple[int, int]],
 ) -> None:
     net = build_backbone(BackboneConfig(layers=layers, feature_stride=stride), random_init=True)
     dim, s, hw = expected
@@ -180,7 +183,9 @@ def _official_keys(layer_scale: bool, mask_token: bool) -> set[str]:
     ("name", "n_keys", "pos_tokens", "patch"),
     [("dino_vits8", 150, 785, 8), ("dino_vits16", 150, 197, 16), ("dinov2_vits14", 175, 1370, 14)],
 )
-def test_vit_state_dict_matches_official_format(name: str, n_keys: int, pos_tokens: int, patch: int) -> None:
+def test_vit_state_dict_matches_official_format(
+    name: str, n_keys: int, pos_tokens: int, patch: int
+) -> None:
     spec = VIT_SPECS[name]
     state = VisionTransformer(spec).state_dict()
     assert set(state) == _official_keys(spec.layer_scale, spec.mask_token)
@@ -189,11 +194,15 @@ def test_vit_state_dict_matches_official_format(name: str, n_keys: int, pos_toke
     assert state["patch_embed.proj.weight"].shape == (384, 3, patch, patch)
     assert state["blocks.11.attn.qkv.weight"].shape == (1152, 384)
     assert state["blocks.0.mlp.fc1.weight"].shape == (1536, 384)
-    assert sum(v.numel() for k, v in state.items() if k != "pos_embed") == pytest.approx(21.6e6, rel=0.03)
+    assert sum(v.numel() for k, v in state.items() if k != "pos_embed") == pytest.approx(
+        21.6e6, rel=0.03
+    )
 
 
 @pytest.fixture(scope="module")
-def vit_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, VisionTransformer]]:
+def vit_checkpoints(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> dict[str, tuple[Path, VisionTransformer]]:
     """Format-true full-size checkpoints of random ViT-S/16 and DINOv2 ViT-S/14, written once."""
     out = {}
     torch.manual_seed(1)
@@ -205,9 +214,15 @@ def vit_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple
     return out
 
 
-@pytest.mark.parametrize(("name", "size", "grid"), [("dino_vits16", (64, 100), (4, 6)), ("dinov2_vits14", (70, 90), (5, 6))])
+@pytest.mark.parametrize(
+    ("name", "size", "grid"),
+    [("dino_vits16", (64, 100), (4, 6)), ("dinov2_vits14", (70, 90), (5, 6))],
+)
 def test_vit_checkpoint_round_trip_and_forward(
-    vit_checkpoints: dict[str, tuple[Path, VisionTransformer]], name: str, size: tuple[int, int], grid: tuple[int, int]
+    vit_checkpoints: dict[str, tuple[Path, VisionTransformer]],
+    name: str,
+    size: tuple[int, int],
+    grid: tuple[int, int],
 ) -> None:
     path, src = vit_checkpoints[name]
     net = build_backbone(BackboneConfig(name=name, weights=str(path)))  # type: ignore[arg-type]
@@ -230,11 +245,15 @@ def test_random_init_vits8_without_weights() -> None:
     assert net(torch.rand(1, 3, 48, 64)).shape == (1, 384, 6, 8)
 
 
-def test_vit_checkpoint_errors(tmp_path: Path, vit_checkpoints: dict[str, tuple[Path, VisionTransformer]]) -> None:
+def test_vit_checkpoint_errors(
+    tmp_path: Path, vit_checkpoints: dict[str, tuple[Path, VisionTransformer]]
+) -> None:
     missing = tmp_path / "none.pth"
     with pytest.raises(WeightsNotFoundError, match=r"none\.pth.*dino_deitsmall8_pretrain\.pth"):
         ViTBackbone("dino_vits8", missing)
-    with pytest.raises(WeightsNotFoundError, match=r"needs backbone\.weights.*dinov2_vits14_pretrain"):
+    with pytest.raises(
+        WeightsNotFoundError, match=r"needs backbone\.weights.*dinov2_vits14_pretrain"
+    ):
         ViTBackbone("dinov2_vits14", None)
     good, src = vit_checkpoints["dino_vits16"]
     cut = tmp_path / "cut.pth"
@@ -245,7 +264,11 @@ def test_vit_checkpoint_errors(tmp_path: Path, vit_checkpoints: dict[str, tuple[
     partial = {k: v for k, v in state.items() if not k.startswith("blocks.")}
     partial["blocks.0.attn.qkv.w"] = state["blocks.0.attn.qkv.weight"]
     torch.save(partial, tmp_path / "renamed.pth")
-    with pytest.raises(CheckpointError, match=r"missing keys \['blocks\.0\.attn\.proj\.bias'.*unexpected keys \['blocks\.0\.attn\.qkv\.w'\]"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"missing keys \['blocks\.0\.attn\.proj\.bias'.*"
+        r"unexpected keys \['blocks\.0\.attn\.qkv\.w'\]",
+    ):
         ViTBackbone("dino_vits16", tmp_path / "renamed.pth")
     # A DINO ViT-S/16 file given for ViT-S/8: patch and position shapes differ.
     with pytest.raises(CheckpointError, match=r"shape mismatches.*patch_embed\.proj\.weight"):
@@ -266,7 +289,11 @@ def test_pos_embed_interpolation() -> None:
     assert out.shape == (1, 1 + 20 * 9, 8)
     assert torch.equal(out[:, 0], pos[:, 0])
     const = torch.ones(1, 1 + 14 * 14, 8) * torch.arange(8.0)
-    assert torch.allclose(interpolate_pos_embed(const, 28, 28), torch.ones(1, 1 + 28 * 28, 8) * torch.arange(8.0), atol=1e-5)
+    assert torch.allclose(
+        interpolate_pos_embed(const, 28, 28),
+        torch.ones(1, 1 + 28 * 28, 8) * torch.arange(8.0),
+        atol=1e-5,
+    )
 
 
 def test_attention_matches_the_explicit_formula() -> None:
@@ -301,7 +328,9 @@ def test_classical_shapes_and_orientation() -> None:
     net = build_backbone(BackboneConfig(name="classical"))
     assert isinstance(net, ClassicalBackbone) and net.feature_dim == 54 and net.stride == 8
     assert net(torch.rand(2, 3, 50, 67)).shape == (2, 54, 7, 9)
-    assert build_backbone(BackboneConfig(name="classical", feature_stride=4))(torch.rand(1, 3, 32, 32)).shape == (1, 54, 8, 8)
+    assert build_backbone(BackboneConfig(name="classical", feature_stride=4))(
+        torch.rand(1, 3, 32, 32)
+    ).shape == (1, 54, 8, 8)
     cols = torch.arange(64.0)
     vertical = ((cols // 4) % 2).view(1, 1, 1, 64).expand(1, 3, 64, 64).contiguous()
     horizontal = vertical.transpose(2, 3)
@@ -346,20 +375,32 @@ def test_soft_logreg_and_confidence() -> None:
     x = np.concatenate([rng.normal(2.0, 0.5, (40, 3)), rng.normal(-2.0, 0.5, (60, 3))])
     y = np.r_[np.full(40, 0.9), np.zeros(60)]
     model = fit_soft_logreg(x, y)
-    assert model.predict_proba(np.array([[2.0, 2.0, 2.0], [-2.0, -2.0, -2.0]]))[:, 1].round().tolist() == [1.0, 0.0]
+    assert model.predict_proba(np.array([[2.0, 2.0, 2.0], [-2.0, -2.0, -2.0]]))[
+        :, 1
+    ].round().tolist() == [1.0, 0.0]
     conf = positive_confidence(x, y, rank=1)
     assert conf[:40].mean() > 0.8 and conf[40:].mean() < 0.05
 
 
 def test_feature_study_runs_on_rugd(shared_data: Path) -> None:
     results = run_study(
-        shared_data / "rugd", [Variant("classical")], sizes=(224,), splits=("fixed",), objectives=("trav",), log=False
+        shared_data / "rugd",
+        [Variant("classical")],
+        sizes=(224,),
+        splits=("fixed",),
+        objectives=("trav",),
+        log=False,
     )
     assert len(results) == 1
     r = results[0]
     assert (r.variant, r.size, r.feature_dim, r.feature_map) == ("classical", 224, 54, (28, 28))
     assert 0.6 < r.auroc <= 1.0 and 0.0 < r.pixel_accuracy <= 1.0
-    assert set(r.per_frame_accuracy) == {"park-2_02001", "trail-11_02001", "trail-3_02001", "trail-4_02001"}
+    assert set(r.per_frame_accuracy) == {
+        "park-2_02001",
+        "trail-11_02001",
+        "trail-3_02001",
+        "trail-4_02001",
+    }
     assert "classical" in format_table(results)
 
 

@@ -27,12 +27,17 @@ from wvn.io.rugd import (
 def _colormap() -> RugdColormap:
     rng = np.random.default_rng(0)
     colors = rng.choice(256**3, size=len(RUGD_CLASSES), replace=False)
-    rgb = np.stack([(colors >> 16) & 255, (colors >> 8) & 255, colors & 255], axis=1).astype(np.uint8)
+    rgb = np.stack([(colors >> 16) & 255, (colors >> 8) & 255, colors & 255], axis=1).astype(
+        np.uint8
+    )
     return RugdColormap(RUGD_CLASSES, rgb)
 
 
 def _write_colormap(path: Path, cmap: RugdColormap) -> None:
-    lines = [f"{i} {n} {r} {g} {b}" for i, (n, (r, g, b)) in enumerate(zip(cmap.names, cmap.colors, strict=True))]
+    lines = [
+        f"{i} {n} {r} {g} {b}"
+        for i, (n, (r, g, b)) in enumerate(zip(cmap.names, cmap.colors, strict=True))
+    ]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -52,8 +57,28 @@ def test_traversable_mapping() -> None:
     ids = np.arange(len(RUGD_CLASSES))
     mask = traversable_mask(ids)
     assert {RUGD_CLASSES[i] for i in ids[mask]} == TRAVERSABLE_CLASSES
-    assert TRAVERSABLE_CLASSES == {"dirt", "sand", "grass", "asphalt", "gravel", "mulch", "concrete", "rock-bed"}
-    for name in ("void", "tree", "bush", "sky", "water", "rock", "log", "bridge", "person", "building"):
+    assert {
+        "dirt",
+        "sand",
+        "grass",
+        "asphalt",
+        "gravel",
+        "mulch",
+        "concrete",
+        "rock-bed",
+    } == TRAVERSABLE_CLASSES
+    for name in (
+        "void",
+        "tree",
+        "bush",
+        "sky",
+        "water",
+        "rock",
+        "log",
+        "bridge",
+        "person",
+        "building",
+    ):
         assert not mask[RUGD_CLASSES.index(name)], name
     assert valid_mask(ids).tolist() == [False] + [True] * 24
     with pytest.raises(InputError, match=r"\[0, 24\], got \[0, 25\]"):
@@ -110,7 +135,7 @@ def test_shared_rugd_frames(shared_data: Path) -> None:
     assert len(ds) == 12
     s = ds["trail-3_00001"]
     assert s.image.shape == (550, 688, 3) and s.image.dtype == np.uint8
-    assert s.class_ids.shape == (550, 688) and 0 <= s.class_ids.min() and s.class_ids.max() < 25
+    assert s.class_ids.shape == (550, 688) and s.class_ids.min() >= 0 and s.class_ids.max() < 25
     bottom = s.class_ids[-100:]
     assert np.bincount(bottom.ravel()).argmax() == RUGD_CLASSES.index("asphalt")  # the road ahead
     assert traversable_mask(bottom).mean() > 0.95

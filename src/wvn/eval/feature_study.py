@@ -28,7 +28,57 @@ Protocol (all fixed, deterministic):
   whole frames. For scale: calling every lower-half pixel traversable scores 0.91 accuracy, and
   the 4 test frames hold ~240 segments, so differences below ~3 points are within noise.
 
-RESULTS_PLACEHOLDER
+Two splits: ``fixed`` is the 8/4 split above; ``loso`` leaves one sequence out at a time (7
+folds, every frame tested once, on a place not seen in training).
+
+Result of ``python -m wvn.eval.feature_study`` (deterministic; ~2 min on 2 shared cores).
+``acc auroc`` per split and objective; ``acc_all`` = whole-frame accuracy (fixed, trav)::
+
+    variant          size    E   map  fixed-trav   fixed-wvn   loso-trav    loso-wvn acc_all
+    lite0[5]          224  112 14x14 0.399 0.812 0.513 0.814 0.521 0.811 0.649 0.826   0.682
+    lite0[4+5]        224  192 14x14 0.369 0.782 0.486 0.777 0.484 0.813 0.617 0.830   0.667
+    lite0[6]          224  192   7x7 0.454 0.740 0.563 0.804 0.483 0.802 0.577 0.836   0.719
+    lite0[3]          224   40 28x28 0.564 0.777 0.726 0.816 0.647 0.849 0.753 0.871   0.748
+    lite0[2+3]/s8     224   64 28x28 0.492 0.776 0.630 0.811 0.621 0.841 0.717 0.860   0.712
+    lite0[3+4]        224  120 28x28 0.365 0.731 0.533 0.733 0.527 0.796 0.648 0.820   0.649
+    lite0[3+5]        224  152 28x28 0.398 0.810 0.496 0.814 0.517 0.817 0.620 0.828   0.682
+    lite0[3+5]/s16    224  152 14x14 0.404 0.796 0.500 0.809 0.516 0.825 0.641 0.838   0.684
+    lite0[2+3+5]/s8   224  176 28x28 0.385 0.806 0.500 0.815 0.517 0.819 0.625 0.832   0.675
+    classical         224   54 28x28 0.594 0.815 0.746 0.861 0.591 0.786 0.716 0.799   0.764
+    lite0[5]          448  112 28x28 0.545 0.794 0.609 0.825 0.609 0.839 0.679 0.855   0.763
+    lite0[4+5]        448  192 28x28 0.473 0.799 0.578 0.815 0.534 0.819 0.661 0.848   0.722
+    lite0[6]          448  192 14x14 0.461 0.765 0.649 0.840 0.508 0.802 0.654 0.848   0.723
+    lite0[3]          448   40 56x56 0.580 0.809 0.701 0.844 0.643 0.838 0.792 0.857   0.758
+    lite0[2+3]/s8     448   64 56x56 0.511 0.798 0.651 0.829 0.599 0.821 0.733 0.843   0.731
+    lite0[3+4]        448  120 56x56 0.490 0.785 0.631 0.787 0.561 0.826 0.702 0.839   0.726
+    lite0[3+5]        448  152 56x56 0.500 0.795 0.607 0.825 0.565 0.823 0.664 0.846   0.735
+    lite0[3+5]/s16    448  152 28x28 0.493 0.801 0.595 0.823 0.558 0.822 0.659 0.845   0.732
+    lite0[2+3+5]/s8   448  176 56x56 0.500 0.797 0.605 0.824 0.547 0.814 0.656 0.841   0.735
+    classical         448   54 56x56 0.592 0.784 0.851 0.796 0.601 0.777 0.757 0.804   0.762
+
+``lite0[3+5]`` is stages 3 and 5 concatenated at stride 8, ``/s16`` the same pooled to stride 16.
+Without the per-channel standardisation (``--no-standardize-too``, fixed split) accuracy drops
+in all 32 cells and AUROC in 30, e.g. ``lite0[5]`` at 448 px, trav: 0.477 / 0.706 instead of
+0.545 / 0.794; the classical features fall to AUROC 0.54-0.56. Backbone time per 448 px image
+(one thread, best of 7, interleaved in one run on a loaded machine): stage 3 only 43 ms, stage 5
+58 ms, stages 3+5 75 ms, classical 34 ms; a random-init DINO ViT-S/8 ~4.1 s (~100x stage 3).
+
+Choice (``BackboneConfig`` defaults): **layers (3,), i.e. stage 3, 40 channels at stride 8;
+input 448 px.** Stage 3 is the best EfficientNet-Lite0 variant in all 8 accuracy cells (size x
+split x objective) and has the best AUROC in 6 of them (0.1 point behind in a seventh, 3.5
+behind stage 5 at 224 px, fixed, trav); its lower-half accuracy beats the stride-16 stage-5
+baseline (``lite0[5]``) by 3-21 points, and on unseen places (``loso``) it beats the classical
+features in every cell: colour statistics transfer worse. Adding the deeper, more semantic
+stages (multi-scale ``3+5``, ``2+3+5``, ``3+4``) does not help on this proxy; with ~500
+training segments the extra 80-150 channels presumably add more variance than signal. Stage 3
+is also the cheapest: the trunk stops after block 4, and a mission node stores 100 x 40 float16
+= 8 kB (7000 nodes: 56 MB). 448 px stays the default (quality preset) because on the
+same-route split it gains ~3 AUROC points over 224 px for stage 3; on unseen places 224 px is
+about 1 point better, so the 224 px ``realtime`` preset loses little. The proxy favours
+low-level cues (RUGD labels grass and dirt traversable, trees and bushes not, and the classical
+colour/texture baseline is competitive), so re-run it with the DINO checkpoints (``--vit``) when
+they are available; the accuracy at 0.5 is also sensitive to the positive-unlabelled labels
+(compare the ``trav`` and ``wvn`` columns), the AUROC much less.
 """
 
 from __future__ import annotations
@@ -175,24 +225,30 @@ def path_trapezoid(height: int, width: int) -> NDArray[np.bool_]:
     top = 0.6 * height
     t = np.clip((rows - top) / (height - top), 0.0, 1.0)
     half_width = (0.05 + 0.15 * t) * width
-    return (rows >= top) & (np.abs(cols - width / 2) <= half_width)  # type: ignore[no-any-return]
+    return (rows >= top) & (np.abs(cols - width / 2) <= half_width)
 
 
-def segment_means(features: torch.Tensor, segments: NDArray[np.integer], n: int) -> NDArray[np.float64]:
-    """Per-segment means ``(n, E)`` of dense features ``(E, h, w)`` up-sampled to ``segments`` ``(H, W)``.
+def segment_means(
+    features: torch.Tensor, segments: NDArray[np.integer], n: int
+) -> NDArray[np.float64]:
+    """Per-segment means ``(n, E)`` of features ``(E, h, w)`` up-sampled to ``segments`` ``(H, W)``.
 
     Raises:
         InputError: ``segments`` holds a label outside ``[0, n)``.
     """
     if segments.min() < 0 or segments.max() >= n:
-        raise InputError(f"segment labels must lie in [0, {n}), got [{segments.min()}, {segments.max()}]")
+        raise InputError(
+            f"segment labels must lie in [0, {n}), got [{segments.min()}, {segments.max()}]"
+        )
     h, w = segments.shape
-    dense = F.interpolate(features[None].float(), size=(h, w), mode="bilinear", align_corners=False)[0]
+    dense = F.interpolate(
+        features[None].float(), size=(h, w), mode="bilinear", align_corners=False
+    )[0]
     flat = dense.reshape(dense.shape[0], -1).T.double()
     idx = torch.from_numpy(segments.reshape(-1).astype(np.int64))
     sums = torch.zeros(n, flat.shape[1], dtype=torch.float64).index_add_(0, idx, flat)
     counts = torch.bincount(idx, minlength=n).clamp(min=1).double()
-    return (sums / counts[:, None]).numpy()  # type: ignore[no-any-return]
+    return (sums / counts[:, None]).numpy()
 
 
 def segment_labels(
@@ -202,7 +258,7 @@ def segment_labels(
     path: NDArray[np.bool_],
     n: int,
 ) -> NDArray[np.float64]:
-    """``(n,)`` soft labels: traversable fraction of each segment's valid pixels on ``path``, else 0.
+    """``(n,)`` soft labels: traversable fraction of a segment's valid pixels on ``path``, else 0.
 
     All masks are ``(H, W)`` like ``segments``.
     """
@@ -210,18 +266,18 @@ def segment_labels(
     on = (path & valid).reshape(-1)
     hits = np.bincount(seg[on], minlength=n).astype(np.float64)
     trav = np.bincount(seg[on], weights=traversable.reshape(-1)[on].astype(np.float64), minlength=n)
-    return np.where(hits > 0, trav / np.maximum(hits, 1.0), 0.0)  # type: ignore[no-any-return]
+    return np.where(hits > 0, trav / np.maximum(hits, 1.0), 0.0)
 
 
 def positive_confidence(
     x: NDArray[np.float64], y: NDArray[np.float64], rank: int = PCA_RANK, k_sigma: float = K_SIGMA
 ) -> NDArray[np.float64]:
-    """Confidence ``(n,)`` that each sample of ``x`` ``(n, E)`` resembles the positives (``y >= 0.5``).
+    """Confidence ``(n,)`` that each sample of ``x`` ``(n, E)`` resembles the positives (y >= 0.5).
 
     The error of reconstructing a sample from the positives' top ``rank`` principal components
     plays the auto-encoder's reconstruction loss ``L``; with ``mu, sigma`` the positives' mean and
-    deviation of ``L``, the confidence is 1 below ``mu`` and ``exp(-(L - mu)^2 / (2 (k_sigma sigma)^2))``
-    above (paper III-D.1).
+    deviation of ``L``, the confidence is 1 below ``mu`` and
+    ``exp(-(L - mu)^2 / (2 (k_sigma sigma)^2))`` above (paper III-D.1).
     """
     pos = x[y >= 0.5]
     if len(pos) < 2:
@@ -232,7 +288,7 @@ def positive_confidence(
     centred = x - mean
     err = ((centred - centred @ basis.T @ basis) ** 2).mean(axis=1)
     mu, sigma = err[y >= 0.5].mean(), err[y >= 0.5].std() + 1e-12
-    return np.where(err <= mu, 1.0, np.exp(-((err - mu) ** 2) / (2.0 * (k_sigma * sigma) ** 2)))  # type: ignore[no-any-return]
+    return np.where(err <= mu, 1.0, np.exp(-((err - mu) ** 2) / (2.0 * (k_sigma * sigma) ** 2)))
 
 
 def fit_soft_logreg(
@@ -241,7 +297,7 @@ def fit_soft_logreg(
     c: float = LOGREG_C,
     negative_weight: NDArray[np.float64] | None = None,
 ) -> LogisticRegression:
-    """Class-balanced logistic regression on soft labels ``y`` ``(n,)`` in ``[0, 1]``, samples ``(n, E)``.
+    """Class-balanced logistic regression of samples ``(n, E)`` on soft labels ``y`` ``(n,)``.
 
     Each sample enters as a positive with weight ``y`` and as a negative with weight
     ``(1 - y) * negative_weight``; the two classes are rescaled to equal total weight.
@@ -271,10 +327,17 @@ def _prepare(ds: RugdDataset, names: Sequence[str], size: int) -> list[_Frame]:
     frames = []
     for name in names:
         s = ds[name]
-        image = cv2.resize(s.image, (size, size), interpolation=cv2.INTER_AREA)
-        ids = cv2.resize(s.class_ids.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST)
-        seg = slic(image, n_segments=N_SEGMENTS, compactness=COMPACTNESS, start_label=0).astype(np.int64)
-        frames.append(_Frame(name, image, traversable_mask(ids), valid_mask(ids), seg, int(seg.max()) + 1))
+        image = np.asarray(
+            cv2.resize(s.image, (size, size), interpolation=cv2.INTER_AREA), dtype=np.uint8
+        )
+        ids = np.asarray(
+            cv2.resize(s.class_ids.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST),
+            dtype=np.int64,
+        )
+        seg = slic(image, n_segments=N_SEGMENTS, compactness=COMPACTNESS, start_label=0)
+        seg = np.asarray(seg, dtype=np.int64)
+        n = int(seg.max()) + 1
+        frames.append(_Frame(name, image, traversable_mask(ids), valid_mask(ids), seg, n))
     return frames
 
 
@@ -366,7 +429,12 @@ def _score(
             correct_full += int(((prob >= 0.5) == f.traversable)[f.valid].sum())
             n_full += int(f.valid.sum())
     s, t = np.concatenate(scores), np.concatenate(truth)
-    return float(((s >= 0.5) == t).mean()), float(roc_auc_score(t, s)), correct_full / n_full, per_frame
+    return (
+        float(((s >= 0.5) == t).mean()),
+        float(roc_auc_score(t, s)),
+        correct_full / n_full,
+        per_frame,
+    )
 
 
 def run_study(
@@ -387,7 +455,9 @@ def run_study(
     for size in sizes:
         frames = _prepare(ds, names, size)
         path = path_trapezoid(size, size)
-        labels = [segment_labels(f.segments, f.traversable, f.valid, path, f.n_segments) for f in frames]
+        labels = [
+            segment_labels(f.segments, f.traversable, f.valid, path, f.n_segments) for f in frames
+        ]
         for v in variants:
             backbone = build_backbone(v.config(size))
             ms = _time_backbone(backbone, frames[0].image)
@@ -431,10 +501,13 @@ def format_table(results: Sequence[StudyResult]) -> str:
     for (variant, size, std), row in keys.items():
         any_r = next(iter(row.values()))
         fmap = f"{any_r.feature_map[0]}x{any_r.feature_map[1]}"
-        line = f"{variant:<16} {size:>4} {'y' if std else 'n':>3} {any_r.feature_dim:>4} {fmap:>5} {any_r.ms_per_image:>6.1f}"
+        line = (
+            f"{variant:<16} {size:>4} {'y' if std else 'n':>3} {any_r.feature_dim:>4} {fmap:>5} "
+            f"{any_r.ms_per_image:>6.1f}"
+        )
         for col in _COLUMNS:
-            r = row.get(col)
-            line += f" {r.pixel_accuracy:.3f} {r.auroc:.3f}" if r else f" {'-':>11}"
+            cell = row.get(col)
+            line += f" {cell.pixel_accuracy:.3f} {cell.auroc:.3f}" if cell else f" {'-':>11}"
         full = row.get(("fixed", "trav"))
         line += f" {full.pixel_accuracy_full:>7.3f}" if full else f" {'-':>7}"
         lines.append(line)
@@ -448,7 +521,7 @@ def _default_root() -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """CLI: ``python -m wvn.eval.feature_study [--json out.json] [--root DIR] [--sizes 224 448]``."""
+    """CLI: ``python -m wvn.eval.feature_study [--json OUT] [--root DIR] [--sizes 224 448]``."""
     parser = argparse.ArgumentParser(description="Proxy feature study on RUGD frames (Study 3).")
     parser.add_argument("--root", type=Path, default=_default_root(), help="RUGD folder")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")

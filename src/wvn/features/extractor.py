@@ -54,10 +54,11 @@ class ExtractedFeatures:
 
 
 class FeatureStandardizer:
-    """Per-channel standardisation with statistics accumulated over the first ``warmup`` calls.
+    """Per-channel standardisation of segment features, statistics from the first mission images.
 
-    After ``warmup`` images the mean and standard deviation freeze, so the feature space the
-    learner trains on stops moving. Thread-safe.
+    The statistics are those of the per-segment embeddings (what the learner sees) of the first
+    ``warmup`` mission images; then, or as soon as learning starts, they freeze so the feature
+    space the learner trains on stops moving. Thread-safe.
     """
 
     def __init__(self, feature_dim: int, warmup: int = 10) -> None:
@@ -73,16 +74,21 @@ class FeatureStandardizer:
     def frozen(self) -> bool:
         return self.count >= self.warmup
 
-    def observe(self, dense: torch.Tensor) -> None:
-        """Accumulate statistics of dense features ``(E, h, w)`` while not frozen."""
+    def observe(self, features: torch.Tensor) -> None:
+        """Accumulate statistics of one image's per-segment features ``(n, E)`` while not frozen."""
         with self._lock:
             if self.frozen:
                 return
-            flat = dense.reshape(self.feature_dim, -1).double()
-            self._sum += flat.sum(1)
-            self._sq += (flat * flat).sum(1)
-            self._n += flat.shape[1]
+            flat = features.reshape(-1, self.feature_dim).double()
+            self._sum += flat.sum(0)
+            self._sq += (flat * flat).sum(0)
+            self._n += flat.shape[0]
             self.count += 1
+
+    def freeze(self) -> None:
+        """Stop accumulating (called when learning starts: the input space must not move)."""
+        with self._lock:
+            self.count = max(self.count, self.warmup)
 
     def stats(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Current ``(mean, std)``, each ``(E,)`` float32."""
@@ -157,6 +163,4 @@ class FeatureExtractor:
         segments = torch.from_numpy(seg_np.astype(np.int64))
         n = int(segments.max()) + 1
         feats = segment_mean(dense, segments, n)
-        if self.standardizer is not None:
-            self.standardizer.observe(dense)
         return ExtractedFeatures(image=small, segments=segments, features=feats, n_segments=n)

@@ -58,7 +58,9 @@ TRAVERSABLE_CLASSES: frozenset[str] = frozenset(
 )
 """Classes a legged or small wheeled robot can walk or drive on (see the module docstring)."""
 
-TRAVERSABLE_IDS: tuple[int, ...] = tuple(i for i, n in enumerate(RUGD_CLASSES) if n in TRAVERSABLE_CLASSES)
+TRAVERSABLE_IDS: tuple[int, ...] = tuple(
+    i for i, n in enumerate(RUGD_CLASSES) if n in TRAVERSABLE_CLASSES
+)
 """Class ids of :data:`TRAVERSABLE_CLASSES`."""
 
 _TRAVERSABLE_LUT = np.isin(np.arange(len(RUGD_CLASSES)), TRAVERSABLE_IDS)
@@ -154,7 +156,10 @@ def annotation_to_ids(annotation: NDArray[np.uint8], colormap: RugdColormap) -> 
     if not found.all():
         bad = np.unique(code[~found])[:5]
         rgb = [((int(k) >> 16) & 255, (int(k) >> 8) & 255, int(k) & 255) for k in bad]
-        raise InputError(f"annotation has {int((~found).sum())} pixels with colours not in the RUGD map, e.g. {rgb}")
+        raise InputError(
+            f"annotation has {int((~found).sum())} pixels with colours not in the RUGD map, "
+            f"e.g. {rgb}"
+        )
     return order[pos].astype(np.int64)
 
 
@@ -178,8 +183,11 @@ def traversable_mask(class_ids: NDArray[np.integer]) -> NDArray[np.bool_]:
     """
     ids = np.asarray(class_ids)
     if ids.size and (ids.min() < 0 or ids.max() >= len(RUGD_CLASSES)):
-        raise InputError(f"RUGD class ids must lie in [0, {len(RUGD_CLASSES) - 1}], got [{ids.min()}, {ids.max()}]")
-    return _TRAVERSABLE_LUT[ids]  # type: ignore[no-any-return]
+        raise InputError(
+            f"RUGD class ids must lie in [0, {len(RUGD_CLASSES) - 1}], "
+            f"got [{ids.min()}, {ids.max()}]"
+        )
+    return _TRAVERSABLE_LUT[ids]
 
 
 def valid_mask(class_ids: NDArray[np.integer]) -> NDArray[np.bool_]:
@@ -237,5 +245,7 @@ class RugdDataset:
         else:
             frame = self.frames[key]
         return RugdSample(
-            frame.name, load_image(frame.image_path), load_annotation(frame.annotation_path, self.colormap)
+            frame.name,
+            load_image(frame.image_path),
+            load_annotation(frame.annotation_path, self.colormap),
         )

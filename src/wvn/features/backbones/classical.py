@@ -38,7 +38,11 @@ def rgb_to_lab(rgb: Tensor) -> Tensor:
     """sRGB ``(B, 3, H, W)`` in ``[0, 1]`` -> CIE Lab (D65) ``(B, 3, H, W)``, L in ``[0, 100]``."""
     lin = torch.where(rgb > 0.04045, ((rgb + 0.055) / 1.055) ** 2.4, rgb / 12.92)
     m = torch.tensor(
-        [[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]],
+        [
+            [0.412453, 0.357580, 0.180423],
+            [0.212671, 0.715160, 0.072169],
+            [0.019334, 0.119193, 0.950227],
+        ],
         dtype=rgb.dtype,
         device=rgb.device,
     )
@@ -46,7 +50,9 @@ def rgb_to_lab(rgb: Tensor) -> Tensor:
     white = torch.tensor([0.950456, 1.0, 1.088754], dtype=rgb.dtype, device=rgb.device)
     t = xyz / white.view(1, 3, 1, 1)
     eps = (6.0 / 29.0) ** 3
-    f = torch.where(t > eps, t.clamp(min=eps) ** (1.0 / 3.0), t / (3 * (6.0 / 29.0) ** 2) + 4.0 / 29.0)
+    f = torch.where(
+        t > eps, t.clamp(min=eps) ** (1.0 / 3.0), t / (3 * (6.0 / 29.0) ** 2) + 4.0 / 29.0
+    )
     lum = 116.0 * f[:, 1] - 16.0
     a = 500.0 * (f[:, 0] - f[:, 1])
     b = 200.0 * (f[:, 1] - f[:, 2])
@@ -64,8 +70,10 @@ def _gaussian_blur(x: Tensor, sigma: float) -> Tensor:
 
 
 def _orientation_maps(lum: Tensor) -> Tensor:
-    """Magnitude-weighted soft orientation votes ``(B, n_bins + 1, H, W)`` of ``L`` (last: magnitude)."""
-    sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], device=lum.device) / 8
+    """Soft, magnitude-weighted orientation votes of ``L`` plus the magnitude: ``(B, 9, H, W)``."""
+    sobel = (
+        torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], device=lum.device) / 8
+    )
     kernels = torch.stack([sobel, sobel.T]).unsqueeze(1).to(lum.dtype)
     g = F.conv2d(F.pad(lum, (1, 1, 1, 1), mode="replicate"), kernels)
     mag = torch.sqrt(g[:, :1] ** 2 + g[:, 1:] ** 2)
@@ -81,7 +89,7 @@ def _orientation_maps(lum: Tensor) -> Tensor:
 
 
 def _cell_mean(x: Tensor, stride: int) -> Tensor:
-    """Average ``(B, C, H, W)`` over ``stride x stride`` cells -> ``(B, C, ceil(H/s), ceil(W/s))``."""
+    """Average ``(B, C, H, W)`` over ``s x s`` cells -> ``(B, C, ceil(H/s), ceil(W/s))``."""
     return F.avg_pool2d(x, stride, stride, ceil_mode=True, count_include_pad=False)
 
 

@@ -46,6 +46,7 @@ __all__ = [
     "default_lite0_weights",
     "load_lite0_weights",
     "resample_to",
+    "stage_channels",
     "stage_stride",
 ]
 
@@ -120,7 +121,7 @@ class SameConv2d(nn.Conv2d):
 
 
 class MBConv(nn.Module):
-    """Inverted residual block without squeeze-excitation: expand 1x1, depthwise kxk, project 1x1."""
+    """Inverted residual block, no squeeze-excitation: expand 1x1, depthwise kxk, project 1x1."""
 
     def __init__(self, in_ch: int, out_ch: int, kernel: int, stride: int, expand: int) -> None:
         super().__init__()
@@ -240,12 +241,16 @@ def load_lite0_weights(model: EfficientNetLite0, path: str | Path | None = None)
             f"cannot read EfficientNet-Lite0 weights {p} (truncated or not a torch file): {exc}"
         ) from exc
     if not isinstance(state, dict):
-        raise CheckpointError(f"EfficientNet-Lite0 weights {p} must hold a state dict, got {type(state).__name__}")
+        raise CheckpointError(
+            f"EfficientNet-Lite0 weights {p} must hold a state dict, got {type(state).__name__}"
+        )
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         detail = " ".join(str(exc).split())  # torch's message spans several lines
-        raise CheckpointError(f"EfficientNet-Lite0 weights {p} do not match the architecture: {detail}") from exc
+        raise CheckpointError(
+            f"EfficientNet-Lite0 weights {p} do not match the architecture: {detail}"
+        ) from exc
 
 
 def resample_to(x: Tensor, size: tuple[int, int]) -> Tensor:
@@ -300,7 +305,7 @@ class EfficientNetLite0Backbone(Backbone):
         freeze(self)
 
     def extract(self, images: Tensor) -> Tensor:
-        """``(B, 3, H, W)`` in ``[0, 1]`` -> ``(B, feature_dim, ceil(H/stride), ceil(W/stride))``."""
+        """``(B, 3, H, W)`` in ``[0, 1]`` -> ``(B, feature_dim, ceil(H/s), ceil(W/s))``."""
         x = normalize(images, self.mean, self.std)
         feats = self.net.stages(x, self.layers)
         size = self.output_size(images.shape[-2], images.shape[-1])
@@ -311,6 +316,10 @@ def check_lite0_layers(layers: tuple[int, ...], stride: int | None) -> None:
     """Raise :class:`ConfigError` unless ``layers`` are stages 1-7 and ``stride`` is valid."""
     n = len(LITE0_STAGES)
     if not layers or any(not 1 <= s <= n for s in layers):
-        raise ConfigError(f"backbone.layers must be EfficientNet-Lite0 stages in 1..{n}, got {layers}")
+        raise ConfigError(
+            f"backbone.layers must be EfficientNet-Lite0 stages in 1..{n}, got {layers}"
+        )
     if stride is not None and stride not in (2, 4, 8, 16, 32):
-        raise ConfigError(f"backbone.feature_stride must be one of 2, 4, 8, 16, 32 or None, got {stride}")
+        raise ConfigError(
+            f"backbone.feature_stride must be one of 2, 4, 8, 16, 32 or None, got {stride}"
+        )

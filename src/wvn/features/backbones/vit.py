@@ -61,18 +61,31 @@ class ViTSpec:
     mlp_ratio: int = 4
 
 
+_FB = "https://dl.fbaipublicfiles.com"
 VIT_SPECS: dict[str, ViTSpec] = {
     "dino_vits8": ViTSpec(
-        8, 28, False, False, "dino_deitsmall8_pretrain.pth",
-        "https://dl.fbaipublicfiles.com/dino/dino_deitsmall8_pretrain/dino_deitsmall8_pretrain.pth",
+        patch=8,
+        pos_grid=28,
+        layer_scale=False,
+        mask_token=False,
+        checkpoint="dino_deitsmall8_pretrain.pth",
+        url=f"{_FB}/dino/dino_deitsmall8_pretrain/dino_deitsmall8_pretrain.pth",
     ),
     "dino_vits16": ViTSpec(
-        16, 14, False, False, "dino_deitsmall16_pretrain.pth",
-        "https://dl.fbaipublicfiles.com/dino/dino_deitsmall16_pretrain/dino_deitsmall16_pretrain.pth",
+        patch=16,
+        pos_grid=14,
+        layer_scale=False,
+        mask_token=False,
+        checkpoint="dino_deitsmall16_pretrain.pth",
+        url=f"{_FB}/dino/dino_deitsmall16_pretrain/dino_deitsmall16_pretrain.pth",
     ),
     "dinov2_vits14": ViTSpec(
-        14, 37, True, True, "dinov2_vits14_pretrain.pth",
-        "https://dl.fbaipublicfiles.com/dinov2/dinov2_vits14/dinov2_vits14_pretrain.pth",
+        patch=14,
+        pos_grid=37,
+        layer_scale=True,
+        mask_token=True,
+        checkpoint="dinov2_vits14_pretrain.pth",
+        url=f"{_FB}/dinov2/dinov2_vits14/dinov2_vits14_pretrain.pth",
     ),
 }
 """The supported ViT-S variants by backbone name."""
@@ -262,7 +275,8 @@ def load_vit_checkpoint(model: VisionTransformer, path: str | Path, name: str) -
         if wrong:
             parts.append(f"shape mismatches {wrong[:4]}")
         raise CheckpointError(
-            f"{name} checkpoint {p} does not match the {spec.checkpoint} format: " + "; ".join(parts)
+            f"{name} checkpoint {p} does not match the {spec.checkpoint} format: "
+            + "; ".join(parts)
         )
     model.load_state_dict(state, strict=True)
 

@@ -1,0 +1,507 @@
+"""``wvn demo``: learn traversability online during a simulated demonstration, then evaluate it.
+
+An operator drives the world's route for ``sim.demo_duration`` simulated seconds (the paper's
+2-minute demonstration). Every control tick feeds the measured and commanded twist to
+:meth:`WVNPipeline.add_proprioception`; every camera frame goes to :meth:`WVNPipeline.add_image`;
+the learner trains beside it, either ``demo.steps_per_frame`` steps after each frame in this
+thread (``demo.learning = "sync"``, reproducible) or in its background thread (``"thread"``).
+Every ``demo.eval_every`` learning steps the model is scored on the world's held-out views, which
+the robot never sees during the demonstration (the learning curve of the paper's Fig. 9).
+
+Scores, over the held-out views' pixels of known ground truth (sky is unknown), pooled over all
+views: pixel accuracy of the thresholded prediction, AUROC of the traversability, and AUROC over
+the lower image half only (the ground ahead, where sky-versus-ground gives no easy separation).
+
+Horizon baseline: every pixel below one fixed image row is traversable, everything above it not.
+The row is the one that classifies the *demonstration* frames best (their simulator ground truth:
+a baseline given privileged labels, never the held-out views'); it is then scored on the held-out
+views like the model. The camera's geometric horizon row is reported beside it.
+
+Outputs in ``out_dir``: ``metrics.json``, ``curve.json`` (every evaluation and step loss),
+``learning_curve.png``, ``overlay_step{N}.png`` (rows of held-out views: image | traversability
+| confidence | ground truth), ``world_map.png`` (the driven trajectory and the held-out views) and
+``checkpoint.pt``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from wvn.config import WVNConfig
+from wvn.eval.metrics import auroc
+from wvn.eval.visualize import overlay_panel, write_png
+from wvn.features.extractor import ExtractedFeatures
+from wvn.features.pooling import segments_to_pixels
+from wvn.learning import StepResult
+from wvn.pipeline import WVNPipeline
+from wvn.sim.operator import (
+    DemonstrationOperator,
+    best_horizon_row,
+    demonstrate,
+    held_out_views,
+    horizon_baseline,
+    horizon_row,
+)
+from wvn.sim.overview import world_map
+from wvn.sim.simulator import Simulator
+from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN
+from wvn.sim.worlds import World, build_world
+
+__all__ = [
+    "EvalPoint",
+    "HeldOutView",
+    "ViewPrediction",
+    "ViewScores",
+    "demo_config",
+    "horizon_accuracy",
+    "plot_learning_curve",
+    "predict_view",
+    "run_demo",
+    "score_views",
+]
+
+FloatArray = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class HeldOutView:
+    """A held-out test view, featurised once (the backbone is frozen).
+
+    Attributes:
+        rgb: ``(H, W, 3)`` uint8 rendered image.
+        gt: ``(H, W)`` uint8 ground truth: 1 traversable, 0 untraversable, 255 unknown.
+        extracted: segments and raw per-segment features at the backbone input size.
+    """
+
+    rgb: NDArray[np.uint8]
+    gt: NDArray[np.uint8]
+    extracted: ExtractedFeatures
+
+
+@dataclass(frozen=True)
+class ViewPrediction:
+    """Per-segment prediction of one view (tiny: kept for the overlays of every evaluation)."""
+
+    traversability: NDArray[np.float32]
+    """``(n,)`` per-segment traversability."""
+    confidence: NDArray[np.float32]
+    """``(n,)`` per-segment confidence."""
+    threshold: float
+
+
+@dataclass(frozen=True)
+class ViewScores:
+    """Scores of a prediction on a set of views, pooled over their pixels of known ground truth."""
+
+    pixel_accuracy: float
+    auroc: float
+    auroc_lower_half: float
+    per_view_accuracy: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class EvalPoint:
+    """One point of the learning curve."""
+
+    step: int
+    """Learning steps taken."""
+    t: float
+    """Simulated time, s."""
+    pixel_accuracy: float
+    auroc: float
+    auroc_lower_half: float
+    threshold: float
+
+
+def demo_config(cfg: WVNConfig, world: str | None = None, seed: int | None = None) -> WVNConfig:
+    """``cfg`` with the demo's world and seed in ``cfg.sim`` and ``demo.input_size`` (if set) as
+    the backbone input size."""
+    sim = dataclasses.replace(
+        cfg.sim,
+        world=cfg.sim.world if world is None else world,  # type: ignore[arg-type]
+        seed=cfg.sim.seed if seed is None else seed,
+    )
+    backbone = cfg.backbone
+    if cfg.demo.input_size is not None:
+        backbone = dataclasses.replace(backbone, input_size=tuple(cfg.demo.input_size))
+    return dataclasses.replace(cfg, sim=sim, backbone=backbone)
+
+
+def predict_view(
+    pipe: WVNPipeline, ex: ExtractedFeatures
+) -> ViewPrediction:
+    """Per-segment traversability and confidence of featurised view ``ex`` with the current model
+    (the learner's published snapshot; safe while it trains in its thread)."""
+    out = pipe.learner.predict(pipe.extractor.normalize(ex.features))
+    return ViewPrediction(
+        traversability=out.traversability.float().cpu().numpy(),
+        confidence=out.confidence.float().cpu().numpy(),
+        threshold=float(out.threshold),
+    )
+
+
+def to_pixels(
+    values: NDArray[np.float32], segments: torch.Tensor, size: tuple[int, int]
+) -> FloatArray:
+    """Per-segment ``values`` ``(n,)`` painted on ``segments`` ``(h, w)`` and resized (bilinear, as
+    :class:`~wvn.pipeline.Prediction`) to ``size = (H, W)``: ``(H, W)`` float32."""
+    dense = segments_to_pixels(torch.from_numpy(values), segments).numpy().astype(np.float32)
+    if dense.shape == size:
+        return dense
+    out: FloatArray = cv2.resize(dense, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+    return out
+
+
+def score_views(
+    traversability: Sequence[FloatArray], masks: Sequence[NDArray[np.bool_]],
+    gts: Sequence[NDArray[np.uint8]],
+) -> ViewScores:
+    """Pooled pixel accuracy and AUROCs of per-view traversability ``(H, W)`` and traversable
+    masks ``(H, W)`` against ground truth ``(H, W)`` (1 / 0 / 255 unknown).
+
+    Accuracy counts agreeing known pixels over all known pixels of all views; the AUROCs rank all
+    known pixels of all views (``auroc_lower_half``: those in rows ``>= H // 2``); ``nan`` where a
+    class is missing.
+    """
+    correct = known = 0
+    per_view = []
+    scores, labels, lower_s, lower_l = [], [], [], []
+    for trav, mask, gt in zip(traversability, masks, gts, strict=True):
+        valid = gt != GT_UNKNOWN
+        truth = gt == GT_TRAVERSABLE
+        c = int(((mask == truth) & valid).sum())
+        n = int(valid.sum())
+        correct += c
+        known += n
+        per_view.append(c / n if n else float("nan"))
+        scores.append(trav[valid])
+        labels.append(truth[valid])
+        half = gt.shape[0] // 2
+        lv = valid[half:]
+        lower_s.append(trav[half:][lv])
+        lower_l.append(truth[half:][lv])
+    acc = correct / known if known else float("nan")
+    if not labels:
+        return ViewScores(acc, float("nan"), float("nan"), ())
+    return ViewScores(
+        pixel_accuracy=float(acc),
+        auroc=auroc(np.concatenate(scores), np.concatenate(labels)),
+        auroc_lower_half=auroc(np.concatenate(lower_s), np.concatenate(lower_l)),
+        per_view_accuracy=tuple(per_view),
+    )
+
+
+def horizon_accuracy(gts: Sequence[NDArray[np.uint8]], row: float) -> float:
+    """Pooled pixel accuracy of :func:`horizon_baseline` at ``row`` on ground truth ``(H, W)``."""
+    correct = known = 0
+    for gt in gts:
+        pred = horizon_baseline(gt.shape[0], gt.shape[1], row)
+        valid = gt != GT_UNKNOWN
+        correct += int(((pred == gt) & valid).sum())
+        known += int(valid.sum())
+    return correct / known if known else float("nan")
+
+
+def plot_learning_curve(
+    path: str | Path,
+    steps: Sequence[int],
+    losses: dict[str, Sequence[float]],
+    evals: Sequence[EvalPoint],
+    baseline: float | None = None,
+    title: str = "",
+) -> None:
+    """Write the learning curve PNG: losses against steps (left), held-out accuracy and AUROC
+    against steps (right), the horizon baseline's accuracy dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_l, ax_a) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=100)
+    x = np.asarray(steps)
+    for name, values in losses.items():
+        v = np.asarray(values, dtype=np.float64)
+        if len(v) == 0:
+            continue
+        ax_l.plot(x, v, lw=0.6, alpha=0.35)
+        k = max(1, len(v) // 40)  # running mean for a readable trend
+        smooth = np.convolve(v, np.ones(k) / k, mode="valid")
+        ax_l.plot(x[k - 1 :], smooth, lw=1.5, label=name, color=ax_l.lines[-1].get_color())
+    ax_l.set_xlabel("learning step")
+    ax_l.set_ylabel("loss")
+    ax_l.set_yscale("log")
+    ax_l.set_title("training loss")
+    ax_l.legend(fontsize=8)
+    es = [e.step for e in evals]
+    ax_a.plot(es, [e.pixel_accuracy for e in evals], "o-", ms=3, label="pixel accuracy")
+    ax_a.plot(es, [e.auroc for e in evals], "s-", ms=3, label="AUROC")
+    ax_a.plot(es, [e.auroc_lower_half for e in evals], "^-", ms=3, label="AUROC lower half")
+    if baseline is not None:
+        ax_a.axhline(baseline, ls="--", color="grey", label="horizon baseline accuracy")
+    ax_a.set_xlabel("learning step")
+    ax_a.set_ylim(0.0, 1.0)
+    ax_a.set_title("held-out views")
+    ax_a.grid(alpha=0.3)
+    ax_a.legend(fontsize=8, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p)
+    plt.close(fig)
+
+
+def _overlay(
+    views: Sequence[HeldOutView], preds: Sequence[ViewPrediction], step: int
+) -> NDArray[np.uint8]:
+    rows = []
+    for v, p in zip(views, preds, strict=True):
+        size = v.gt.shape
+        trav = to_pixels(p.traversability, v.extracted.segments, size)
+        conf = to_pixels(p.confidence, v.extracted.segments, size)
+        rows.append(overlay_panel(v.rgb, trav, conf, v.gt, threshold=p.threshold))
+    img = np.concatenate(rows, axis=0)
+    banner = np.full((22, img.shape[1], 3), 255, dtype=np.uint8)
+    cv2.putText(banner, f"learning step {step}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0))
+    return np.concatenate([banner, img], axis=0)
+
+
+class _Evaluator:
+    """Scores the held-out views and keeps what the curve and the overlays need."""
+
+    def __init__(self, pipe: WVNPipeline, views: Sequence[HeldOutView], n_overlay: int) -> None:
+        self.pipe = pipe
+        self.views = list(views)
+        self.n_overlay = n_overlay
+        self.points: list[EvalPoint] = []
+        self.overlay_preds: list[list[ViewPrediction]] = []
+        self.last: ViewScores | None = None
+
+    def __call__(self, t: float) -> EvalPoint:
+        step = self.pipe.learner.steps
+        preds = [predict_view(self.pipe, v.extracted) for v in self.views]
+        travs, masks = [], []
+        for v, p in zip(self.views, preds, strict=True):
+            trav = to_pixels(p.traversability, v.extracted.segments, v.gt.shape)
+            travs.append(trav)
+            masks.append(trav >= p.threshold)
+        self.last = score_views(travs, masks, [v.gt for v in self.views])
+        point = EvalPoint(
+            step=step,
+            t=t,
+            pixel_accuracy=self.last.pixel_accuracy,
+            auroc=self.last.auroc,
+            auroc_lower_half=self.last.auroc_lower_half,
+            threshold=preds[0].threshold if preds else float("nan"),
+        )
+        self.points.append(point)
+        self.overlay_preds.append(preds[: self.n_overlay])
+        return point
+
+
+def _held_out(
+    sim: Simulator, world: World, pipe: WVNPipeline
+) -> list[HeldOutView]:
+    views = []
+    for T in held_out_views(world, sim.cfg.robot.base_to_ground):
+        frame = sim.render_from(T)
+        views.append(HeldOutView(rgb=frame.rgb, gt=frame.gt, extracted=pipe.extractor(frame.rgb)))
+    return views
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def run_demo(
+    cfg: WVNConfig | None = None,
+    world: str | None = None,
+    seed: int | None = None,
+    out_dir: str | Path = "out/demo",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Build the world, drive the demonstration while the loop learns online, evaluate, and write
+    the results under ``out_dir``.
+
+    Args:
+        cfg: configuration (``sim``, ``demo`` and the core's sections); default :class:`WVNConfig`.
+        world: world preset; ``None`` takes ``cfg.sim.world``.
+        seed: world seed (layout, textures, odometry noise); ``None`` takes ``cfg.sim.seed``.
+        out_dir: output folder (created).
+        progress: show a tqdm progress bar on stderr.
+
+    Returns:
+        The metrics written to ``out_dir/metrics.json``.
+
+    Raises:
+        InputError: unknown world preset.
+        RenderError: no offscreen OpenGL backend.
+    """
+    from tqdm import tqdm
+
+    wall0 = time.perf_counter()
+    cfg = demo_config(cfg or WVNConfig(), world, seed)
+    dc, sc = cfg.demo, cfg.sim
+    if dc.torch_threads > 0:
+        torch.set_num_threads(dc.torch_threads)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    wld = build_world(sc.world, sc.seed, sc)
+    sim = Simulator(wld, cfg)
+    pipe = WVNPipeline(cfg)
+    try:
+        views = _held_out(sim, wld, pipe)
+        evaluate = _Evaluator(pipe, views, dc.overlay_views)
+        operator = DemonstrationOperator.for_world(wld, sc)
+        n_ticks = round(sc.demo_duration * sc.control_rate)
+        results: list[StepResult] = []
+        demo_gts: list[NDArray[np.uint8]] = []
+        trajectory: list[NDArray[np.float64]] = []
+        frames = 0
+        command = np.zeros(3)  # the command in force while the measured velocity was reached
+        bar = tqdm(
+            total=n_ticks,
+            disable=not progress,
+            desc=f"wvn demo {sc.world}/{sc.seed}",
+            unit="tick",
+            dynamic_ncols=True,
+        )
+        if dc.learning == "thread":
+            pipe.start_learning()
+        t = 0.0
+        evaluate(t)  # the untrained model
+        next_eval = dc.eval_every
+        for sample in demonstrate(sim, operator, sc.demo_duration):
+            t = sample.t
+            pipe.add_proprioception(t, sample.T_world_base, sample.twist, command)
+            command = sample.command
+            trajectory.append(sample.T_world_base[:2, 3].copy())
+            if sample.frame is not None:
+                frame = sample.frame
+                pipe.add_image(t, frame.rgb, frame.camera, sample.T_world_base)
+                demo_gts.append(frame.gt)
+                frames += 1
+                if dc.learning == "sync":
+                    for _ in range(dc.steps_per_frame):
+                        r = pipe.learner.step()
+                        if r is None:
+                            break
+                        results.append(r)
+                        if r.step >= next_eval:
+                            evaluate(t)
+                            next_eval = r.step + dc.eval_every
+                elif pipe.learner.steps >= next_eval and pipe.learner.steps > 0:
+                    evaluate(t)
+                    next_eval = pipe.learner.steps + dc.eval_every
+                if evaluate.last is not None:
+                    bar.set_postfix(
+                        step=pipe.learner.steps,
+                        acc=f"{evaluate.last.pixel_accuracy:.3f}",
+                        refresh=False,
+                    )
+            bar.update(1)
+        if dc.learning == "thread":
+            pipe.stop_learning()
+            if pipe.learner.error is not None:
+                raise pipe.learner.error
+        bar.close()
+        final = evaluate(t + 1.0 / sc.control_rate)
+        if len(evaluate.points) > 1 and evaluate.points[-2].step == final.step:
+            evaluate.points.pop(-2)
+            evaluate.overlay_preds.pop(-2)
+        final_scores = evaluate.last
+        assert final_scores is not None
+
+        gts = [v.gt for v in views]
+        row = best_horizon_row(demo_gts) if demo_gts else horizon_row(sim.camera)
+        geometric = horizon_row(sim.camera)
+        baseline = horizon_accuracy(gts, row)
+
+        if dc.learning == "sync":
+            steps = [r.step for r in results]
+            losses: dict[str, list[float]] = {
+                "total": [r.loss for r in results],
+                "w_trav L_trav": [cfg.learning.w_trav * r.trav for r in results],
+                "w_reco L_reco": [cfg.learning.w_reco * r.reco for r in results],
+            }
+        else:
+            history = pipe.learner.history
+            steps = list(range(1, len(history) + 1))
+            losses = {"total": history}
+        title = (
+            f"{sc.world} seed {sc.seed}: {sc.demo_duration:g} s demonstration, "
+            f"{cfg.backbone.name} {cfg.backbone.input_size[0]}x{cfg.backbone.input_size[1]}"
+        )
+        plot_learning_curve(
+            out / "learning_curve.png", steps, losses, evaluate.points, baseline, title
+        )
+        overlays = []
+        if dc.n_overlays > 0 and dc.overlay_views > 0 and evaluate.points:
+            picks = np.unique(
+                np.linspace(0, len(evaluate.points) - 1, dc.n_overlays).round().astype(int)
+            )
+            for i in picks:
+                step = evaluate.points[i].step
+                name = f"overlay_step{step:05d}.png"
+                write_png(
+                    out / name,
+                    _overlay(views[: dc.overlay_views], evaluate.overlay_preds[i], step),
+                )
+                overlays.append(name)
+        write_png(
+            out / "world_map.png",
+            world_map(wld, 512, trajectory=np.asarray(trajectory) if trajectory else None),
+        )
+        pipe.save(out / "checkpoint.pt")
+        supervised = sum(1 for n in pipe.mission_graph.nodes() if n.supervised)
+        metrics: dict[str, Any] = {
+            "world": sc.world,
+            "seed": sc.seed,
+            "pixel_accuracy": final_scores.pixel_accuracy,
+            "auroc": _finite(final_scores.auroc),
+            "auroc_lower_half": _finite(final_scores.auroc_lower_half),
+            "horizon_baseline_accuracy": baseline,
+            "horizon_baseline_row": row,
+            "horizon_geometric_row": geometric,
+            "horizon_geometric_accuracy": horizon_accuracy(gts, geometric),
+            "threshold": float(pipe.learner.threshold),
+            "learning_steps": pipe.learner.steps,
+            "learning": dc.learning,
+            "demo_seconds": sc.demo_duration,
+            "frames": frames,
+            "mission_nodes": len(pipe.mission_graph),
+            "supervised_mission_nodes": supervised,
+            "held_out_views": len(views),
+            "per_view_accuracy": [_finite(a) for a in final_scores.per_view_accuracy],
+            "image_size": [sc.image_height, sc.image_width],
+            "backbone": cfg.backbone.name,
+            "input_size": list(cfg.backbone.input_size),
+            "distance_driven_m": float(operator.progress),
+            "overlays": overlays,
+            "wall_seconds": time.perf_counter() - wall0,
+        }
+        curve = {
+            "evaluations": [dataclasses.asdict(p) for p in evaluate.points],
+            "steps": steps,
+            "losses": losses,
+        }
+        (out / "curve.json").write_text(json.dumps(curve, allow_nan=True))
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        return metrics
+    finally:
+        if pipe.learner.running:
+            pipe.stop_learning()
+        sim.close()
