@@ -15,7 +15,8 @@ def test_paper_defaults() -> None:
     assert cfg.learning.fpr == 0.15
     assert cfg.learning.lr == 1e-3
     assert cfg.learning.batch_size == 8
-    assert cfg.learning.hidden == (256, 32)
+    # the bottleneck is calibrated to the default backbone's 112 channels (paper: 32 for DINO's 384)
+    assert cfg.learning.hidden == (256, 8)
 
 
 def test_unknown_key_is_named() -> None:

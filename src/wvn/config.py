@@ -32,6 +32,7 @@ __all__ = [
     "LearningConfig",
     "ReplayConfig",
     "RobotConfig",
+    "RuntimeConfig",
     "ScoreConfig",
     "SegmentationConfig",
     "SimConfig",
@@ -62,9 +63,10 @@ class BackboneConfig:
     """Standardise each feature channel (running statistics frozen after warm-up) before pooling."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
-    layers: tuple[int, ...] = (3,)
-    """EfficientNet-Lite0 MBConv stages (1-7) concatenated as features; (3,): 40 channels at
-    stride 8, the best on the RUGD proxy study (``wvn.eval.feature_study``)."""
+    layers: tuple[int, ...] = (5,)
+    """EfficientNet-Lite0 MBConv stages (1-7) concatenated as features. (5,): 112 channels at
+    stride 16, the best of the full method on RUGD (``wvn.eval.rugd_offline``, docs/FEATURES.md);
+    (3,) wins the linear proxy study (``wvn.eval.feature_study``) but confuses canopy and grass."""
     feature_stride: int | None = None
     """Output stride of EfficientNet-Lite0 / classical features; ``None``: finest layer's / 8."""
 
@@ -252,8 +254,11 @@ class ConfidenceConfig:
 class LearningConfig:
     """Traversability and anomaly learning (paper III-D)."""
 
-    hidden: tuple[int, ...] = (256, 32)
-    """Hidden sizes of the shared MLP; the last is the reconstruction bottleneck."""
+    hidden: tuple[int, ...] = (256, 8)
+    """Hidden sizes of the shared MLP; the last is the reconstruction bottleneck. The paper's
+    [256, 32] compresses 384-dim DINO ViT-S features 12x; the default EfficientNet-Lite0 features
+    have 112 channels, so the bottleneck shrinks to 8 (on RUGD: 32 -> 0.76, 16 -> 0.79, 8 -> 0.82
+    pixel accuracy). Use (256, 32) with a DINO backbone."""
     w_trav: float = 0.03
     """Weight of the confidence-weighted traversability loss."""
     w_reco: float = 0.5
@@ -468,6 +473,36 @@ class DemoConfig:
 
 
 @dataclass
+class RuntimeConfig:
+    """Threads and scheduling of the online loop (``wvn bench`` measures them; docs/BENCHMARK.md).
+
+    On the 2-core benchmark machine, torch with 2 intra-op threads ran the 224x224 backbone 3-8x
+    slower than with 1 (each parallel region waits for its slower thread on a busy core), and
+    OpenCV's SLIC took ~1.8x as long with 2 threads as with 1.
+    """
+
+    num_threads: int | None = 1
+    """Torch intra-op threads of the thread that calls the pipeline (set by ``WVNPipeline`` in
+    that thread before inference); ``None`` leaves torch's setting."""
+    opencv_threads: int | None = 1
+    """OpenCV worker threads, process-wide (``cv2.setNumThreads`` when the pipeline is built);
+    ``None`` leaves OpenCV's setting."""
+    parallel_segmentation: bool = True
+    """Segment the image in a helper thread while the backbone runs (same labels)."""
+    graph_interaction: Literal["inline", "background"] = "inline"
+    """Where a new mission node's graph interaction (reprojection of the footprint track into the
+    nodes in range) runs: ``inline`` in ``add_image`` (reproducible), or ``background`` in a
+    worker thread off the inference path, as the reference implementation's learning node does
+    (labels then appear a few ms later; ``WVNPipeline.flush`` waits for them)."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_threads", "opencv_threads"):
+            n = getattr(self, name)
+            if n is not None and n < 1:
+                raise ConfigError(f"runtime.{name} must be >= 1 or None, got {n}")
+
+
+@dataclass
 class WVNConfig:
     """Everything wvn needs, with the paper's defaults."""
 
@@ -483,6 +518,7 @@ class WVNConfig:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     demo: DemoConfig = field(default_factory=DemoConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -17,6 +17,7 @@ Example:
 from __future__ import annotations
 
 import itertools
+import logging
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +31,6 @@ from numpy.typing import NDArray
 from wvn.config import WVNConfig, config_to_dict, load_config_dict
 from wvn.errors import CheckpointError, InputError
 from wvn.features.extractor import ExtractedFeatures, FeatureExtractor
-from wvn.features.pooling import segments_to_pixels
 from wvn.geometry import CameraInfo, check_image, check_pose, check_vector
 from wvn.graphs import MissionGraph, MissionNode, SupervisionGraph
 from wvn.learning import Batch, Learner, StepResult
@@ -38,6 +38,8 @@ from wvn.learning.checkpoint import load_checkpoint, save_checkpoint
 from wvn.supervision import TraversabilityScorer, footprint_track, reproject_track, segment_labels
 
 __all__ = ["ImageResult", "Prediction", "WVNPipeline"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -75,6 +77,7 @@ class ImageResult:
 
 
 def _upsample(values: NDArray[np.float32], size: tuple[int, int]) -> NDArray[np.float32]:
+    """``(h, w)`` -> ``size`` bilinear (OpenCV's half-pixel centres)."""
     h, w = size
     if values.shape == (h, w):
         return values
@@ -94,7 +97,14 @@ class WVNPipeline:
     ) -> None:
         self.cfg = cfg if cfg is not None else WVNConfig()
         torch.manual_seed(self.cfg.learning.seed)
-        self.extractor = extractor or FeatureExtractor(self.cfg.backbone, self.cfg.segmentation)
+        if self.cfg.runtime.opencv_threads is not None:
+            cv2.setNumThreads(self.cfg.runtime.opencv_threads)
+        self._set_threads()
+        self.extractor = extractor or FeatureExtractor(
+            self.cfg.backbone,
+            self.cfg.segmentation,
+            parallel_segmentation=self.cfg.runtime.parallel_segmentation,
+        )
         self.scorer = TraversabilityScorer(self.cfg.score)
         self.supervision_graph = SupervisionGraph(self.cfg.graph)
         self.mission_graph = MissionGraph(self.cfg.graph)
@@ -102,6 +112,14 @@ class WVNPipeline:
         self._ids = itertools.count()
         self._last_t: float | None = None
         self._lock = threading.Lock()
+        # background graph interaction: the newest pose waiting to be processed
+        self._graph_cv = threading.Condition()
+        self._graph_pending: NDArray[np.float64] | None = None
+        self._graph_busy = False
+        self._graph_thread: threading.Thread | None = None
+        self._graph_error: BaseException | None = None
+        self.relabelled_total = 0
+        """Mission nodes relabelled so far by the graph interaction (inline or background)."""
 
     # ------------------------------------------------------------------ inputs
     @property
@@ -157,6 +175,7 @@ class WVNPipeline:
             )
         pose = check_pose(T_world_base, "T_world_base")
         t = _check_time(t)
+        self._set_threads()
         extracted = self.extractor(rgb)
         prediction = self._predict_extracted(extracted, rgb.shape[:2])
         node: MissionNode | None = None
@@ -167,7 +186,10 @@ class WVNPipeline:
             node = self._make_node(t, pose, cam, extracted)
             self._observe(extracted)
             self.mission_graph.add(node)
-            relabelled = self._update_labels(pose)
+            if self.cfg.runtime.graph_interaction == "background":
+                self._request_labels(pose)
+            else:
+                relabelled = self._update_labels(pose)
         return ImageResult(prediction=prediction, mission_node=node, relabelled=relabelled)
 
     def add_labelled_image(
@@ -211,16 +233,17 @@ class WVNPipeline:
     def predict(self, image: object) -> Prediction:
         """Dense traversability, confidence and traversable mask of an ``(H, W, 3)`` RGB image."""
         rgb = check_image(image)
+        self._set_threads()
         return self._predict_extracted(self.extractor(rgb), rgb.shape[:2])
 
     def _predict_extracted(self, ex: ExtractedFeatures, size: tuple[int, int]) -> Prediction:
         out = self.learner.predict(self.extractor.normalize(ex.features))
         trav_seg = out.traversability.float().cpu()
         conf_seg = out.confidence.float().cpu()
-        trav = segments_to_pixels(trav_seg, ex.segments).numpy().astype(np.float32)
-        conf = segments_to_pixels(conf_seg, ex.segments).numpy().astype(np.float32)
-        trav_full = _upsample(trav, size)
-        conf_full = _upsample(conf, size)
+        # the extractor's labels lie in [0, n): a plain lookup paints them
+        seg = ex.segments.numpy()
+        trav_full = _upsample(trav_seg.numpy()[seg], size)
+        conf_full = _upsample(conf_seg.numpy()[seg], size)
         threshold = float(out.threshold)
         # score >= threshold is traversable (the ROC rule; for the anomaly objective the learner
         # reports the confidence as traversability with threshold 0.5)
@@ -261,6 +284,7 @@ class WVNPipeline:
 
     def reset(self) -> None:
         """Forget the mission and the learned model (the configuration stays)."""
+        self.flush()
         self.learner.reset()
         self.scorer.reset()
         self.supervision_graph.reset()
@@ -311,6 +335,69 @@ class WVNPipeline:
             image=jpeg.tobytes() if self.cfg.graph.keep_images else None,
         )
 
+    def _set_threads(self) -> None:
+        """Apply ``runtime.num_threads`` to the calling thread (torch's setting is per thread
+        once the thread has run a parallel region; a new thread starts from the last value set)."""
+        n = self.cfg.runtime.num_threads
+        if n is not None and torch.get_num_threads() != n:
+            torch.set_num_threads(n)
+
+    def _request_labels(self, pose: NDArray[np.float64]) -> None:
+        """Queue the graph interaction at ``pose`` for the background worker.
+
+        Requests coalesce: a worker that fell behind processes only the newest pose, which
+        reprojects the whole current track and so covers the earlier ones.
+        """
+        with self._graph_cv:
+            if self._graph_error is not None:
+                err, self._graph_error = self._graph_error, None
+                raise RuntimeError("background graph interaction failed") from err
+            self._graph_pending = pose
+            if self._graph_thread is None or not self._graph_thread.is_alive():
+                self._graph_thread = threading.Thread(
+                    target=self._graph_worker, name="wvn-graph", daemon=True
+                )
+                self._graph_thread.start()
+            self._graph_cv.notify_all()
+
+    def _graph_worker(self) -> None:
+        self._set_threads()
+        while True:
+            with self._graph_cv:
+                while self._graph_pending is None:
+                    self._graph_cv.wait()
+                pose, self._graph_pending = self._graph_pending, None
+                self._graph_busy = True
+            try:
+                self._update_labels(pose)
+            except Exception as exc:  # reported by the next request or flush
+                log.exception("background graph interaction failed")
+                with self._graph_cv:
+                    self._graph_error = exc
+            finally:
+                with self._graph_cv:
+                    self._graph_busy = False
+                    self._graph_cv.notify_all()
+
+    def flush(self, timeout: float | None = None) -> bool:
+        """Wait until the background graph interaction has labelled every mission node added so
+        far (returns at once with ``runtime.graph_interaction="inline"``).
+
+        Returns:
+            ``False`` if ``timeout`` s passed first.
+
+        Raises:
+            RuntimeError: the background graph interaction raised (its error is the cause).
+        """
+        with self._graph_cv:
+            done = self._graph_cv.wait_for(
+                lambda: self._graph_pending is None and not self._graph_busy, timeout
+            )
+            if self._graph_error is not None:
+                err, self._graph_error = self._graph_error, None
+                raise RuntimeError("background graph interaction failed") from err
+            return done
+
     def _update_labels(self, pose: NDArray[np.float64]) -> int:
         """Graph interaction: reproject the footprint track into every mission node in range."""
         poses, scores = self.supervision_graph.track()
@@ -360,6 +447,7 @@ class WVNPipeline:
             )
             count += 1
         self.mission_graph.freeze_out_of_range(pose[:3, 3], self.reproject_range)
+        self.relabelled_total += count
         return count
 
     # ------------------------------------------------------------------ persistence

@@ -74,7 +74,7 @@ def test_feature_dim_mismatch_names_both_numbers(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match=rf"c\.pt.*feature_dim={E}.*feature_dim={E + 3}"):
         load_checkpoint(tmp_path / "c.pt", other)
     small = Learner(load_config_dict({"learning": {"hidden": [8]}}), E, source)
-    with pytest.raises(CheckpointError, match=r"hidden=\(256, 32\).*hidden=\(8,\)"):
+    with pytest.raises(CheckpointError, match=r"hidden=\(256, 8\).*hidden=\(8,\)"):
         load_checkpoint(tmp_path / "c.pt", small)
 
 

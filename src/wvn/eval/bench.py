@@ -1,41 +1,69 @@
 """``wvn bench``: per-stage timings, throughput beside learning, memory over a long mission.
 
-Measures, after warm-up and over many frames, each stage of the per-frame loop for the 224x224
-``realtime`` preset (top level of the JSON) and the ``default`` configuration (under ``default``):
-image decode + resize, backbone, segmentation, segment pooling, heads, painting the prediction
-back to pixels, the supervision update with reprojection, one learning step; the whole inference
-step alone and with the learner training in a thread of the same process; the memory of one
-mission node and of a 7000-node mission graph (a 1.4 km mission at 0.2 m).
+For the 224x224 ``realtime`` preset (top level of the result) and the ``default`` configuration
+(under ``"default"``), after warm-up and over many frames of 640x480 JPEG camera images:
 
-Timings are medians in milliseconds. Ratios (``overhead_ratio``) come from one run, since absolute
-times on a shared CPU are noisy.
+- each stage of the per-frame loop alone: JPEG decode, resize, backbone, segmentation, segment
+  pooling, heads (standardisation + MLP + confidence), painting the prediction back to the
+  camera's pixels, building and storing a mission node, one proprioceptive supervision update,
+  the graph interaction of one new mission node (reprojection into every node in range), one
+  learning step;
+- the whole inference step ``WVNPipeline.add_image`` on a decoded frame, with no learner running
+  and with the background learner training in the same process. The robot moves ``d_mis`` per
+  frame, so every frame becomes a mission node (the worst case: 2 m/s at 10 Hz);
+- the memory of one mission node and of a mission graph of 7000 nodes (1.4 km at 0.2 m), built
+  from real nodes of the run: the graph's own accounting and the process's resident-set growth.
+
+Times are milliseconds; per-stage times are medians, ``step_ms`` is the mean latency of
+``add_image`` and ``step_hz`` the sustained rate of the whole loop (frames over wall time,
+proprioception and any background graph interaction included). ``overhead_ratio`` is
+``(step_ms - backbone_ms) / backbone_ms`` with both measured in the same run, since absolute
+times on a shared CPU drift.
 """
 
 from __future__ import annotations
 
+import gc
 import json
+import os
 import platform
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from wvn.config import PRESETS, WVNConfig, load_config_dict, merge_dicts
-from wvn.features.extractor import resize_image
-from wvn.features.pooling import segment_mean, segments_to_pixels
+from wvn.errors import ConfigError
+from wvn.features.backbones import BACKBONES, build_backbone
+from wvn.features.extractor import FeatureExtractor, resize_image
+from wvn.features.pooling import segment_mean
 from wvn.features.segmentation import segment
 from wvn.geometry import CameraInfo
+from wvn.graphs import MissionGraph, MissionNode
 from wvn.pipeline import WVNPipeline
 
-__all__ = ["run_bench"]
+__all__ = ["CAMERA_SIZE", "MISSION_NODES", "TARGETS", "run_bench"]
 
 CAMERA_SIZE = (480, 640)
 """Native camera size of the benchmark frames (height, width): a typical robot camera."""
+MISSION_NODES = 7000
+"""Mission graph size for the memory figure: a 1.4 km mission at ``d_mis = 0.2`` m."""
+TARGETS: dict[str, tuple[str, float]] = {
+    "step_hz": (">=", 10.0),
+    "step_hz_while_learning": (">=", 10.0),
+    "learn_steps_per_s_while_inferring": (">=", 10.0),
+    "overhead_ratio": ("<=", 0.25),
+    "mission_mb_7000_nodes": ("<=", 300.0),
+}
+"""Targets of the 224x224 preset on a 2-core CPU (issue 4)."""
+
+_BENCH_PRESETS = ("realtime", "default")
 
 
 def _machine() -> dict[str, Any]:
@@ -49,227 +77,468 @@ def _machine() -> dict[str, Any]:
         pass
     info: dict[str, Any] = {
         "cpu": cpu,
-        "torch_threads": torch.get_num_threads(),
+        "logical_cpus": os.cpu_count(),
         "torch": torch.__version__,
+        "opencv": cv2.__version__,
+        "numpy": np.__version__,
         "python": platform.python_version(),
     }
+    if hasattr(os, "getloadavg"):
+        info["load_average_1min_start"] = round(os.getloadavg()[0], 2)
     if torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
     return info
 
 
 def _frames(n: int, seed: int = 0) -> list[bytes]:
-    """JPEG frames of natural images (scikit-image's bundled photos), jittered per frame."""
+    """``n`` JPEG frames (640x480) of natural photos (scikit-image's), shifted per frame."""
     from skimage import data
 
     sources = [data.astronaut(), data.chelsea(), data.coffee(), data.rocket()]
     rng = np.random.default_rng(seed)
-    out = []
     h, w = CAMERA_SIZE
+    out = []
     for i in range(n):
         img = cv2.resize(sources[i % len(sources)], (w, h))
         shift = rng.integers(-20, 20, size=2)
-        img = np.roll(img, tuple(shift), axis=(0, 1))
+        img = np.roll(img, (int(shift[0]), int(shift[1])), axis=(0, 1))
         ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(img[..., ::-1]))
-        assert ok
+        if not ok:
+            raise RuntimeError("JPEG encoding of a benchmark frame failed")
         out.append(buf.tobytes())
     return out
 
 
-def _decode(jpeg: bytes) -> np.ndarray:
+def _decode(jpeg: bytes) -> NDArray[np.uint8]:
     bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    return np.ascontiguousarray(bgr[..., ::-1])
+    out: NDArray[np.uint8] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return out
 
 
-def _time(fn: Callable[[], Any], repeats: int) -> float:
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def _median_ms(fn: Callable[[int], Any], repeats: int, device: str) -> float:
+    """Median wall time of ``fn(i)``, ``i = 0..repeats-1``, after two untimed calls."""
+    fn(0)
+    fn(1)
+    _sync(device)
     samples = []
-    for _ in range(repeats):
+    for i in range(repeats):
         t0 = time.perf_counter()
-        fn()
+        fn(i)
+        _sync(device)
         samples.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(samples)
 
 
 def _camera() -> CameraInfo:
     h, w = CAMERA_SIZE
-    T = np.array(
-        [[0.0, 0.0, 1.0, 0.4], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.6], [0, 0, 0, 1.0]]
-    )
+    # forward camera 0.6 m above the ground, pitched 15 deg down, 90 deg horizontal field of view
+    pitch = np.deg2rad(15.0)
+    c, s = np.cos(pitch), np.sin(pitch)
+    R = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # optical -> base
+    R_pitch = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # about base y
+    T = np.eye(4)
+    T[:3, :3] = R_pitch @ R
+    T[:3, 3] = (0.4, 0.0, 0.6)
     return CameraInfo.from_fov(h, w, 90.0, T)
 
 
-def _pose(x: float) -> np.ndarray:
+def _pose(x: float, y: float = 0.0, yaw: float = 0.0) -> NDArray[np.float64]:
     T = np.eye(4)
-    T[0, 3] = x
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[0, 3], T[1, 3] = x, y
     return T
 
 
+class _Robot:
+    """A robot walking a gentle curve; proprioception at 4x the camera rate."""
+
+    def __init__(self, step: float) -> None:
+        self.step = step
+        self.s = 0.0
+        self.t = 0.0
+
+    def pose(self) -> NDArray[np.float64]:
+        r = 40.0  # m, radius of the curve
+        a = self.s / r
+        return _pose(r * np.sin(a), r * (1.0 - np.cos(a)), a)
+
+    def advance(self, pipe: WVNPipeline) -> float:
+        """Move one camera frame ahead feeding proprioception; returns its seconds."""
+        elapsed = 0.0
+        for _ in range(4):
+            self.s += self.step / 4
+            self.t += 0.025
+            pose = self.pose()
+            v = 0.5 + 0.3 * np.sin(self.s)  # some velocity error, so scores vary
+            t0 = time.perf_counter()
+            pipe.add_proprioception(self.t, pose, [v, 0, 0], [0.8, 0, 0])
+            elapsed += time.perf_counter() - t0
+        self.t += 0.001
+        return elapsed
+
+
 def _drive(
-    pipe: WVNPipeline, jpegs: list[bytes], x0: float, cam: CameraInfo
-) -> tuple[list[float], float]:
-    """Feed frames as a robot moving d_mis per frame (a mission node and a reprojection every
-    frame: the worst case). Returns per-frame step times (ms) and the final x."""
-    d = pipe.cfg.graph.d_mis
-    times = []
-    x = x0
-    for k, jpeg in enumerate(jpegs):
-        for j in range(4):  # proprioception at 4x the camera rate, spaced past d_sup
-            x += d / 4
-            pipe.add_proprioception(x0 + k + j / 4, _pose(x), [0.5, 0, 0], [0.5, 0, 0])
-        t0 = time.perf_counter()
-        rgb = _decode(jpeg)
-        pipe.add_image(x0 + k + 0.99, rgb, cam, _pose(x))
-        times.append((time.perf_counter() - t0) * 1e3)
-    return times, x
+    pipe: WVNPipeline, robot: _Robot, jpegs: Sequence[bytes], rgbs: Sequence[NDArray[np.uint8]]
+) -> dict[str, float]:
+    """Feed ``len(rgbs)`` frames back to back (decoded beforehand).
 
-
-def _bench_config(cfg: WVNConfig, jpegs: list[bytes], frames: int) -> dict[str, Any]:
-    pipe = WVNPipeline(cfg)
+    Returns:
+        ``step_ms`` (mean ``add_image`` latency), ``backbone_ms`` (mean backbone time within
+        those steps), ``step_median_ms``, ``step_p90_ms``, ``step_hz`` (frames over the wall time
+        of the loop, proprioception and the final :meth:`WVNPipeline.flush` included),
+        ``proprioception_ms`` (mean per sample), ``wall_s``.
+    """
     cam = _camera()
+    steps, prop, backbone = [], [], []
+    w0 = time.perf_counter()
+    for rgb in rgbs:
+        prop.append(robot.advance(pipe) / 4 * 1e3)
+        t0 = time.perf_counter()
+        pipe.add_image(robot.t, rgb, cam, robot.pose())
+        steps.append((time.perf_counter() - t0) * 1e3)
+        backbone.append(pipe.extractor.last_timings["backbone"] * 1e3)
+    pipe.flush()
+    wall = time.perf_counter() - w0
+    return {
+        "backbone_ms": statistics.mean(backbone),
+        "step_ms": statistics.mean(steps),
+        "step_median_ms": statistics.median(steps),
+        "step_p90_ms": float(np.percentile(steps, 90)),
+        "step_hz": len(rgbs) / wall,
+        "proprioception_ms": statistics.mean(prop),
+        "wall_s": wall,
+    }
+
+
+def _build_pipeline(cfg: WVNConfig, random_init: bool) -> WVNPipeline:
+    if not random_init:
+        return WVNPipeline(cfg)
+    net = build_backbone(cfg.backbone, random_init=True)
+    ex = FeatureExtractor(
+        cfg.backbone,
+        cfg.segmentation,
+        backbone=net,
+        parallel_segmentation=cfg.runtime.parallel_segmentation,
+    )
+    return WVNPipeline(cfg, extractor=ex)
+
+
+def _bench_config(
+    cfg: WVNConfig, jpegs: list[bytes], frames: int, random_init: bool
+) -> dict[str, Any]:
+    device = cfg.backbone.device
+    pipe = _build_pipeline(cfg, random_init)
     ex = pipe.extractor
-    rgb = _decode(jpegs[0])
-    small = resize_image(rgb, cfg.backbone.input_size)
-    repeats = max(5, frames)
-    # warm-up: also fills the mission graph so that learning and reprojection have data
-    _, x = _drive(pipe, jpegs[:10], 0.0, cam)
-    pipe.train(5)
+    size = cfg.backbone.input_size
+    rgbs = [_decode(j) for j in jpegs]
+    smalls = [resize_image(r, size) for r in rgbs]
+    robot = _Robot(cfg.graph.d_mis)
+    n_img = len(rgbs)
+
+    # warm-up: fills the supervision and mission graphs, starts the model and its threshold
+    _drive(pipe, robot, jpegs, rgbs[: min(20, n_img)])
+    pipe.train(20)
+    _drive(pipe, robot, jpegs, rgbs[:5])
 
     res: dict[str, Any] = {
-        "input_size": list(cfg.backbone.input_size),
+        "preset_input_size": list(size),
         "camera_size": list(CAMERA_SIZE),
+        "feature_dim": ex.feature_dim,
+        "runtime": {
+            "num_threads": cfg.runtime.num_threads,
+            "opencv_threads": cfg.runtime.opencv_threads,
+            "parallel_segmentation": cfg.runtime.parallel_segmentation,
+            "graph_interaction": cfg.runtime.graph_interaction,
+        },
     }
-    res["decode_resize_ms"] = _time(
-        lambda: resize_image(_decode(jpegs[1]), cfg.backbone.input_size), repeats
+    r = frames
+    res["decode_ms"] = _median_ms(lambda i: _decode(jpegs[i % n_img]), r, device)
+    res["resize_ms"] = _median_ms(lambda i: resize_image(rgbs[i % n_img], size), r, device)
+    res["decode_resize_ms"] = res["decode_ms"] + res["resize_ms"]
+    res["backbone_alone_ms"] = _median_ms(lambda i: ex.dense(smalls[i % n_img]), r, device)
+    segs = [torch.from_numpy(segment(s, cfg.segmentation).astype(np.int64)) for s in smalls]
+    res["segmentation_ms"] = _median_ms(
+        lambda i: segment(smalls[i % n_img], cfg.segmentation), r, device
     )
-    res["backbone_ms"] = _time(lambda: ex.dense(small), repeats)
-    seg = segment(small, cfg.segmentation)
-    res["segmentation_ms"] = _time(lambda: segment(small, cfg.segmentation), repeats)
-    dense = ex.dense(small)
-    seg_t = torch.from_numpy(seg.astype(np.int64))
-    n = int(seg_t.max()) + 1
-    res["pooling_ms"] = _time(lambda: segment_mean(dense, seg_t, n), repeats)
-    feats = ex.normalize(segment_mean(dense, seg_t, n))
-    res["heads_ms"] = _time(lambda: pipe.learner.predict(feats), repeats)
-    vals = pipe.learner.predict(feats).traversability
-    res["paint_ms"] = _time(
-        lambda: cv2.resize(segments_to_pixels(vals, seg_t).numpy(), CAMERA_SIZE[::-1]), repeats
+    dense = [ex.dense(smalls[i]) for i in range(min(8, n_img))]
+    n_seg = [int(sg.max()) + 1 for sg in segs]
+    k = len(dense)
+    res["pooling_ms"] = _median_ms(
+        lambda i: segment_mean(dense[i % k], segs[i % k], n_seg[i % k]), r, device
     )
-    pose = _pose(x)
-    res["supervision_reprojection_ms"] = _time(lambda: pipe._update_labels(pose), repeats)
-    res["learn_step_ms"] = _time(lambda: pipe.learner.step(), repeats)
+    extracted = [ex(rgbs[i]) for i in range(min(8, n_img))]
+    res["extract_ms"] = _median_ms(lambda i: ex(rgbs[i % n_img]), r, device)
+    res["n_segments"] = statistics.mean(e.n_segments for e in extracted)
+    k = len(extracted)
+    res["heads_ms"] = _median_ms(
+        lambda i: pipe.learner.predict(ex.normalize(extracted[i % k].features)).confidence.cpu(),
+        r,
+        device,
+    )
+    res["predict_paint_ms"] = _median_ms(
+        lambda i: pipe._predict_extracted(extracted[i % k], CAMERA_SIZE), r, device
+    )
+    res["paint_ms"] = max(res["predict_paint_ms"] - res["heads_ms"], 0.0)
+    cam_small = _camera().scaled(*size)
+    pose = robot.pose()
+    res["mission_node_ms"] = _median_ms(
+        lambda i: pipe._make_node(0.0, pose, cam_small, extracted[i % k]), r, device
+    )
+    in_range = [
+        n
+        for n in pipe.mission_graph.nodes_in_range(pose[:3, 3], pipe.reproject_range)
+        if n.segments is not None
+    ]
+    res["graph_interaction_nodes"] = len(in_range)
+    res["graph_interaction_ms"] = _median_ms(lambda i: pipe._update_labels(pose), r, device)
+    res["learn_step_ms"] = _median_ms(lambda i: pipe.learner.step(), r, device)
 
-    times, x = _drive(pipe, jpegs[:frames], x + 1.0, cam)
-    res["step_ms"] = statistics.median(times)
-    res["step_hz"] = 1e3 / res["step_ms"]
+    # the whole step, no learner running
+    alone = _drive(pipe, robot, jpegs, [rgbs[i % n_img] for i in range(frames)])
+    res["proprioception_ms"] = alone.pop("proprioception_ms")
+    res.update({k: v for k, v in alone.items() if k != "wall_s"})
     res["overhead_ratio"] = (res["step_ms"] - res["backbone_ms"]) / res["backbone_ms"]
-    t0 = time.perf_counter()
-    s0 = pipe.learner.steps
-    for _ in range(50):
-        pipe.learner.step()
-    res["learn_steps_per_s"] = (pipe.learner.steps - s0) / (time.perf_counter() - t0)
 
+    # the background learner alone, then beside inference
     s0 = pipe.learner.steps
     pipe.start_learning()
     t0 = time.perf_counter()
-    times, x = _drive(pipe, jpegs[:frames], x + 1.0, cam)
+    time.sleep(1.0)
+    res["learn_steps_per_s"] = (pipe.learner.steps - s0) / (time.perf_counter() - t0)
+    s0 = pipe.learner.steps
+    t0 = time.perf_counter()
+    busy = _drive(pipe, robot, jpegs, [rgbs[i % n_img] for i in range(frames)])
     elapsed = time.perf_counter() - t0
-    pipe.stop_learning()
-    res["step_ms_while_learning"] = statistics.median(times)
-    res["step_hz_while_learning"] = 1e3 / res["step_ms_while_learning"]
     res["learn_steps_per_s_while_inferring"] = (pipe.learner.steps - s0) / elapsed
+    pipe.stop_learning()
+    if pipe.learner.error is not None:
+        raise RuntimeError("the background learner failed") from pipe.learner.error
+    res["step_ms_while_learning"] = busy["step_ms"]
+    res["backbone_ms_while_learning"] = busy["backbone_ms"]
+    res["step_p90_ms_while_learning"] = busy["step_p90_ms"]
+    res["step_hz_while_learning"] = busy["step_hz"]
     res.update(_memory(pipe))
-    res["feature_dim"] = ex.feature_dim
     return res
 
 
+def _rss_bytes() -> int | None:
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    return pages * os.sysconf("SC_PAGE_SIZE")
+
+
 def _memory(pipe: WVNPipeline) -> dict[str, float]:
-    """Bytes of one stored mission node, and of a 7000-node mission built from copies of it."""
-    from copy import deepcopy
+    """One mission node, and a 7000-node mission graph made of this run's real nodes.
 
-    from wvn.graphs import MissionGraph
-
-    nodes = pipe.mission_graph.nodes
-    frozen = [n for n in nodes if n.segments is None] or nodes
+    Frozen nodes (features, labels, poses; no segmentation) are cycled with fresh tensors along a
+    1.4 km path; the newest nodes within the reprojection range are real unfrozen ones (with
+    segmentation and JPEG), as in a live mission.
+    """
+    pipe.flush()
+    nodes = pipe.mission_graph.nodes()
+    frozen = [n for n in nodes if n.frozen]
+    active = [n for n in nodes if not n.frozen]
+    if not frozen or not active:
+        raise RuntimeError(f"need frozen and active nodes, got {len(frozen)} and {len(active)}")
+    n_active = min(len(active), int(pipe.reproject_range / pipe.cfg.graph.d_mis) + 1)
+    d = pipe.cfg.graph.d_mis
+    gc.collect()
+    rss0 = _rss_bytes()
     graph = MissionGraph(pipe.cfg.graph)
-    template = frozen[-1]
-    for i in range(7000):
-        node = deepcopy(template) if i == 0 else _clone(template, i)
-        node.T_world_base = _pose(0.2 * i)
-        graph.add(node)
-        graph.freeze(node)
-    total = graph.memory_bytes()
-    return {
-        "mission_node_kb": total / 7000 / 1024,
-        "mission_mb_7000_nodes": total / 2**20,
+    for i in range(MISSION_NODES):
+        src = (
+            frozen[i % len(frozen)]
+            if i < MISSION_NODES - n_active
+            else active[i - MISSION_NODES + n_active]
+        )
+        T = _pose(d * i)
+        graph.add(
+            MissionNode(
+                id=i,
+                t=0.1 * i,
+                T_world_base=T,
+                T_world_cam=T @ (np.linalg.inv(src.T_world_base) @ src.T_world_cam),
+                K=src.K,
+                segments=None if src.segments is None else src.segments.copy(),
+                features=src.features.clone(),
+                labels=src.labels.copy(),
+                image=src.image,
+            )
+        )
+    gc.collect()
+    rss1 = _rss_bytes()
+    accounted = graph.memory_bytes()
+    frozen_bytes = graph.memory_bytes() - sum(
+        n.payload_bytes() for n in graph.nodes() if not n.frozen
+    )
+    out = {
+        "mission_node_kb": frozen[-1].payload_bytes() / 1024,
+        "mission_node_active_kb": active[-1].payload_bytes() / 1024,
+        "mission_mb_7000_nodes_accounted": accounted / 2**20,
+        "mission_frozen_mb_7000_nodes": frozen_bytes / 2**20,
     }
+    if rss0 is not None and rss1 is not None:
+        out["mission_mb_7000_nodes_rss"] = (rss1 - rss0) / 2**20
+        out["process_rss_mb"] = rss1 / 2**20
+    # the larger of the graph's own accounting and the process's growth
+    out["mission_mb_7000_nodes"] = max(
+        out["mission_mb_7000_nodes_accounted"], out.get("mission_mb_7000_nodes_rss", 0.0)
+    )
+    del graph
+    return out
 
 
-def _clone(node: Any, i: int) -> Any:
-    from dataclasses import replace
+def _targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    out = {}
+    for key, (op, bound) in TARGETS.items():
+        v = float(result[key])
+        met = v >= bound if op == ">=" else v <= bound
+        out[key] = {"value": round(v, 3), "target": f"{op} {bound:g}", "met": met}
+    return out
 
-    return replace(node, id=i, features=node.features.clone(), labels=node.labels.copy())
+
+_ROWS: list[tuple[str, str, str]] = [
+    ("JPEG decode (640x480)", "decode_ms", "{:.2f}"),
+    ("resize to the input size", "resize_ms", "{:.2f}"),
+    ("backbone, alone (median)", "backbone_alone_ms", "{:.2f}"),
+    ("backbone, within the steps below (mean)", "backbone_ms", "{:.2f}"),
+    ("segmentation (SLIC)", "segmentation_ms", "{:.2f}"),
+    ("segment pooling", "pooling_ms", "{:.2f}"),
+    ("heads (standardise + MLP + confidence)", "heads_ms", "{:.2f}"),
+    ("paint to camera pixels + mask", "paint_ms", "{:.2f}"),
+    ("mission node (fp16 features, JPEG)", "mission_node_ms", "{:.2f}"),
+    ("supervision update (per proprioceptive sample)", "proprioception_ms", "{:.3f}"),
+    ("graph interaction per new mission node", "graph_interaction_ms", "{:.2f}"),
+    ("one learning step (batch of 8 nodes)", "learn_step_ms", "{:.2f}"),
+    ("whole step `add_image`, no learner (mean)", "step_ms", "{:.2f}"),
+    ("whole step `add_image`, learner training (mean)", "step_ms_while_learning", "{:.2f}"),
+    ("step rate, no learner (Hz)", "step_hz", "{:.1f}"),
+    ("step rate, learner training (Hz)", "step_hz_while_learning", "{:.1f}"),
+    ("learning steps/s, alone", "learn_steps_per_s", "{:.0f}"),
+    ("learning steps/s, beside inference", "learn_steps_per_s_while_inferring", "{:.0f}"),
+    ("overhead ratio (step - backbone) / backbone", "overhead_ratio", "{:.3f}"),
+    ("one frozen mission node (kB)", "mission_node_kb", "{:.1f}"),
+    ("mission graph, 7000 nodes (MB)", "mission_mb_7000_nodes", "{:.1f}"),
+]
 
 
 def _markdown(result: dict[str, Any]) -> str:
-    rows = [
-        ("decode + resize", "decode_resize_ms"),
-        ("backbone", "backbone_ms"),
-        ("segmentation (SLIC)", "segmentation_ms"),
-        ("segment pooling", "pooling_ms"),
-        ("heads (MLP + confidence)", "heads_ms"),
-        ("paint to pixels", "paint_ms"),
-        ("supervision + reprojection", "supervision_reprojection_ms"),
-        ("one learning step", "learn_step_ms"),
-        ("whole step (no learner)", "step_ms"),
-        ("whole step (learner running)", "step_ms_while_learning"),
+    cols = [(str(result["preset"]), result)] + [
+        (name, result[name]) for name in PRESETS if isinstance(result.get(name), dict)
     ]
-    d = result["default"]
-    h_rt = "x".join(map(str, result["input_size"]))
-    h_d = "x".join(map(str, d["input_size"]))
-    lines = [f"| stage | realtime {h_rt} (ms) | default {h_d} (ms) |", "|---|---:|---:|"]
-    for name, key in rows:
-        lines.append(f"| {name} | {result[key]:.2f} | {d[key]:.2f} |")
-    for name, key, fmt in [
-        ("step rate (Hz)", "step_hz", "{:.1f}"),
-        ("step rate while learning (Hz)", "step_hz_while_learning", "{:.1f}"),
-        ("learning steps/s (alone)", "learn_steps_per_s", "{:.0f}"),
-        ("learning steps/s while inferring", "learn_steps_per_s_while_inferring", "{:.0f}"),
-        ("overhead ratio (step - backbone) / backbone", "overhead_ratio", "{:.3f}"),
-        ("mission graph, 7000 nodes (MB)", "mission_mb_7000_nodes", "{:.1f}"),
-    ]:
-        lines.append(f"| {name} | {fmt.format(result[key])} | {fmt.format(d[key])} |")
+    head = " | ".join(f"{name} {'x'.join(map(str, r['preset_input_size']))}" for name, r in cols)
+    lines = [f"| stage (ms unless noted) | {head} |", "|---|" + "---:|" * len(cols)]
+    for label, key, fmt in _ROWS:
+        vals = " | ".join(fmt.format(r[key]) for _, r in cols)
+        lines.append(f"| {label} | {vals} |")
     m = result["machine"]
+    rt = result["runtime"]
     lines.append("")
     lines.append(
-        f"Machine: {m['cpu']}, {m['torch_threads']} torch threads, torch {m['torch']}"
-        + (f", GPU {m['gpu']}" if "gpu" in m else "")
-        + f"; backbone {result['backbone']} on {result['device']}."
+        f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs"
+        + (f", GPU {m['gpu']}" if "gpu" in m and result["device"].startswith("cuda") else "")
+        + f"; torch {m['torch']}, OpenCV {m['opencv']}; backbone {result['backbone']} on "
+        f"{result['device']}; {rt['num_threads']} torch thread(s), {rt['opencv_threads']} OpenCV "
+        f"thread(s), parallel segmentation {rt['parallel_segmentation']}, graph interaction "
+        f"{rt['graph_interaction']}; 1-min load average at start "
+        f"{m.get('load_average_1min_start')}."
+    )
+    met = result["targets"]
+    lines.append(
+        "Targets (realtime): "
+        + ", ".join(
+            f"{k} {v['target']}: {v['value']:g} ({'met' if v['met'] else 'NOT met'})"
+            for k, v in met.items()
+        )
+        + "."
     )
     return "\n".join(lines)
+
+
+def _backbone_overrides(backbone: str, device: str) -> tuple[dict[str, Any], bool]:
+    """``--backbone`` value -> backbone config overrides and whether weights are random.
+
+    ``vit_s8_random`` is ViT-S/8 (DINO's shape) with random weights; ``NAME_random`` is any
+    registered backbone with random weights.
+    """
+    name, random_init = backbone, False
+    if backbone == "vit_s8_random":
+        name, random_init = "dino_vits8", True
+    elif backbone.endswith("_random"):
+        name, random_init = backbone[: -len("_random")], True
+    if name not in BACKBONES:
+        raise ConfigError(
+            f"--backbone must be one of {sorted(BACKBONES)}, NAME_random or vit_s8_random, "
+            f"got {backbone!r}"
+        )
+    over: dict[str, Any] = {"name": name, "device": device}
+    if random_init and name.startswith("dino"):
+        over["weights"] = "(random)"  # never read with random_init; the config demands a path
+    return over, random_init
 
 
 def run_bench(
     device: str = "cpu",
     backbone: str = "efficientnet_lite0",
-    frames: int = 30,
+    frames: int = 60,
     json_path: str | Path | None = None,
+    presets: Sequence[str] = _BENCH_PRESETS,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Run the benchmark; returns the result dict (also written to ``json_path`` when given)."""
-    jpegs = _frames(max(frames, 10) + 2)
-    overrides: dict[str, Any] = {"device": device}
-    if backbone == "vit_s8_random":
-        overrides.update(name="dino_vits8", weights=None, random_init=True)
-    else:
-        overrides["name"] = backbone
-    results = {}
-    for name in ("realtime", "default"):
-        cfg = load_config_dict(merge_dicts(PRESETS[name], {"backbone": overrides}))
-        results[name] = _bench_config(cfg, jpegs, frames)
-    out: dict[str, Any] = dict(results["realtime"])
-    out["default"] = results["default"]
-    out["machine"] = _machine()
+    """Run the benchmark and return its result (also written as JSON to ``json_path``).
+
+    Args:
+        device: torch device of the backbone and heads (``cpu``, ``cuda``).
+        backbone: a registered backbone name, ``NAME_random`` for random weights, or
+            ``vit_s8_random`` (ViT-S/8 shape, random weights).
+        frames: frames (and repeats) per measurement, >= 10.
+        json_path: where to write the result as JSON.
+        presets: the first is reported at the top level, the others under their names.
+        overrides: nested configuration overrides applied to every preset.
+
+    Returns:
+        The measurements of the first preset at the top level, the others under their preset
+        names, plus ``machine``, ``backbone``, ``device``, ``targets`` and ``markdown``.
+
+    Raises:
+        ConfigError: an unknown backbone or preset, or ``frames < 10``.
+    """
+    if frames < 10:
+        raise ConfigError(f"frames must be >= 10, got {frames}")
+    unknown = [p for p in presets if p not in PRESETS]
+    if unknown or not presets:
+        raise ConfigError(f"presets must be among {sorted(PRESETS)}, got {list(presets)}")
+    machine = _machine()
+    bb, random_init = _backbone_overrides(backbone, device)
+    jpegs = _frames(min(frames, 40))
+    results: dict[str, dict[str, Any]] = {}
+    for name in presets:
+        data = merge_dicts(PRESETS[name], {"backbone": bb})
+        if overrides:
+            data = merge_dicts(data, overrides)
+        cfg = load_config_dict(data)
+        results[name] = _bench_config(cfg, jpegs, frames, random_init)
+        gc.collect()
+    first = presets[0]
+    out: dict[str, Any] = dict(results[first])
+    out["preset"] = first
+    for name in presets[1:]:
+        out[name] = results[name]
+    if hasattr(os, "getloadavg"):
+        machine["load_average_1min_end"] = round(os.getloadavg()[0], 2)
+    machine["torch_threads"] = out["runtime"]["num_threads"]
+    out["machine"] = machine
     out["backbone"] = backbone
     out["device"] = device
+    out["targets"] = _targets(out)
     out["markdown"] = _markdown(out)
     if json_path is not None:
         Path(json_path).write_text(json.dumps(out, indent=2))

@@ -45,7 +45,7 @@ def best_horizon_row(gts: list[NDArray[np.bool_]], valids: list[NDArray[np.bool_
         acc = []
         for gt, valid in zip(gts, valids, strict=True):
             pred = np.zeros_like(gt)
-            pred[int(round(f * gt.shape[0])) :] = True
+            pred[round(f * gt.shape[0]) :] = True
             acc.append(pixel_accuracy(pred, gt, valid))
         scores.append(np.mean(acc))
     return float(fractions[int(np.argmax(scores))])
@@ -57,7 +57,7 @@ def run_rugd_offline(
     steps: int = 200,
     out_dir: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Train on :data:`TRAIN_FRAMES` with trapezoid supervision and evaluate on :data:`TEST_FRAMES`."""
+    """Train on :data:`TRAIN_FRAMES` with trapezoid supervision, evaluate on :data:`TEST_FRAMES`."""
     cfg = cfg or WVNConfig()
     ds = RugdDataset(root)
     pipe = WVNPipeline(cfg)
@@ -84,7 +84,7 @@ def run_rugd_offline(
         lower = np.zeros_like(valid)
         lower[h // 2 :] = True
         horizon_pred = np.zeros_like(gt)
-        horizon_pred[int(round(horizon * h)) :] = True
+        horizon_pred[round(horizon * h) :] = True
         per_frame.append(
             {
                 "frame": name,
@@ -101,7 +101,7 @@ def run_rugd_offline(
                 sample.image, pred.traversability, pred.confidence, gt_img, pred.threshold
             )
             small = cv2.resize(panel, (panel.shape[1] // 2, panel.shape[0] // 2))
-            write_png(Path(out_dir) / f"rugd_{name}.png", small)
+            write_png(Path(out_dir) / f"rugd_{name}.png", np.asarray(small, dtype=np.uint8))
     result: dict[str, Any] = {
         "backbone": cfg.backbone.name,
         "input_size": list(cfg.backbone.input_size),
@@ -129,8 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", default="../shared/data/rugd", help="RUGD folder")
     parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--backbone", action="append", default=None,
-                        help="backbone name(s), default: efficientnet_lite0 and classical")
+    parser.add_argument(
+        "--backbone",
+        action="append",
+        default=None,
+        help="backbone name(s), default: efficientnet_lite0 and classical",
+    )
     parser.add_argument("--seeds", type=int, default=1, help="repeat with seeds 0..N-1")
     parser.add_argument("--out", default=None, help="folder for overlays and JSON")
     parser.add_argument("--json", default=None)

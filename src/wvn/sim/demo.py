@@ -356,10 +356,9 @@ def run_demo(
     dc, sc = cfg.demo, cfg.sim
     if dc.torch_threads > 0:
         torch.set_num_threads(dc.torch_threads)
+    wld = build_world(sc.world, sc.seed, sc)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-
-    wld = build_world(sc.world, sc.seed, sc)
     sim = Simulator(wld, cfg)
     pipe = WVNPipeline(cfg)
     try:

@@ -1,0 +1,136 @@
+"""``wvn demo`` end to end on a short run, and its scoring helpers on tiny hand-made inputs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
+
+from wvn.cli import main
+from wvn.config import load_config_dict
+from wvn.errors import ConfigError, InputError
+from wvn.sim.demo import EvalPoint, horizon_accuracy, plot_learning_curve, run_demo, score_views
+
+pytestmark = pytest.mark.sim
+
+KEYS = {
+    "pixel_accuracy",
+    "auroc",
+    "auroc_lower_half",
+    "horizon_baseline_accuracy",
+    "learning_steps",
+    "demo_seconds",
+    "threshold",
+    "world",
+    "seed",
+}
+
+
+def small(**extra: dict) -> dict:
+    """A demo small enough for a test: 10 simulated seconds, 96x96 frames, 128x128 input."""
+    data: dict = {
+        "sim": {
+            "demo_duration": 10.0,
+            "image_height": 96,
+            "image_width": 96,
+            "texture_size": 512,
+            "n_held_out": 6,
+        },
+        "demo": {"input_size": [128, 128], "eval_every": 10, "n_overlays": 2, "overlay_views": 2},
+        "segmentation": {"n_segments": 60},
+    }
+    for k, v in extra.items():
+        data.setdefault(k, {}).update(v)
+    return data
+
+
+def test_short_demo_learns_and_writes_its_outputs(tmp_path: Path) -> None:
+    m = run_demo(load_config_dict(small()), world="hilly", seed=0, out_dir=tmp_path, progress=False)
+    assert KEYS <= set(m)
+    assert m["world"] == "hilly" and m["seed"] == 0 and m["demo_seconds"] == 10.0
+    assert m["frames"] == 20 and m["held_out_views"] == 6
+    # sync learning: 4 steps after every frame that has a supervised mission node to sample
+    assert 60 <= m["learning_steps"] <= 4 * 20
+    assert m["supervised_mission_nodes"] >= 15
+    assert 0.0 < m["threshold"] < 1.0
+    # better than chance and than a constant "all traversable" guess would need ranking skill
+    assert m["auroc"] > 0.7 and m["pixel_accuracy"] > 0.6
+    assert 0.5 < m["horizon_baseline_accuracy"] < 1.0
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk["pixel_accuracy"] == pytest.approx(m["pixel_accuracy"])
+    curve = json.loads((tmp_path / "curve.json").read_text())
+    steps = [e["step"] for e in curve["evaluations"]]
+    assert steps[0] == 0 and steps[-1] == m["learning_steps"] and steps == sorted(steps)
+    assert len(curve["losses"]["total"]) == m["learning_steps"]
+    # the model improves on the held-out views over its untrained self
+    assert curve["evaluations"][-1]["auroc"] > curve["evaluations"][0]["auroc"] + 0.1
+    pngs = ["learning_curve.png", "world_map.png", *m["overlays"]]
+    assert len(m["overlays"]) == 2
+    for name in pngs:
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "checkpoint.pt").is_file()
+
+
+def test_cli_demo_picks_the_world_and_reports_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "small.yaml"
+    import yaml
+
+    cfg.write_text(yaml.safe_dump(small(sim={"demo_duration": 2.0, "n_held_out": 2})))
+    out = tmp_path / "flat"
+    code = main(
+        ["demo", "--config", str(cfg), "--world", "flat", "--seed", "3", "--out", str(out),
+         "--quiet"]
+    )
+    assert code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert (m["world"], m["seed"], m["demo_seconds"]) == ("flat", 3, 2.0)
+    assert json.loads(capsys.readouterr().out)["world"] == "flat"
+    assert main(["demo", "--config", str(cfg), "--world", "moon", "--out", str(out)]) == 2
+    assert "unknown world preset 'moon'" in capsys.readouterr().err
+
+
+def test_score_views_pools_known_pixels() -> None:
+    gt = np.array([[255, 255], [0, 1], [1, 1]], dtype=np.uint8)  # sky row, then ground
+    trav = np.array([[0.9, 0.9], [0.2, 0.7], [0.8, 0.6]], dtype=np.float32)
+    mask = trav >= 0.65
+    s = score_views([trav], [mask], [gt])
+    # known: 4 pixels; the 0.6 traversable pixel is missed
+    assert s.pixel_accuracy == pytest.approx(3 / 4)
+    assert s.auroc == pytest.approx(1.0)  # 0.2 below every traversable score
+    assert np.isnan(s.auroc_lower_half) is False
+    assert s.per_view_accuracy == pytest.approx((0.75,))
+    two = score_views([trav, trav], [mask, np.zeros_like(mask)], [gt, gt])
+    assert two.pixel_accuracy == pytest.approx((3 + 1) / 8)  # pooled, not the mean of views
+    one_class = score_views([trav], [mask], [np.ones_like(gt)])
+    assert np.isnan(one_class.auroc)
+
+
+def test_horizon_accuracy_counts_rows_below_as_traversable() -> None:
+    gt = np.array([[0, 0], [255, 1], [1, 0]], dtype=np.uint8)
+    # row 1: row 0 untraversable (2 right), rows 1-2 traversable: (1, 1) right, (2, 0) right
+    assert horizon_accuracy([gt], 1.0) == pytest.approx(4 / 5)
+    assert horizon_accuracy([gt], 0.0) == pytest.approx(2 / 5)
+    assert np.isnan(horizon_accuracy([np.full((2, 2), 255, np.uint8)], 1.0))
+
+
+def test_learning_curve_png(tmp_path: Path) -> None:
+    evals = [EvalPoint(0, 0.0, 0.3, 0.5, 0.5, 0.5), EvalPoint(5, 1.0, 0.8, 0.9, 0.85, 0.4)]
+    path = tmp_path / "c.png"
+    plot_learning_curve(path, [1, 2, 3, 4, 5], {"total": [1.0, 0.8, 0.5, 0.4, 0.3]}, evals, 0.7)
+    assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_demo_config_is_validated(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"demo.steps_per_frame must be >= 1, got 0"):
+        load_config_dict({"demo": {"steps_per_frame": 0}})
+    with pytest.raises(ConfigError, match=r"demo.input_size must be at least 32x32"):
+        load_config_dict({"demo": {"input_size": [16, 16]}})
+    with pytest.raises(InputError, match="unknown world preset"):
+        run_demo(load_config_dict(small()), world="moon", out_dir=tmp_path / "never")
+    assert not (tmp_path / "never").exists()
