@@ -27,7 +27,9 @@ def test_default_backbone_learns_traversability_on_rugd(shared_data: Path, tmp_p
 
 @pytest.mark.slow
 def test_classical_baseline_on_rugd(shared_data: Path) -> None:
-    r = run_rugd_offline(shared_data / "rugd", load_config_dict({"backbone": {"name": "classical"}}))
+    r = run_rugd_offline(
+        shared_data / "rugd", load_config_dict({"backbone": {"name": "classical"}})
+    )
     # colour + texture carries signal but less than the pretrained features
     assert r["auroc_lower_half"] >= 0.75
     assert r["pixel_accuracy"] >= 0.70
