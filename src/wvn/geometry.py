@@ -50,9 +50,10 @@ def check_pose(pose: object, name: str = "pose") -> FloatArray:
 
 def check_vector(vec: object, size: int, name: str) -> FloatArray:
     """Return ``vec`` as a finite float64 ``(size,)`` array, or raise :class:`InputError`."""
-    arr = np.asarray(vec, dtype=np.float64).reshape(-1)
+    raw = np.asarray(vec, dtype=np.float64)
+    arr = raw.reshape(-1)
     if arr.shape != (size,):
-        raise InputError(f"{name} must have {size} values, got shape {np.shape(vec)}")
+        raise InputError(f"{name} must have {size} values, got shape {raw.shape}")
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{name} contains NaN or infinite values: {arr.tolist()}")
     return arr
