@@ -457,28 +457,42 @@ class DemoConfig:
     """Held-out views shown as rows of each overlay PNG."""
     input_size: tuple[int, int] | None = None
     """``(height, width)`` backbone input for the demo; ``None`` keeps ``backbone.input_size``."""
-    torch_threads: int = 0
-    """Torch intra-op threads of the demo's thread (backbone, ``sync`` learning); 0 leaves torch's
-    default."""
+    detour_kinds: tuple[str, ...] = ("mud", "bush", "rock")
+    """Kinds of world objects the operator's route detours to approach (near, never into), as the
+    paper's operator walks up to what the robot should learn about; empty: the world's route."""
+    detour_range: float = 5.0
+    """Objects whose edge lies within this distance of the world's route get a detour, m."""
+    detour_clearance: float = 0.7
+    """Closest approach of the detoured route (the robot's centre) to an object's edge, m."""
+    detour_half_length: float = 4.0
+    """Shortest half-length of a detour along the route, m (longer for deep detours)."""
 
     def __post_init__(self) -> None:
         for name in ("steps_per_frame", "eval_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"demo.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("n_overlays", "overlay_views", "torch_threads"):
+        for name in ("n_overlays", "overlay_views"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"demo.{name} must be >= 0, got {getattr(self, name)}")
         if self.input_size is not None and min(self.input_size) < 32:
             raise ConfigError(f"demo.input_size must be at least 32x32, got {self.input_size}")
+        for name in ("detour_range", "detour_clearance", "detour_half_length"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"demo.{name} must be > 0, got {getattr(self, name)}")
+        kinds = {"mud", "bush", "rock", "tree", "fir", "tall_grass"}
+        if not set(self.detour_kinds) <= kinds:
+            raise ConfigError(
+                f"demo.detour_kinds must be among {sorted(kinds)}, got {list(self.detour_kinds)}"
+            )
 
 
 @dataclass
 class RuntimeConfig:
     """Threads and scheduling of the online loop (``wvn bench`` measures them; docs/BENCHMARK.md).
 
-    On the 2-core benchmark machine, torch with 2 intra-op threads ran the 224x224 backbone 3-8x
-    slower than with 1 (each parallel region waits for its slower thread on a busy core), and
-    OpenCV's SLIC took ~1.8x as long with 2 threads as with 1.
+    On the shared 2-core benchmark machine, 2 torch intra-op threads made the 224x224 loop 5-15x
+    slower beside the learner and the graph worker (each parallel region waits for its slower
+    thread on a busy core), and OpenCV's SLIC took ~1.8x as long with 2 threads as with 1.
     """
 
     num_threads: int | None = 1
@@ -494,12 +508,21 @@ class RuntimeConfig:
     nodes in range) runs: ``inline`` in ``add_image`` (reproducible), or ``background`` in a
     worker thread off the inference path, as the reference implementation's learning node does
     (labels then appear a few ms later; ``WVNPipeline.flush`` waits for them)."""
+    yield_to_inference_s: float = 0.05
+    """Background work (each learning step, each node of a background graph interaction) first
+    waits up to this long for a running ``add_image``/``predict`` to finish, s; 0: never waits.
+    Running beside the backbone, a Python-heavy thread slowed it ~2.5x on the 2-core machine
+    (the GIL, and a shared core)."""
 
     def __post_init__(self) -> None:
         for name in ("num_threads", "opencv_threads"):
             n = getattr(self, name)
             if n is not None and n < 1:
                 raise ConfigError(f"runtime.{name} must be >= 1 or None, got {n}")
+        if not self.yield_to_inference_s >= 0.0:
+            raise ConfigError(
+                f"runtime.yield_to_inference_s must be >= 0, got {self.yield_to_inference_s}"
+            )
 
 
 @dataclass
@@ -692,12 +715,15 @@ def config_to_dict(cfg: WVNConfig) -> dict[str, Any]:
             return {k: plain(x) for k, x in v.items()}
         return v
 
-    return plain(dataclasses.asdict(cfg))  # type: ignore[no-any-return]
+    return plain(dataclasses.asdict(cfg))
 
 
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
-    "realtime": {"backbone": {"input_size": [224, 224]}},
+    "realtime": {
+        "backbone": {"input_size": [224, 224]},
+        "runtime": {"graph_interaction": "background"},
+    },
 }
 """Named configurations: ``default`` (quality) and ``realtime`` (224x224 input, 10 Hz on a CPU)."""
 

@@ -16,9 +16,11 @@ Example:
 
 from __future__ import annotations
 
+import atexit
 import itertools
 import logging
 import threading
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +42,16 @@ from wvn.supervision import TraversabilityScorer, footprint_track, reproject_tra
 __all__ = ["ImageResult", "Prediction", "WVNPipeline"]
 
 log = logging.getLogger(__name__)
+
+_LIVE: weakref.WeakSet[WVNPipeline] = weakref.WeakSet()
+"""Pipelines whose background graph worker must stop before the interpreter exits (a daemon
+thread killed inside OpenCV or numpy code aborts the process)."""
+
+
+@atexit.register
+def _stop_workers() -> None:
+    for pipe in list(_LIVE):
+        pipe._stop_graph_worker(timeout=2.0)
 
 
 @dataclass
@@ -81,8 +93,7 @@ def _upsample(values: NDArray[np.float32], size: tuple[int, int]) -> NDArray[np.
     h, w = size
     if values.shape == (h, w):
         return values
-    out: NDArray[np.float32] = cv2.resize(values, (w, h), interpolation=cv2.INTER_LINEAR)
-    return out
+    return np.asarray(cv2.resize(values, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
 
 
 class WVNPipeline:
@@ -117,9 +128,17 @@ class WVNPipeline:
         self._graph_pending: NDArray[np.float64] | None = None
         self._graph_busy = False
         self._graph_thread: threading.Thread | None = None
+        self._graph_stop = False
         self._graph_error: BaseException | None = None
+        # set while no add_image/predict runs: background work waits for it (inference first)
+        self._inference_idle = threading.Event()
+        self._inference_idle.set()
+        self._inferring = 0
         self.relabelled_total = 0
         """Mission nodes relabelled so far by the graph interaction (inline or background)."""
+        self.graph_interactions = 0
+        """Graph interactions run so far (one per mission node inline; fewer in the background
+        when requests coalesce)."""
 
     # ------------------------------------------------------------------ inputs
     @property
@@ -175,21 +194,24 @@ class WVNPipeline:
             )
         pose = check_pose(T_world_base, "T_world_base")
         t = _check_time(t)
-        self._set_threads()
-        extracted = self.extractor(rgb)
-        prediction = self._predict_extracted(extracted, rgb.shape[:2])
-        node: MissionNode | None = None
-        relabelled = 0
-        if self.mission_graph.should_add(pose):
-            h, w = self.cfg.backbone.input_size
-            cam = camera.scaled(h, w)
-            node = self._make_node(t, pose, cam, extracted)
-            self._observe(extracted)
-            self.mission_graph.add(node)
-            if self.cfg.runtime.graph_interaction == "background":
-                self._request_labels(pose)
-            else:
-                relabelled = self._update_labels(pose)
+        self._begin_inference()
+        try:
+            extracted = self.extractor(rgb)
+            prediction = self._predict_extracted(extracted, rgb.shape[:2])
+            node: MissionNode | None = None
+            relabelled = 0
+            if self.mission_graph.should_add(pose):
+                h, w = self.cfg.backbone.input_size
+                cam = camera.scaled(h, w)
+                node = self._make_node(t, pose, cam, extracted)
+                self._observe(extracted)
+                self.mission_graph.add(node)
+                if self.cfg.runtime.graph_interaction == "background":
+                    self._request_labels(pose)
+                else:
+                    relabelled = self._update_labels(pose)
+        finally:
+            self._end_inference()
         return ImageResult(prediction=prediction, mission_node=node, relabelled=relabelled)
 
     def add_labelled_image(
@@ -233,8 +255,11 @@ class WVNPipeline:
     def predict(self, image: object) -> Prediction:
         """Dense traversability, confidence and traversable mask of an ``(H, W, 3)`` RGB image."""
         rgb = check_image(image)
-        self._set_threads()
-        return self._predict_extracted(self.extractor(rgb), rgb.shape[:2])
+        self._begin_inference()
+        try:
+            return self._predict_extracted(self.extractor(rgb), rgb.shape[:2])
+        finally:
+            self._end_inference()
 
     def _predict_extracted(self, ex: ExtractedFeatures, size: tuple[int, int]) -> Prediction:
         out = self.learner.predict(self.extractor.normalize(ex.features))
@@ -302,6 +327,7 @@ class WVNPipeline:
             std.observe(ex.features)
 
     def _batch_source(self, k: int, rng: np.random.Generator) -> Batch | None:
+        self._yield_to_inference()
         nodes = self.mission_graph.sample(k, rng)
         if not nodes:
             return None
@@ -342,6 +368,24 @@ class WVNPipeline:
         if n is not None and torch.get_num_threads() != n:
             torch.set_num_threads(n)
 
+    def _begin_inference(self) -> None:
+        self._set_threads()
+        with self._lock:
+            self._inferring += 1
+            self._inference_idle.clear()
+
+    def _end_inference(self) -> None:
+        with self._lock:
+            self._inferring -= 1
+            if self._inferring == 0:
+                self._inference_idle.set()
+
+    def _yield_to_inference(self) -> None:
+        """In a background thread: wait (bounded) until no inference runs."""
+        timeout = self.cfg.runtime.yield_to_inference_s
+        if timeout > 0:
+            self._inference_idle.wait(timeout)
+
     def _request_labels(self, pose: NDArray[np.float64]) -> None:
         """Queue the graph interaction at ``pose`` for the background worker.
 
@@ -358,18 +402,21 @@ class WVNPipeline:
                     target=self._graph_worker, name="wvn-graph", daemon=True
                 )
                 self._graph_thread.start()
+                _LIVE.add(self)
             self._graph_cv.notify_all()
 
     def _graph_worker(self) -> None:
         self._set_threads()
         while True:
             with self._graph_cv:
-                while self._graph_pending is None:
+                while self._graph_pending is None and not self._graph_stop:
                     self._graph_cv.wait()
+                if self._graph_pending is None:  # stopping, nothing left to do
+                    return
                 pose, self._graph_pending = self._graph_pending, None
                 self._graph_busy = True
             try:
-                self._update_labels(pose)
+                self._update_labels(pose, background=True)
             except Exception as exc:  # reported by the next request or flush
                 log.exception("background graph interaction failed")
                 with self._graph_cv:
@@ -378,6 +425,24 @@ class WVNPipeline:
                 with self._graph_cv:
                     self._graph_busy = False
                     self._graph_cv.notify_all()
+
+    def _stop_graph_worker(self, timeout: float = 5.0) -> None:
+        """Let the graph worker finish what is pending, then end it."""
+        with self._graph_cv:
+            self._graph_stop = True
+            self._graph_cv.notify_all()
+            thread = self._graph_thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+        with self._graph_cv:
+            self._graph_thread = None
+            self._graph_stop = False
+
+    def close(self) -> None:
+        """Stop the background threads (learner, graph worker; pending labels are finished
+        first). The pipeline stays usable: they start again when needed."""
+        self.stop_learning()
+        self._stop_graph_worker()
 
     def flush(self, timeout: float | None = None) -> bool:
         """Wait until the background graph interaction has labelled every mission node added so
@@ -398,8 +463,12 @@ class WVNPipeline:
                 raise RuntimeError("background graph interaction failed") from err
             return done
 
-    def _update_labels(self, pose: NDArray[np.float64]) -> int:
-        """Graph interaction: reproject the footprint track into every mission node in range."""
+    def _update_labels(self, pose: NDArray[np.float64], background: bool = False) -> int:
+        """Graph interaction: reproject the footprint track into every mission node in range.
+
+        With ``background`` (the worker thread) it yields to inference before each node.
+        """
+        self.graph_interactions += 1
         poses, scores = self.supervision_graph.track()
         if len(scores) < 2:
             return 0
@@ -424,8 +493,11 @@ class WVNPipeline:
             w,
         )
         for node, keep in zip(nodes, visible, strict=True):
-            if not keep.any():
+            seg = node.segments
+            if seg is None or not keep.any():
                 continue
+            if background:
+                self._yield_to_inference()
             S, touched = reproject_track(
                 polygons[keep],
                 poly_scores[keep],
@@ -438,10 +510,10 @@ class WVNPipeline:
             if not touched.any():
                 continue
             n = node.features.shape[0]
-            labels = segment_labels(S, touched, node.segments, n)
+            labels = segment_labels(S, touched, seg, n)
             # segments the current track no longer reaches keep what an earlier track gave them
             # (on a curved path the oldest footprints in front of a node leave the ring buffer)
-            hit = np.bincount(node.segments[touched].ravel(), minlength=n)[:n] > 0
+            hit = np.bincount(seg[touched].ravel(), minlength=n)[:n] > 0
             self.mission_graph.update_labels(
                 node, np.where(hit, labels, node.labels).astype(np.float32)
             )

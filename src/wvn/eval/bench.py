@@ -3,22 +3,26 @@
 For the 224x224 ``realtime`` preset (top level of the result) and the ``default`` configuration
 (under ``"default"``), after warm-up and over many frames of 640x480 JPEG camera images:
 
-- each stage of the per-frame loop alone: JPEG decode, resize, backbone, segmentation, segment
-  pooling, heads (standardisation + MLP + confidence), painting the prediction back to the
-  camera's pixels, building and storing a mission node, one proprioceptive supervision update,
-  the graph interaction of one new mission node (reprojection into every node in range), one
-  learning step;
-- the whole inference step ``WVNPipeline.add_image`` on a decoded frame, with no learner running
-  and with the background learner training in the same process. The robot moves ``d_mis`` per
-  frame, so every frame becomes a mission node (the worst case: 2 m/s at 10 Hz);
+- each stage of the per-frame loop alone (medians): JPEG decode, resize, backbone,
+  segmentation, segment pooling, heads (standardisation + MLP + confidence), painting the
+  prediction back to the camera's pixels, building a mission node, one proprioceptive
+  supervision update, the graph interaction of one new mission node (reprojection into every
+  node in range), one learning step;
+- the whole inference step ``WVNPipeline.add_image`` on a decoded frame, with no learner and
+  with the background learner training in the same process; frames come back to back (the
+  loop's capacity) and, in ``paced``, at a camera rate (10 Hz). The robot moves just over
+  ``d_mis`` per frame, so every frame becomes a mission node: the worst case (2 m/s at 10 Hz);
 - the memory of one mission node and of a mission graph of 7000 nodes (1.4 km at 0.2 m), built
-  from real nodes of the run: the graph's own accounting and the process's resident-set growth.
+  from real nodes of the run: the graph's own accounting and the process's resident-set growth
+  (the larger is ``mission_mb_7000_nodes``).
 
-Times are milliseconds; per-stage times are medians, ``step_ms`` is the mean latency of
-``add_image`` and ``step_hz`` the sustained rate of the whole loop (frames over wall time,
-proprioception and any background graph interaction included). ``overhead_ratio`` is
-``(step_ms - backbone_ms) / backbone_ms`` with both measured in the same run, since absolute
-times on a shared CPU drift.
+``step_ms`` is the mean latency of ``add_image``; ``step_hz`` frames over wall time with
+everything of the loop included (proprioception, background graph interaction). The
+``overhead_ratio`` is ``(step_ms - backbone_ms) / backbone_ms``, both from the same run;
+``overhead_ratio_cpu`` compares CPU times instead (``add_image``'s thread plus the segmentation
+helper, against the backbone's), which a shared machine disturbs far less than wall time. The
+machine record says how loaded the machine was (load average, Linux CPU pressure, and how much
+faster two threads of GIL-free work ran than one: ~2 on two free cores).
 """
 
 from __future__ import annotations
@@ -85,9 +89,49 @@ def _machine() -> dict[str, Any]:
     }
     if hasattr(os, "getloadavg"):
         info["load_average_1min_start"] = round(os.getloadavg()[0], 2)
+    info["cpu_pressure_avg10_start"] = _cpu_pressure()
+    info["two_thread_speedup"] = round(_two_thread_speedup(), 2)
     if torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
     return info
+
+
+def _cpu_pressure() -> float | None:
+    """Share of the last 10 s in which some runnable task waited for a CPU (Linux PSI), %."""
+    try:
+        line = Path("/proc/pressure/cpu").read_text().splitlines()[0]
+        return float(line.split("avg10=")[1].split()[0])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _two_thread_speedup() -> float:
+    """How many cores this process gets right now: the wall-time speedup of two threads of
+    GIL-free OpenCV work over one (2.0 on two idle cores; ~1 when another load takes a core)."""
+    import threading
+
+    a = np.random.default_rng(0).random((600, 600), dtype=np.float32)
+
+    def work() -> None:
+        for _ in range(6):
+            cv2.GaussianBlur(a, (31, 31), 5.0)
+
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        t0 = time.perf_counter()
+        work()
+        one = time.perf_counter() - t0
+        threads = [threading.Thread(target=work) for _ in range(2)]
+        t0 = time.perf_counter()
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        two = time.perf_counter() - t0
+    finally:
+        cv2.setNumThreads(n)
+    return 2.0 * one / two
 
 
 def _frames(n: int, seed: int = 0) -> list[bytes]:
@@ -111,8 +155,9 @@ def _frames(n: int, seed: int = 0) -> list[bytes]:
 
 def _decode(jpeg: bytes) -> NDArray[np.uint8]:
     bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    out: NDArray[np.uint8] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    return out
+    if bgr is None:
+        raise RuntimeError("a benchmark frame does not decode")
+    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
 def _sync(device: str) -> None:
@@ -131,6 +176,17 @@ def _median_ms(fn: Callable[[int], Any], repeats: int, device: str) -> float:
         fn(i)
         _sync(device)
         samples.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(samples)
+
+
+def _median_cpu_ms(fn: Callable[[int], Any], repeats: int) -> float:
+    """Median CPU time of the calling thread in ``fn(i)`` (all of it for single-threaded work)."""
+    fn(0)
+    samples = []
+    for i in range(repeats):
+        t0 = time.thread_time()
+        fn(i)
+        samples.append((time.thread_time() - t0) * 1e3)
     return statistics.median(samples)
 
 
@@ -184,29 +240,53 @@ class _Robot:
 
 
 def _drive(
-    pipe: WVNPipeline, robot: _Robot, jpegs: Sequence[bytes], rgbs: Sequence[NDArray[np.uint8]]
+    pipe: WVNPipeline,
+    robot: _Robot,
+    rgbs: Sequence[NDArray[np.uint8]],
+    rate_hz: float | None = None,
 ) -> dict[str, float]:
-    """Feed ``len(rgbs)`` frames back to back (decoded beforehand).
+    """Feed ``len(rgbs)`` decoded frames, back to back or at ``rate_hz``.
 
     Returns:
-        ``step_ms`` (mean ``add_image`` latency), ``backbone_ms`` (mean backbone time within
-        those steps), ``step_median_ms``, ``step_p90_ms``, ``step_hz`` (frames over the wall time
-        of the loop, proprioception and the final :meth:`WVNPipeline.flush` included),
-        ``proprioception_ms`` (mean per sample), ``wall_s``.
+        ``step_ms`` (mean ``add_image`` latency), ``backbone_in_step_ms`` (mean backbone time
+        within those steps), ``step_median_ms``, ``step_p90_ms``, ``step_hz`` (frames over the
+        wall time of the loop, proprioception and the final :meth:`WVNPipeline.flush`
+        included), ``inference_cpu_ms`` (CPU time of ``add_image`` per frame: its thread and
+        the segmentation helper), ``step_cpu_ms`` (CPU time of all the process's threads per
+        frame, less the proprioception's), ``mission_nodes_per_frame``,
+        ``graph_interactions_per_node``, ``proprioception_ms`` (mean per sample), ``wall_s``.
     """
     cam = _camera()
-    steps, prop, backbone = [], [], []
-    w0 = time.perf_counter()
-    for rgb in rgbs:
+    steps, prop, backbone, infer_cpu = [], [], [], []
+    n_nodes, n_graph = len(pipe.mission_graph), pipe.graph_interactions
+    helper = pipe.extractor.parallel_segmentation
+    prop_cpu = 0.0
+    w0, c0 = time.perf_counter(), time.process_time()
+    for k, rgb in enumerate(rgbs):
+        if rate_hz is not None:
+            time.sleep(max(0.0, w0 + k / rate_hz - time.perf_counter()))
+        tc = time.thread_time()
         prop.append(robot.advance(pipe) / 4 * 1e3)
-        t0 = time.perf_counter()
+        prop_cpu += time.thread_time() - tc
+        t0, tc = time.perf_counter(), time.thread_time()
         pipe.add_image(robot.t, rgb, cam, robot.pose())
         steps.append((time.perf_counter() - t0) * 1e3)
-        backbone.append(pipe.extractor.last_timings["backbone"] * 1e3)
+        timings = pipe.extractor.last_timings
+        cpu_k = time.thread_time() - tc + (timings["segmentation_cpu"] if helper else 0.0)
+        infer_cpu.append(cpu_k * 1e3)
+        backbone.append(timings["backbone"] * 1e3)
     pipe.flush()
     wall = time.perf_counter() - w0
+    if rate_hz is not None:  # n frames take n periods, the last one included
+        wall = max(wall, len(rgbs) / rate_hz)
+    cpu = time.process_time() - c0 - prop_cpu
+    new_nodes = len(pipe.mission_graph) - n_nodes
     return {
-        "backbone_ms": statistics.mean(backbone),
+        "backbone_in_step_ms": statistics.mean(backbone),
+        "inference_cpu_ms": statistics.mean(infer_cpu),
+        "step_cpu_ms": cpu / len(rgbs) * 1e3,
+        "mission_nodes_per_frame": new_nodes / len(rgbs),
+        "graph_interactions_per_node": (pipe.graph_interactions - n_graph) / max(new_nodes, 1),
         "step_ms": statistics.mean(steps),
         "step_median_ms": statistics.median(steps),
         "step_p90_ms": float(np.percentile(steps, 90)),
@@ -230,7 +310,7 @@ def _build_pipeline(cfg: WVNConfig, random_init: bool) -> WVNPipeline:
 
 
 def _bench_config(
-    cfg: WVNConfig, jpegs: list[bytes], frames: int, random_init: bool
+    cfg: WVNConfig, jpegs: list[bytes], frames: int, random_init: bool, rate_hz: float | None
 ) -> dict[str, Any]:
     device = cfg.backbone.device
     pipe = _build_pipeline(cfg, random_init)
@@ -238,13 +318,13 @@ def _bench_config(
     size = cfg.backbone.input_size
     rgbs = [_decode(j) for j in jpegs]
     smalls = [resize_image(r, size) for r in rgbs]
-    robot = _Robot(cfg.graph.d_mis)
+    robot = _Robot(1.02 * cfg.graph.d_mis)  # just over d_mis along a curve: a node per frame
     n_img = len(rgbs)
 
     # warm-up: fills the supervision and mission graphs, starts the model and its threshold
-    _drive(pipe, robot, jpegs, rgbs[: min(20, n_img)])
+    _drive(pipe, robot, rgbs[: min(20, n_img)])
     pipe.train(20)
-    _drive(pipe, robot, jpegs, rgbs[:5])
+    _drive(pipe, robot, rgbs[:5])
 
     res: dict[str, Any] = {
         "preset_input_size": list(size),
@@ -261,7 +341,8 @@ def _bench_config(
     res["decode_ms"] = _median_ms(lambda i: _decode(jpegs[i % n_img]), r, device)
     res["resize_ms"] = _median_ms(lambda i: resize_image(rgbs[i % n_img], size), r, device)
     res["decode_resize_ms"] = res["decode_ms"] + res["resize_ms"]
-    res["backbone_alone_ms"] = _median_ms(lambda i: ex.dense(smalls[i % n_img]), r, device)
+    res["backbone_ms"] = _median_ms(lambda i: ex.dense(smalls[i % n_img]), r, device)
+    res["backbone_cpu_ms"] = _median_cpu_ms(lambda i: ex.dense(smalls[i % n_img]), r)
     segs = [torch.from_numpy(segment(s, cfg.segmentation).astype(np.int64)) for s in smalls]
     res["segmentation_ms"] = _median_ms(
         lambda i: segment(smalls[i % n_img], cfg.segmentation), r, device
@@ -299,13 +380,37 @@ def _bench_config(
     res["graph_interaction_ms"] = _median_ms(lambda i: pipe._update_labels(pose), r, device)
     res["learn_step_ms"] = _median_ms(lambda i: pipe.learner.step(), r, device)
 
-    # the whole step, no learner running
-    alone = _drive(pipe, robot, jpegs, [rgbs[i % n_img] for i in range(frames)])
-    res["proprioception_ms"] = alone.pop("proprioception_ms")
-    res.update({k: v for k, v in alone.items() if k != "wall_s"})
+    feed = [rgbs[i % n_img] for i in range(frames)]
+    # the whole step back to back (the loop's capacity), then at the camera rate
+    res.update(_with_and_without_learner(pipe, robot, feed, None))
     res["overhead_ratio"] = (res["step_ms"] - res["backbone_ms"]) / res["backbone_ms"]
+    # the same with the backbone timed inside those very steps: what the rest of the path costs,
+    # apart from the backbone slowing down beside background threads on a shared core
+    res["path_overhead_ratio"] = (res["step_ms"] - res["backbone_in_step_ms"]) / res[
+        "backbone_in_step_ms"
+    ]
+    res["overhead_ratio_cpu"] = (res["inference_cpu_ms"] - res["backbone_cpu_ms"]) / res[
+        "backbone_cpu_ms"
+    ]
+    if rate_hz is not None:
+        paced = _with_and_without_learner(pipe, robot, feed, rate_hz)
+        paced["rate_hz"] = rate_hz
+        paced["overhead_ratio"] = (paced["step_ms"] - res["backbone_ms"]) / res["backbone_ms"]
+        paced["path_overhead_ratio"] = (paced["step_ms"] - paced["backbone_in_step_ms"]) / paced[
+            "backbone_in_step_ms"
+        ]
+        res["paced"] = paced
+    res.update(_memory(pipe))
+    return res
 
-    # the background learner alone, then beside inference
+
+def _with_and_without_learner(
+    pipe: WVNPipeline, robot: _Robot, feed: list[NDArray[np.uint8]], rate_hz: float | None
+) -> dict[str, float]:
+    """:func:`_drive` with no learner, the background learner alone for 1 s, then both."""
+    alone = _drive(pipe, robot, feed, rate_hz)
+    alone.pop("wall_s")
+    res = dict(alone)
     s0 = pipe.learner.steps
     pipe.start_learning()
     t0 = time.perf_counter()
@@ -313,17 +418,21 @@ def _bench_config(
     res["learn_steps_per_s"] = (pipe.learner.steps - s0) / (time.perf_counter() - t0)
     s0 = pipe.learner.steps
     t0 = time.perf_counter()
-    busy = _drive(pipe, robot, jpegs, [rgbs[i % n_img] for i in range(frames)])
+    busy = _drive(pipe, robot, feed, rate_hz)
     elapsed = time.perf_counter() - t0
     res["learn_steps_per_s_while_inferring"] = (pipe.learner.steps - s0) / elapsed
     pipe.stop_learning()
     if pipe.learner.error is not None:
         raise RuntimeError("the background learner failed") from pipe.learner.error
-    res["step_ms_while_learning"] = busy["step_ms"]
-    res["backbone_ms_while_learning"] = busy["backbone_ms"]
-    res["step_p90_ms_while_learning"] = busy["step_p90_ms"]
-    res["step_hz_while_learning"] = busy["step_hz"]
-    res.update(_memory(pipe))
+    for key in (
+        "step_ms",
+        "step_p90_ms",
+        "step_hz",
+        "backbone_in_step_ms",
+        "inference_cpu_ms",
+        "graph_interactions_per_node",
+    ):
+        res[f"{key}_while_learning"] = busy[key]
     return res
 
 
@@ -408,8 +517,7 @@ def _targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
 _ROWS: list[tuple[str, str, str]] = [
     ("JPEG decode (640x480)", "decode_ms", "{:.2f}"),
     ("resize to the input size", "resize_ms", "{:.2f}"),
-    ("backbone, alone (median)", "backbone_alone_ms", "{:.2f}"),
-    ("backbone, within the steps below (mean)", "backbone_ms", "{:.2f}"),
+    ("backbone", "backbone_ms", "{:.2f}"),
     ("segmentation (SLIC)", "segmentation_ms", "{:.2f}"),
     ("segment pooling", "pooling_ms", "{:.2f}"),
     ("heads (standardise + MLP + confidence)", "heads_ms", "{:.2f}"),
@@ -425,8 +533,37 @@ _ROWS: list[tuple[str, str, str]] = [
     ("learning steps/s, alone", "learn_steps_per_s", "{:.0f}"),
     ("learning steps/s, beside inference", "learn_steps_per_s_while_inferring", "{:.0f}"),
     ("overhead ratio (step - backbone) / backbone", "overhead_ratio", "{:.3f}"),
+    ("backbone timed within those steps (mean)", "backbone_in_step_ms", "{:.2f}"),
+    ("path overhead ratio (step - backbone within it) / that", "path_overhead_ratio", "{:.3f}"),
+    (
+        "CPU time of `add_image` per frame (its thread + segmentation helper)",
+        "inference_cpu_ms",
+        "{:.2f}",
+    ),
+    ("CPU time of all threads per frame (graph worker included)", "step_cpu_ms", "{:.2f}"),
+    (
+        "overhead ratio in CPU time (`add_image` CPU vs backbone CPU)",
+        "overhead_ratio_cpu",
+        "{:.3f}",
+    ),
+    (
+        "graph interactions per new mission node (< 1: coalesced)",
+        "graph_interactions_per_node",
+        "{:.2f}",
+    ),
     ("one frozen mission node (kB)", "mission_node_kb", "{:.1f}"),
     ("mission graph, 7000 nodes (MB)", "mission_mb_7000_nodes", "{:.1f}"),
+]
+
+
+_PACED_ROWS: list[tuple[str, str, str]] = [
+    ("step, no learner (mean ms)", "step_ms", "{:.2f}"),
+    ("step, learner training (mean ms)", "step_ms_while_learning", "{:.2f}"),
+    ("frames/s kept, learner training", "step_hz_while_learning", "{:.1f}"),
+    ("learning steps/s beside inference", "learn_steps_per_s_while_inferring", "{:.0f}"),
+    ("overhead ratio", "overhead_ratio", "{:.3f}"),
+    ("path overhead ratio", "path_overhead_ratio", "{:.3f}"),
+    ("graph interactions per node", "graph_interactions_per_node", "{:.2f}"),
 ]
 
 
@@ -439,6 +576,11 @@ def _markdown(result: dict[str, Any]) -> str:
     for label, key, fmt in _ROWS:
         vals = " | ".join(fmt.format(r[key]) for _, r in cols)
         lines.append(f"| {label} | {vals} |")
+    if all("paced" in r for _, r in cols):
+        rate = cols[0][1]["paced"]["rate_hz"]
+        for label, key, fmt in _PACED_ROWS:
+            vals = " | ".join(fmt.format(r["paced"][key]) for _, r in cols)
+            lines.append(f"| at {rate:g} Hz camera: {label} | {vals} |")
     m = result["machine"]
     rt = result["runtime"]
     lines.append("")
@@ -448,8 +590,9 @@ def _markdown(result: dict[str, Any]) -> str:
         + f"; torch {m['torch']}, OpenCV {m['opencv']}; backbone {result['backbone']} on "
         f"{result['device']}; {rt['num_threads']} torch thread(s), {rt['opencv_threads']} OpenCV "
         f"thread(s), parallel segmentation {rt['parallel_segmentation']}, graph interaction "
-        f"{rt['graph_interaction']}; 1-min load average at start "
-        f"{m.get('load_average_1min_start')}."
+        f"{rt['graph_interaction']}; at start: 1-min load average "
+        f"{m.get('load_average_1min_start')}, CPU pressure {m.get('cpu_pressure_avg10_start')} %, "
+        f"two-thread speedup {m.get('two_thread_speedup')}."
     )
     met = result["targets"]
     lines.append(
@@ -488,10 +631,11 @@ def _backbone_overrides(backbone: str, device: str) -> tuple[dict[str, Any], boo
 def run_bench(
     device: str = "cpu",
     backbone: str = "efficientnet_lite0",
-    frames: int = 60,
+    frames: int = 30,
     json_path: str | Path | None = None,
     presets: Sequence[str] = _BENCH_PRESETS,
     overrides: dict[str, Any] | None = None,
+    rate_hz: float | None = 10.0,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result (also written as JSON to ``json_path``).
 
@@ -503,6 +647,8 @@ def run_bench(
         json_path: where to write the result as JSON.
         presets: the first is reported at the top level, the others under their names.
         overrides: nested configuration overrides applied to every preset.
+        rate_hz: also feed the frames at this camera rate (``paced`` in the result); ``None``
+            skips it.
 
     Returns:
         The measurements of the first preset at the top level, the others under their preset
@@ -525,7 +671,7 @@ def run_bench(
         if overrides:
             data = merge_dicts(data, overrides)
         cfg = load_config_dict(data)
-        results[name] = _bench_config(cfg, jpegs, frames, random_init)
+        results[name] = _bench_config(cfg, jpegs, frames, random_init, rate_hz)
         gc.collect()
     first = presets[0]
     out: dict[str, Any] = dict(results[first])
@@ -534,6 +680,7 @@ def run_bench(
         out[name] = results[name]
     if hasattr(os, "getloadavg"):
         machine["load_average_1min_end"] = round(os.getloadavg()[0], 2)
+    machine["cpu_pressure_avg10_end"] = _cpu_pressure()
     machine["torch_threads"] = out["runtime"]["num_threads"]
     out["machine"] = machine
     out["backbone"] = backbone

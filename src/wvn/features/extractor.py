@@ -39,13 +39,21 @@ def resize_image(image: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.
         return image
     shrink = h < image.shape[0] or w < image.shape[1]
     if not shrink:
-        up: NDArray[np.uint8] = cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR)
-        return up
+        return np.asarray(cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR), np.uint8)
     k = min(image.shape[0] // h, image.shape[1] // w)
+    src = image
     if k >= 2 and image.shape[:2] != (k * h, k * w):
-        image = cv2.resize(image, (k * w, k * h), interpolation=cv2.INTER_LINEAR)
-    out: NDArray[np.uint8] = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
-    return out
+        src = np.asarray(cv2.resize(image, (k * w, k * h), interpolation=cv2.INTER_LINEAR))
+    return np.asarray(cv2.resize(src, (w, h), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+
+
+def _timed_segment(
+    image: NDArray[np.uint8], cfg: SegmentationConfig
+) -> tuple[NDArray[np.int32], float]:
+    """:func:`segment` and the CPU seconds it took in the calling thread."""
+    c0 = time.thread_time()
+    labels = segment(image, cfg)
+    return labels, time.thread_time() - c0
 
 
 @dataclass
@@ -167,7 +175,8 @@ class FeatureExtractor:
         )
         self.last_timings: dict[str, float] = {}
         """Seconds the last call spent in ``resize``, ``backbone``, ``segmentation`` (waiting for
-        it, with ``parallel_segmentation``) and ``pooling``."""
+        it, with ``parallel_segmentation``) and ``pooling``, and the CPU seconds of the
+        segmentation in whichever thread ran it (``segmentation_cpu``)."""
 
     def normalize(self, features: torch.Tensor) -> torch.Tensor:
         """Standardise raw per-segment features ``(N, E)`` with the current statistics.
@@ -193,14 +202,14 @@ class FeatureExtractor:
         if self.parallel_segmentation:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(1, thread_name_prefix="wvn-segmentation")
-            pending = self._pool.submit(segment, small, self.segmentation_cfg)
+            pending = self._pool.submit(_timed_segment, small, self.segmentation_cfg)
             dense = self.dense(small)
             t2 = time.perf_counter()
-            seg_np = pending.result()
+            seg_np, seg_cpu = pending.result()
         else:
             dense = self.dense(small)
             t2 = time.perf_counter()
-            seg_np = segment(small, self.segmentation_cfg)
+            seg_np, seg_cpu = _timed_segment(small, self.segmentation_cfg)
         t3 = time.perf_counter()
         segments = torch.from_numpy(seg_np.astype(np.int64))
         n = int(segments.max()) + 1
@@ -211,5 +220,6 @@ class FeatureExtractor:
             "backbone": t2 - t1,
             "segmentation": t3 - t2,
             "pooling": t4 - t3,
+            "segmentation_cpu": seg_cpu,
         }
         return ExtractedFeatures(image=small, segments=segments, features=feats, n_segments=n)
