@@ -37,7 +37,8 @@ from wvn.geometry import CameraInfo, check_image, check_pose, check_vector
 from wvn.graphs import MissionGraph, MissionNode, SupervisionGraph
 from wvn.learning import Batch, Learner, StepResult
 from wvn.learning.checkpoint import load_checkpoint, save_checkpoint
-from wvn.supervision import TraversabilityScorer, footprint_track, reproject_track, segment_labels
+from wvn.supervision import TraversabilityScorer, footprint_track, segment_labels
+from wvn.supervision.reprojection import AuxiliaryImage, update_auxiliary_images
 
 __all__ = ["ImageResult", "Prediction", "WVNPipeline"]
 
@@ -466,7 +467,10 @@ class WVNPipeline:
     def _update_labels(self, pose: NDArray[np.float64], background: bool = False) -> int:
         """Graph interaction: reproject the footprint track into every mission node in range.
 
-        With ``background`` (the worker thread) it yields to inference before each node.
+        Each node keeps its auxiliary image ``S`` until frozen (:class:`AuxiliaryImage`): an
+        interaction fills only the footprints new or scored lower since, for all nodes in one
+        batch, and gives the same ``S`` as reprojecting the whole track. With ``background`` (the
+        worker thread) it yields to inference before the reprojection and before each node.
         """
         self.graph_interactions += 1
         poses, scores = self.supervision_graph.track()
@@ -484,7 +488,7 @@ class WVNPipeline:
             self.mission_graph.freeze_out_of_range(pose[:3, 3], self.reproject_range)
             return 0
         # Culling the polygons outside each view first changes no label (they paint no pixel)
-        # and keeps reproject_track on its batched path: 3-5x faster on a forward camera.
+        # and keeps the reprojection on its batched path: 3-5x faster on a forward camera.
         visible = _visible_polygons(
             polygons,
             np.stack([n.K for n in nodes]),
@@ -492,28 +496,24 @@ class WVNPipeline:
             h,
             w,
         )
-        for node, keep in zip(nodes, visible, strict=True):
+        seen = [(n, k) for n, k in zip(nodes, visible, strict=True) if k.any()]
+        images = [self._auxiliary_image(n) for n, _ in seen]
+        if background:
+            self._yield_to_inference()
+        update_auxiliary_images(
+            images, [polygons[k] for _, k in seen], [poly_scores[k] for _, k in seen]
+        )
+        for (node, _), aux in zip(seen, images, strict=True):
             seg = node.segments
-            if seg is None or not keep.any():
+            if seg is None:
                 continue
             if background:
                 self._yield_to_inference()
-            S, touched = reproject_track(
-                polygons[keep],
-                poly_scores[keep],
-                node.K,
-                node.T_world_cam,
-                h,
-                w,
-                overlap=self.cfg.graph.overlap,
-            )
-            if not touched.any():
-                continue
-            n = node.features.shape[0]
-            labels = segment_labels(S, touched, seg, n)
             # segments the current track no longer reaches keep what an earlier track gave them
             # (on a curved path the oldest footprints in front of a node leave the ring buffer)
-            hit = np.bincount(seg[touched].ravel(), minlength=n)[:n] > 0
+            labels, hit = aux.segment_labels(seg, node.features.shape[0])
+            if not hit.any():
+                continue
             self.mission_graph.update_labels(
                 node, np.where(hit, labels, node.labels).astype(np.float32)
             )
@@ -521,6 +521,20 @@ class WVNPipeline:
         self.mission_graph.freeze_out_of_range(pose[:3, 3], self.reproject_range)
         self.relabelled_total += count
         return count
+
+    def _auxiliary_image(self, node: MissionNode) -> AuxiliaryImage:
+        """The auxiliary image a mission node keeps between graph interactions (a new one at
+        first, or when the configured size or overlap rule changed)."""
+        aux = self.mission_graph.relabel_state(node)
+        h, w = self.cfg.backbone.input_size
+        overlap = self.cfg.graph.overlap
+        if not (
+            isinstance(aux, AuxiliaryImage)
+            and (aux.height, aux.width, aux.overlap) == (h, w, overlap)
+        ):
+            aux = AuxiliaryImage(node.K, node.T_world_cam, h, w, overlap)
+            self.mission_graph.set_relabel_state(node, aux)
+        return aux
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> None:

@@ -2,12 +2,14 @@
 
 Each mission node keeps what learning needs for good (per-segment features ``f_n`` as float16 and
 their supervision ``tau_n``) and, while the robot is still within the reprojection range, what
-relabelling needs (the segmentation ``M`` and, optionally, the image as JPEG). Once a node leaves
-that range it can never be relabelled, so :meth:`MissionGraph.freeze` drops its segmentation and
+relabelling needs (the segmentation ``M``, the graph interaction's relabel state, e.g. its
+auxiliary image ``S``, and optionally the image as JPEG). Once a node leaves that range it can
+never be relabelled, so :meth:`MissionGraph.freeze` drops its segmentation, relabel state and
 image (keeping an optional thumbnail). A 1.4 km mission at ``d_mis = 0.2`` m (7000 nodes)
 with ``n = 100`` segments and ``E = 200`` float16 features then holds ~302 MB (288 MiB): 280 MB of
 features, ~18 MB of labels, poses and object overhead, and ~4 MB of segmentations and JPEGs of the
-16 nodes still in reprojection range (3 m, 448 x 448).
+16 nodes still in reprojection range (3 m, 448 x 448), whose float32 ``S`` add ~13 MB while the
+robot moves.
 
 Thread model: one re-entrant lock guards the graph; a background learner may :meth:`sample` while
 the main thread adds and relabels nodes. Labels are replaced, never written in place, so a sampled
@@ -18,7 +20,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -29,13 +31,23 @@ from wvn.config import GraphConfig
 from wvn.errors import InputError
 from wvn.geometry import check_pose
 
-__all__ = ["MissionGraph", "MissionNode", "compact_segments"]
+__all__ = ["MissionGraph", "MissionNode", "RelabelState", "compact_segments"]
 
 _NODE_OVERHEAD = 1900
 """Bytes per node beyond its payload, counted by :meth:`MissionGraph.memory_bytes`: Python objects,
 array and tensor headers, allocator slack and the graph's indices (process RSS growth over 6000
 added nodes minus their payload, CPython 3.11, glibc, torch 2.x: 1.86 kB)."""
 _STATE_VERSION = 1
+
+
+class RelabelState(Protocol):
+    """What the graph interaction keeps for a node between relabellings (e.g. its auxiliary
+    image ``S``, :class:`~wvn.supervision.reprojection.AuxiliaryImage`)."""
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held, for :meth:`MissionGraph.memory_bytes`."""
+        ...
 
 
 def compact_segments(segments: ArrayLike, n_segments: int | None = None) -> NDArray[np.integer]:
@@ -185,6 +197,7 @@ class MissionGraph:
     def _clear(self) -> None:
         self._nodes: dict[int, MissionNode] = {}
         self._active: dict[int, MissionNode] = {}
+        self._relabel: dict[int, RelabelState] = {}
         self._valid: list[int] = []
         self._valid_pos: dict[int, int] = {}
         self._last_position: NDArray[np.float64] | None = None
@@ -243,6 +256,7 @@ class MissionGraph:
         """Drop a node; only the oldest is ever removed (eviction)."""
         self._nodes.pop(node_id)
         self._active.pop(node_id, None)
+        self._relabel.pop(node_id, None)
         self._set_valid(node_id, False)
         i = self._pos_ids.index(node_id)
         del self._pos_ids[i]
@@ -317,13 +331,25 @@ class MissionGraph:
             node.supervised = bool(np.any(new != 0))
             self._set_valid(node.id, node.supervised)
 
+    def relabel_state(self, node: MissionNode) -> RelabelState | None:
+        """The state stored by :meth:`set_relabel_state` for a node not yet frozen, or ``None``."""
+        with self._lock:
+            return self._relabel.get(node.id) if self._active.get(node.id) is node else None
+
+    def set_relabel_state(self, node: MissionNode, state: RelabelState) -> None:
+        """Keep ``state`` with a node until it is frozen or evicted (ignored if it already is)."""
+        with self._lock:
+            if self._active.get(node.id) is node:
+                self._relabel[node.id] = state
+
     def freeze(self, node: MissionNode) -> None:
-        """Drop what only relabelling needs: the segmentation, and the image unless a thumbnail
-        is configured (``cfg.thumbnail_size``). Features and labels stay."""
+        """Drop what only relabelling needs: the segmentation, the relabel state, and the image
+        unless a thumbnail is configured (``cfg.thumbnail_size``). Features and labels stay."""
         with self._lock:
             if node.segments is None and node.id not in self._active:
                 return
             node.segments = None
+            self._relabel.pop(node.id, None)
             if node.image is not None:
                 size = self.cfg.thumbnail_size
                 node.image = (
@@ -346,10 +372,11 @@ class MissionGraph:
 
     def memory_bytes(self) -> int:
         """Approximate bytes held: every node's payload (a shared ``K`` once) plus ~1.9 kB of
-        object and allocator overhead per node."""
+        object and allocator overhead per node, and the relabel states of the unfrozen nodes."""
         with self._lock:
             nodes = list(self._nodes.values())
-        total = sum(n.payload_bytes() - n.K.nbytes + _NODE_OVERHEAD for n in nodes)
+            states = sum(st.nbytes for st in self._relabel.values())
+        total = states + sum(n.payload_bytes() - n.K.nbytes + _NODE_OVERHEAD for n in nodes)
         return total + sum(k.nbytes for k in {id(n.K): n.K for n in nodes}.values())
 
     def __len__(self) -> int:

@@ -3,7 +3,9 @@
 :func:`reproject_track` renders scored world polygons into the auxiliary supervision image ``S``
 of one mission node; :func:`segment_labels` turns ``S`` into the per-segment supervision
 ``tau_n``: the mean of ``S`` over the pixels the track touches in each segment, and 0
-(untraversable) for segments it does not touch.
+(untraversable) for segments it does not touch. :class:`AuxiliaryImage` keeps one view's ``S``
+across graph interactions and, as the track moves on, fills only the footprints that changed
+(:func:`update_auxiliary_images` does many views in one batch), with the same result.
 
 Pixel convention (OpenCV/ROS): pixel ``(u, v)`` = (column, row) has its centre at integer
 coordinates; a pixel belongs to a polygon when its centre lies inside. ``cv2.fillPoly`` (at
@@ -20,6 +22,8 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Literal
 
 import cv2
@@ -31,11 +35,13 @@ from wvn.geometry import check_pose, invert
 from wvn.supervision.footprint import check_scores
 
 __all__ = [
+    "AuxiliaryImage",
     "backproject",
     "clip_polygon_near",
     "project_world",
     "reproject_track",
     "segment_labels",
+    "update_auxiliary_images",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -197,6 +203,23 @@ def _erode_one(poly: FloatArray, r: float = 0.5) -> FloatArray | None:
     return None if status[0] >= 2 else out[0]
 
 
+def _check_track(polygons_world: ArrayLike, scores: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    polys = np.asarray(polygons_world, dtype=np.float64)
+    if polys.ndim != 3 or polys.shape[2] != 3 or (polys.shape[0] and polys.shape[1] < 3):
+        raise InputError(f"polygons_world must have shape (M, P>=3, 3), got {polys.shape}")
+    if not np.all(np.isfinite(polys)):
+        raise InputError("polygons_world contains NaN or infinite values")
+    return polys, check_scores(scores, polys.shape[0])
+
+
+def _check_view(height: int, width: int, overlap: str) -> tuple[int, int]:
+    if int(height) < 1 or int(width) < 1:
+        raise InputError(f"image size must be positive, got {height}x{width}")
+    if overlap not in ("min", "max", "last"):
+        raise InputError(f"overlap must be 'min', 'max' or 'last', got {overlap!r}")
+    return int(height), int(width)
+
+
 def reproject_track(
     polygons_world: ArrayLike,
     scores: ArrayLike,
@@ -229,32 +252,39 @@ def reproject_track(
     Raises:
         InputError: wrong shapes, non-finite values, scores outside ``[0, 1]``, bad ``K``/pose.
     """
-    polys = np.asarray(polygons_world, dtype=np.float64)
-    if polys.ndim != 3 or polys.shape[2] != 3 or (polys.shape[0] and polys.shape[1] < 3):
-        raise InputError(f"polygons_world must have shape (M, P>=3, 3), got {polys.shape}")
-    if not np.all(np.isfinite(polys)):
-        raise InputError("polygons_world contains NaN or infinite values")
-    tau = check_scores(scores, polys.shape[0])
+    polys, tau = _check_track(polygons_world, scores)
     Kf = _check_K(K)
     T_cam_world = invert(check_pose(T_world_cam, "T_world_cam"))
-    if int(height) < 1 or int(width) < 1:
-        raise InputError(f"image size must be positive, got {height}x{width}")
-    if overlap not in ("min", "max", "last"):
-        raise InputError(f"overlap must be 'min', 'max' or 'last', got {overlap!r}")
-    h, w = int(height), int(width)
+    h, w = _check_view(height, width, overlap)
     canvas = np.full((h, w), -1.0, dtype=np.float32)  # scores are >= 0: -1 marks untouched
     if polys.shape[0] == 0:
         return np.zeros((h, w), np.float32), np.zeros((h, w), bool)
-
     cam = polys @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]  # (M, P, 3)
+    Ks = np.broadcast_to(Kf, (polys.shape[0], 3, 3))
+    _paint(canvas, _pixel_polygons(cam, _project(cam, Kf), Ks, h, w, near), tau, overlap)
+    touched = canvas >= 0.0
+    return np.maximum(canvas, 0.0), touched
+
+
+def _project(cam: FloatArray, K: FloatArray) -> FloatArray:
+    """Pixels ``(M, P, 2)`` of camera-frame points ``(M, P, 3)`` (inf or NaN where ``z <= 0``)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p = cam @ K.T
+        return np.asarray(p[..., :2] / p[..., 2:3])
+
+
+def _pixel_polygons(
+    cam: FloatArray, uv_all: FloatArray, K: FloatArray, h: int, w: int, near: float
+) -> list[FloatArray | None]:
+    """Pixel outlines ``(Q, 2)`` to fill, already shrunk by half a pixel, for camera-frame
+    polygons ``cam`` ``(M, P, 3)`` seen through intrinsics ``K`` ``(M, 3, 3)`` (one per polygon),
+    ``uv_all`` ``(M, P, 2)`` being :func:`_project` of them. ``None`` for a polygon that paints
+    nothing. Each outline depends on its polygon alone, not on the others in the batch."""
     z = cam[..., 2]
     lo, hi = np.array([-w, -h], float), np.array([2.0 * w, 2.0 * h])
-    pixels: list[FloatArray | None] = [None] * polys.shape[0]
+    pixels: list[FloatArray | None] = [None] * cam.shape[0]
     # Fast path, batched: polygons wholly in front of the near plane with moderate pixel values.
     front = np.all(z >= near, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = cam @ Kf.T
-        uv_all = p[..., :2] / p[..., 2:3]
     inside = front & np.all((uv_all >= lo) & (uv_all <= hi), axis=(1, 2))
     on_image = (
         np.all(uv_all.max(axis=1) >= 0, axis=1)
@@ -262,37 +292,256 @@ def reproject_track(
         & (uv_all[..., 1].min(axis=1) <= h)
     )
     fast = np.flatnonzero(inside & on_image)
-    if fast.size:
-        eroded, status = _erode_convex(uv_all[fast])
-        for j, i in enumerate(fast):
-            if status[j] <= 1:
-                pixels[i] = eroded[j]
-            elif status[j] == 3:
-                pixels[i] = _erode_one(uv_all[i])
-    # Slow path, one by one: polygons crossing the near plane or reaching far off the image.
+    _shrink(pixels, fast, uv_all[fast])
+    # Slow path: polygons crossing the near plane or reaching far off the image, clipped one by
+    # one, then shrunk in batches of equal vertex count.
+    clipped: dict[int, list[tuple[int, FloatArray]]] = {}
     for i in np.flatnonzero(~inside & ~np.all(z < near, axis=1)):
         poly = cam[i] if front[i] else clip_polygon_near(cam[i], near)
         if poly.shape[0] < 3:
             continue
-        q = poly @ Kf.T
+        q = poly @ K[i].T
         uv = _clip_polygon_rect(q[:, :2] / q[:, 2:3], lo, hi)
         if uv.shape[0] >= 3:
-            pixels[i] = _erode_one(uv)
-    # Painter's algorithm: the polygon painted last wins, so sorting by score gives min or max.
+            clipped.setdefault(uv.shape[0], []).append((int(i), uv))
+    for group in clipped.values():
+        _shrink(pixels, np.array([i for i, _ in group]), np.stack([uv for _, uv in group]))
+    return pixels
+
+
+def _shrink(pixels: list[FloatArray | None], index: NDArray[np.intp], uv: FloatArray) -> None:
+    """``pixels[index[j]]`` = outline ``uv[j]`` ``(P, 2)`` shrunk by half a pixel (``None`` when
+    nothing is left), as :func:`_erode_one` of each alone would give."""
+    if not index.size:
+        return
+    eroded, status = _erode_convex(uv)
+    for j, i in enumerate(index):
+        if status[j] <= 1:
+            pixels[i] = eroded[j]
+        elif status[j] == 3:
+            pixels[i] = _erode_one(uv[j])
+
+
+def _paint(
+    canvas: NDArray[np.float32],
+    pixels: Sequence[FloatArray | None],
+    tau: FloatArray,
+    overlap: Overlap,
+) -> None:
+    """Fill the pixel outlines ``pixels[i]`` with ``tau[i]`` into ``canvas`` ``(H, W)``, in place.
+
+    Painter's algorithm: the polygon painted last wins, so sorting by score gives min or max.
+    """
     if overlap == "min":
         order = np.argsort(-tau, kind="stable")
     elif overlap == "max":
         order = np.argsort(tau, kind="stable")
     else:
-        order = np.arange(polys.shape[0])
+        order = np.arange(tau.shape[0])
     scale = float(1 << _SHIFT)
     for i in order:
         uv = pixels[i]
         if uv is not None:
             pts = np.round(uv * scale).astype(np.int32)
             cv2.fillPoly(canvas, [pts], float(tau[i]), lineType=cv2.LINE_8, shift=_SHIFT)
-    touched = canvas >= 0.0
-    return np.maximum(canvas, 0.0), touched
+
+
+@dataclass
+class _Plan:
+    """The polygons one :class:`AuxiliaryImage` update fills: scores ``(t,)``, camera-frame
+    polygons ``(t, P, 3)`` and their pixels ``(t, P, 2)``; ``restart`` clears the image first;
+    ``painted`` is the image's record of the track afterwards."""
+
+    tau: FloatArray
+    cam: FloatArray
+    uv: FloatArray
+    restart: bool
+    painted: dict[bytes, float]
+
+
+class AuxiliaryImage:
+    """The auxiliary image ``S`` of one camera view, kept up to date as the footprint track moves.
+
+    After each :meth:`update` with the current track, :attr:`S` and :attr:`touched` equal
+    :func:`reproject_track` of that track bit for bit. With ``overlap="min"`` an update fills only
+    the polygons not painted yet or whose score dropped (a polygon is known by its exact
+    vertices): the min over the old and the new polygons is the min over the track. It repaints
+    the whole track when a polygon it painted has left the track or scored higher (a min cannot
+    forget), and for the other overlap rules always.
+
+    Args:
+        K: ``(3, 3)`` intrinsics of the ``height x width`` image.
+        T_world_cam: ``(4, 4)`` pose of the optical frame.
+        height, width: image size, px.
+        overlap, near: as in :func:`reproject_track`.
+
+    Raises:
+        InputError: bad ``K``, pose, size or overlap rule.
+    """
+
+    def __init__(
+        self,
+        K: ArrayLike,
+        T_world_cam: ArrayLike,
+        height: int,
+        width: int,
+        overlap: Overlap = "min",
+        near: float = 0.05,
+    ) -> None:
+        self.K = _check_K(K)
+        self._T_cam_world = invert(check_pose(T_world_cam, "T_world_cam"))
+        self.height, self.width = _check_view(height, width, overlap)
+        self.overlap: Overlap = overlap
+        self.near = float(near)
+        self._values = np.full((self.height, self.width), np.inf, np.float32)  # inf: untouched
+        self._box = (0, 0, 0, 0)  # rows r0:r1, columns c0:c1 holding every touched pixel
+        self._painted: dict[bytes, float] = {}  # polygon vertices -> score painted
+
+    @property
+    def S(self) -> NDArray[np.float32]:
+        """``(H, W)`` float32 in ``[0, 1]``, 0 where untouched."""
+        return np.where(np.isfinite(self._values), self._values, np.float32(0.0))
+
+    @property
+    def touched(self) -> NDArray[np.bool_]:
+        """``(H, W)`` bool, the pixels covered by the track."""
+        return np.isfinite(self._values)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held (the image and about 200 B per polygon key)."""
+        return int(self._values.nbytes + 200 * len(self._painted))
+
+    def update(self, polygons_world: ArrayLike, scores: ArrayLike) -> int:
+        """Make ``S`` that of the current track: polygons ``(M, P, 3)`` in world, oldest first,
+        and their scores ``(M,)`` in ``[0, 1]`` (as for :func:`reproject_track`).
+
+        Returns:
+            The number of polygons filled (``M`` when it repainted all).
+
+        Raises:
+            InputError: wrong shapes, non-finite values, scores outside ``[0, 1]``.
+        """
+        return update_auxiliary_images([self], [polygons_world], [scores])[0]
+
+    def segment_labels(
+        self, segments: NDArray[np.integer], n_segments: int
+    ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+        """:func:`segment_labels` of ``S`` (the same numbers), and which segments it touches.
+
+        Args:
+            segments: ``(H, W)`` segment ids in ``[0, n_segments)`` (not checked).
+
+        Returns:
+            labels ``(n,)`` float32 and ``hit`` ``(n,)`` bool.
+        """
+        r0, r1, c0, c1 = self._box
+        values = self._values[r0:r1, c0:c1]
+        m = np.isfinite(values)
+        ids = segments[r0:r1, c0:c1][m]
+        sums = np.bincount(ids, weights=values[m], minlength=n_segments)
+        counts = np.bincount(ids, minlength=n_segments)
+        labels = np.divide(sums, counts, out=np.zeros(n_segments), where=counts > 0)
+        return labels.astype(np.float32), counts > 0
+
+    def _plan(self, polygons_world: ArrayLike, scores: ArrayLike) -> _Plan:
+        polys, tau = _check_track(polygons_world, scores)
+        keys = [p.tobytes() for p in polys]
+        current: dict[bytes, float] = {}
+        for key, score in zip(keys, tau.tolist(), strict=True):
+            current[key] = min(current.get(key, np.inf), score)
+        restart = self.overlap != "min" or any(
+            current.get(key, np.inf) > score for key, score in self._painted.items()
+        )
+        if restart:
+            todo = np.arange(len(keys))
+        else:
+            todo = np.array(
+                [i for i, key in enumerate(keys) if tau[i] < self._painted.get(key, np.inf)], int
+            )
+        cam = polys[todo] @ self._T_cam_world[:3, :3].T + self._T_cam_world[:3, 3]
+        return _Plan(tau[todo], cam, _project(cam, self.K), restart, current)
+
+    def _fill(self, plan: _Plan, pixels: Sequence[FloatArray | None]) -> None:
+        self._painted = plan.painted
+        if plan.restart:
+            self._values.fill(np.inf)
+            self._box = (0, 0, 0, 0)
+        outlines = [uv for uv in pixels if uv is not None]
+        if not outlines:
+            return
+        # fillPoly stays within a pixel of an outline: merge only that box into the image
+        corners = np.concatenate(outlines)
+        r0, c0 = np.maximum(np.floor(corners.min(axis=0)[::-1]).astype(int) - 1, 0)
+        r1, c1 = np.minimum(
+            np.ceil(corners.max(axis=0)[::-1]).astype(int) + 2, (self.height, self.width)
+        )
+        canvas = np.full_like(self._values, -1.0)
+        _paint(canvas, pixels, plan.tau, self.overlap)
+        box = canvas[r0:r1, c0:c1]
+        np.minimum(
+            self._values[r0:r1, c0:c1],
+            np.where(box >= 0.0, box, np.inf),
+            out=self._values[r0:r1, c0:c1],
+        )
+        if self._box[1] > self._box[0]:
+            a0, a1, b0, b1 = self._box
+            r0, r1, c0, c1 = min(r0, a0), max(r1, a1), min(c0, b0), max(c1, b1)
+        self._box = (int(r0), int(r1), int(c0), int(c1))
+
+
+def update_auxiliary_images(
+    images: Sequence[AuxiliaryImage],
+    polygons_world: Sequence[ArrayLike],
+    scores: Sequence[ArrayLike],
+) -> list[int]:
+    """:meth:`AuxiliaryImage.update` of several views of one size, their polygons projected and
+    shrunk in one batch (numpy's per-call cost dominates a few polygons per view).
+
+    Args:
+        images: the views, all ``height x width`` with one ``near``.
+        polygons_world: per view, ``(M_k, P, 3)`` polygons in world.
+        scores: per view, ``(M_k,)`` scores in ``[0, 1]``.
+
+    Returns:
+        The number of polygons filled in each view.
+
+    Raises:
+        InputError: views of different sizes or near planes, mismatched lengths, or bad tracks.
+    """
+    if not (len(images) == len(polygons_world) == len(scores)):
+        raise InputError(
+            f"need one track per view, got {len(images)} views, {len(polygons_world)} polygon "
+            f"sets and {len(scores)} score sets"
+        )
+    if not images:
+        return []
+    first = images[0]
+    for img in images:
+        if (img.height, img.width, img.near) != (first.height, first.width, first.near):
+            raise InputError(
+                f"views must share size and near plane, got {img.height}x{img.width} near "
+                f"{img.near} and {first.height}x{first.width} near {first.near}"
+            )
+    # plan all (checking every track) before changing any image
+    plans = [img._plan(p, s) for img, p, s in zip(images, polygons_world, scores, strict=True)]
+    sizes = [plan.tau.shape[0] for plan in plans]
+    pixels: list[FloatArray | None] = []
+    if sum(sizes):
+        live = [(plan, img) for plan, img in zip(plans, images, strict=True) if plan.tau.size]
+        pixels = _pixel_polygons(
+            np.concatenate([plan.cam for plan, _ in live]),
+            np.concatenate([plan.uv for plan, _ in live]),
+            np.concatenate([np.broadcast_to(img.K, (plan.tau.size, 3, 3)) for plan, img in live]),
+            first.height,
+            first.width,
+            first.near,
+        )
+    start = 0
+    for img, plan, n in zip(images, plans, sizes, strict=True):
+        img._fill(plan, pixels[start : start + n])
+        start += n
+    return sizes
 
 
 def segment_labels(
