@@ -377,7 +377,16 @@ def _bench_config(
         if n.segments is not None
     ]
     res["graph_interaction_nodes"] = len(in_range)
-    res["graph_interaction_ms"] = _median_ms(lambda i: pipe._update_labels(pose), r, device)
+    # as in the loop: the robot moves d_mis, a mission node is added, its interaction is timed
+    graph_ms = []
+    for i in range(r):
+        robot.advance(pipe)
+        moved = robot.pose()
+        pipe.mission_graph.add(pipe._make_node(robot.t, moved, cam_small, extracted[i % k]))
+        t0 = time.perf_counter()
+        pipe._update_labels(moved)
+        graph_ms.append((time.perf_counter() - t0) * 1e3)
+    res["graph_interaction_ms"] = statistics.median(graph_ms)
     res["learn_step_ms"] = _median_ms(lambda i: pipe.learner.step(), r, device)
 
     feed = [rgbs[i % n_img] for i in range(frames)]
