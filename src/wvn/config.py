@@ -446,10 +446,10 @@ class DemoConfig:
     """``sync``: ``steps_per_frame`` learning steps after each camera frame, in the caller's
     thread (reproducible, independent of the machine's speed); ``thread``: the background learner
     trains while the simulation runs (the step count then depends on the machine)."""
-    steps_per_frame: int = 4
-    """Learning steps after each camera frame in ``sync`` mode (at 2 Hz over 120 s about 950
-    steps, the paper's ~800 steps in 2 minutes of Fig. 8)."""
-    eval_every: int = 25
+    steps_per_frame: int = 16
+    """Learning steps after each camera frame in ``sync`` mode: 32 steps per simulated second at
+    the 2 Hz camera, ~3800 over the 2-minute demonstration (a step costs ~8 ms on this CPU)."""
+    eval_every: int = 50
     """Evaluate on the held-out views every this many learning steps (the learning curve)."""
     n_overlays: int = 5
     """Overlay PNGs written, at evaluation points spread evenly over the run (the last included)."""
@@ -457,9 +457,10 @@ class DemoConfig:
     """Held-out views shown as rows of each overlay PNG."""
     input_size: tuple[int, int] | None = None
     """``(height, width)`` backbone input for the demo; ``None`` keeps ``backbone.input_size``."""
-    detour_kinds: tuple[str, ...] = ("mud", "bush", "rock")
-    """Kinds of world objects the operator's route detours to approach (near, never into), as the
-    paper's operator walks up to what the robot should learn about; empty: the world's route."""
+    detour_kinds: tuple[str, ...] = ("mud", "bush", "rock", "water")
+    """Kinds of world objects the operator's route detours to approach (near, never into; tall
+    grass: through; ``water``: the lake's shore), as the paper's operator walks up to what the
+    robot should learn about; empty: the world's own route."""
     detour_range: float = 5.0
     """Objects whose edge lies within this distance of the world's route get a detour, m."""
     detour_clearance: float = 0.7
@@ -479,7 +480,7 @@ class DemoConfig:
         for name in ("detour_range", "detour_clearance", "detour_half_length"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"demo.{name} must be > 0, got {getattr(self, name)}")
-        kinds = {"mud", "bush", "rock", "tree", "fir", "tall_grass"}
+        kinds = {"mud", "bush", "rock", "tree", "fir", "tall_grass", "water"}
         if not set(self.detour_kinds) <= kinds:
             raise ConfigError(
                 f"demo.detour_kinds must be among {sorted(kinds)}, got {list(self.detour_kinds)}"

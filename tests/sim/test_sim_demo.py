@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
 
@@ -40,7 +41,13 @@ def small(**extra: dict) -> dict:
             "texture_size": 512,
             "n_held_out": 6,
         },
-        "demo": {"input_size": [128, 128], "eval_every": 10, "n_overlays": 2, "overlay_views": 2},
+        "demo": {
+            "input_size": [128, 128],
+            "steps_per_frame": 8,
+            "eval_every": 10,
+            "n_overlays": 2,
+            "overlay_views": 2,
+        },
         "segmentation": {"n_segments": 60},
     }
     for k, v in extra.items():
@@ -50,15 +57,15 @@ def small(**extra: dict) -> dict:
 
 def test_short_demo_learns_and_writes_its_outputs(tmp_path: Path) -> None:
     m = run_demo(load_config_dict(small()), world="hilly", seed=0, out_dir=tmp_path, progress=False)
-    assert KEYS <= set(m)
+    assert set(m) >= KEYS
     assert m["world"] == "hilly" and m["seed"] == 0 and m["demo_seconds"] == 10.0
     assert m["frames"] == 20 and m["held_out_views"] == 6
-    # sync learning: 4 steps after every frame that has a supervised mission node to sample
-    assert 60 <= m["learning_steps"] <= 4 * 20
+    # sync learning: 8 steps after every frame that has a supervised mission node to sample
+    assert 8 * 15 <= m["learning_steps"] <= 8 * 20
     assert m["supervised_mission_nodes"] >= 15
     assert 0.0 < m["threshold"] < 1.0
-    # better than chance and than a constant "all traversable" guess would need ranking skill
-    assert m["auroc"] > 0.7 and m["pixel_accuracy"] > 0.6
+    # far better than chance after 10 s (the 2-minute run is the demo's real test)
+    assert m["auroc"] > 0.7 and m["pixel_accuracy"] > 0.7
     assert 0.5 < m["horizon_baseline_accuracy"] < 1.0
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk["pixel_accuracy"] == pytest.approx(m["pixel_accuracy"])
@@ -69,7 +76,7 @@ def test_short_demo_learns_and_writes_its_outputs(tmp_path: Path) -> None:
     # the model improves on the held-out views over its untrained self
     assert curve["evaluations"][-1]["auroc"] > curve["evaluations"][0]["auroc"] + 0.1
     pngs = ["learning_curve.png", "world_map.png", *m["overlays"]]
-    assert len(m["overlays"]) == 2
+    assert len(m["overlays"]) == 2 and m["distance_driven_m"] > 5.0
     for name in pngs:
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "checkpoint.pt").is_file()
@@ -79,36 +86,44 @@ def test_cli_demo_picks_the_world_and_reports_errors(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     cfg = tmp_path / "small.yaml"
-    import yaml
-
     cfg.write_text(yaml.safe_dump(small(sim={"demo_duration": 2.0, "n_held_out": 2})))
-    out = tmp_path / "flat"
-    code = main(
-        ["demo", "--config", str(cfg), "--world", "flat", "--seed", "3", "--out", str(out),
-         "--quiet"]
-    )
-    assert code == 0
+    out = tmp_path / "forest"
+    args = ["demo", "--config", str(cfg), "--quiet"]
+    thread = ["--set", "demo.learning=thread"]
+    assert main([*args, *thread, "--world", "forest", "--seed", "3", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
-    assert (m["world"], m["seed"], m["demo_seconds"]) == ("flat", 3, 2.0)
-    assert json.loads(capsys.readouterr().out)["world"] == "flat"
-    assert main(["demo", "--config", str(cfg), "--world", "moon", "--out", str(out)]) == 2
+    assert (m["world"], m["seed"], m["demo_seconds"], m["held_out_views"]) == ("forest", 3, 2.0, 2)
+    assert m["learning"] == "thread" and m["learning_steps"] >= 1
+    curve = json.loads((out / "curve.json").read_text())
+    assert len(curve["losses"]["total"]) == m["learning_steps"]
+    assert json.loads(capsys.readouterr().out)["world"] == "forest"
+    # the flat test world has no held-out views: the run completes, its scores are null
+    assert main([*args, "--world", "flat", "--out", str(tmp_path / "flat")]) == 0
+    flat = json.loads((tmp_path / "flat" / "metrics.json").read_text())
+    assert flat["held_out_views"] == 0 and flat["pixel_accuracy"] is None
+    assert flat["overlays"] == []
+    capsys.readouterr()
+    assert main([*args, "--world", "moon", "--out", str(tmp_path / "moon")]) == 2
     assert "unknown world preset 'moon'" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    assert main([*args, "--world", "flat", "--out", str(tmp_path / "file")]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
 
 
 def test_score_views_pools_known_pixels() -> None:
-    gt = np.array([[255, 255], [0, 1], [1, 1]], dtype=np.uint8)  # sky row, then ground
-    trav = np.array([[0.9, 0.9], [0.2, 0.7], [0.8, 0.6]], dtype=np.float32)
-    mask = trav >= 0.65
+    gt = np.array([[255, 255], [0, 1], [0, 1], [255, 255]], dtype=np.uint8)  # 4 known pixels
+    trav = np.array([[0.9, 0.9], [0.9, 0.3], [0.1, 0.8], [0.0, 0.0]], dtype=np.float32)
+    mask = trav >= 0.5
     s = score_views([trav], [mask], [gt])
-    # known: 4 pixels; the 0.6 traversable pixel is missed
-    assert s.pixel_accuracy == pytest.approx(3 / 4)
-    assert s.auroc == pytest.approx(1.0)  # 0.2 below every traversable score
-    assert np.isnan(s.auroc_lower_half) is False
-    assert s.per_view_accuracy == pytest.approx((0.75,))
-    two = score_views([trav, trav], [mask, np.zeros_like(mask)], [gt, gt])
-    assert two.pixel_accuracy == pytest.approx((3 + 1) / 8)  # pooled, not the mean of views
-    one_class = score_views([trav], [mask], [np.ones_like(gt)])
-    assert np.isnan(one_class.auroc)
+    # known: 4 pixels; (1, 0) and (1, 1) are wrong
+    assert s.pixel_accuracy == pytest.approx(2 / 4)
+    assert s.per_view_accuracy == pytest.approx((0.5,))
+    assert s.auroc == pytest.approx(0.5)  # 0.3 and 0.8 each beat one of 0.9 and 0.1
+    assert s.auroc_lower_half == pytest.approx(1.0)  # rows >= 2: only 0.1 against 0.8
+    two = score_views([trav, trav], [mask, gt == 1], [gt, gt])
+    assert two.pixel_accuracy == pytest.approx((2 + 4) / 8)  # pooled over views
+    assert np.isnan(score_views([trav], [mask], [np.ones_like(gt)]).auroc)
+    assert np.isnan(score_views([], [], []).pixel_accuracy)
 
 
 def test_horizon_accuracy_counts_rows_below_as_traversable() -> None:

@@ -1,7 +1,9 @@
 """``wvn demo``: learn traversability online during a simulated demonstration, then evaluate it.
 
-An operator drives the world's route for ``sim.demo_duration`` simulated seconds (the paper's
-2-minute demonstration). Every control tick feeds the measured and commanded twist to
+An operator drives the demonstration route (:func:`demonstration_route`: the world's route with
+detours that walk up to mud, bushes, rocks and the lake shore, as the paper's operator shows the
+robot its surroundings) for ``sim.demo_duration`` simulated seconds (the paper's 2-minute
+demonstration). Every control tick feeds the measured and commanded twist to
 :meth:`WVNPipeline.add_proprioception`; every camera frame goes to :meth:`WVNPipeline.add_image`;
 the learner trains beside it, either ``demo.steps_per_frame`` steps after each frame in this
 thread (``demo.learning = "sync"``, reproducible) or in its background thread (``"thread"``).
@@ -28,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,13 +40,15 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from wvn.config import WVNConfig
+from wvn.config import DemoConfig, WVNConfig
+from wvn.errors import InputError
 from wvn.eval.metrics import auroc
 from wvn.eval.visualize import overlay_panel, write_png
 from wvn.features.extractor import ExtractedFeatures
 from wvn.features.pooling import segments_to_pixels
 from wvn.learning import StepResult
 from wvn.pipeline import WVNPipeline
+from wvn.sim.layout import BLOCKING_KINDS, resample_polyline
 from wvn.sim.operator import (
     DemonstrationOperator,
     best_horizon_row,
@@ -55,7 +59,7 @@ from wvn.sim.operator import (
 )
 from wvn.sim.overview import world_map
 from wvn.sim.simulator import Simulator
-from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN
+from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN, TerrainClass
 from wvn.sim.worlds import World, build_world
 
 __all__ = [
@@ -64,11 +68,13 @@ __all__ = [
     "ViewPrediction",
     "ViewScores",
     "demo_config",
+    "demonstration_route",
     "horizon_accuracy",
     "plot_learning_curve",
     "predict_view",
     "run_demo",
     "score_views",
+    "to_pixels",
 ]
 
 FloatArray = NDArray[np.float32]
@@ -134,13 +140,138 @@ def demo_config(cfg: WVNConfig, world: str | None = None, seed: int | None = Non
     )
     backbone = cfg.backbone
     if cfg.demo.input_size is not None:
-        backbone = dataclasses.replace(backbone, input_size=tuple(cfg.demo.input_size))
+        h, w = cfg.demo.input_size
+        backbone = dataclasses.replace(backbone, input_size=(h, w))
     return dataclasses.replace(cfg, sim=sim, backbone=backbone)
 
 
-def predict_view(
-    pipe: WVNPipeline, ex: ExtractedFeatures
-) -> ViewPrediction:
+_EDGE = {"mud": 1.3, "bush": 1.1, "rock": 1.0, "tree": 1.0, "fir": 1.0, "tall_grass": 1.3}
+"""Object edge as a multiple of :attr:`WorldObject.radius` (mud and grass blobs have wobbly
+borders up to ~27 % beyond their radius; bushes are clusters of ellipsoids)."""
+_KEEP_OFF = (int(TerrainClass.MUD), int(TerrainClass.WATER))
+
+
+def _left_normals(route: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Left unit normals ``(M, 2)`` of a closed polyline ``(M, 2)``."""
+    tangent = np.roll(route, -1, axis=0) - np.roll(route, 1, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    return np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+
+
+def _bump(n: int, centre: int, half: int) -> NDArray[np.float64]:
+    """Raised-cosine weights ``(n,)`` over the closed index window ``centre +- half``."""
+    ds = (np.arange(n) - centre + n // 2) % n - n // 2
+    return np.where(np.abs(ds) < half, 0.5 * (1.0 + np.cos(np.pi * ds / max(half, 1))), 0.0)
+
+
+def _landmarks(world: World, kinds: set[str]) -> list[tuple[str, float, float, float]]:
+    """``(kind, x, y, edge radius)`` of the world's objects of ``kinds`` (and its lake, ``water``,
+    with the mud ring of its shore)."""
+    out: list[tuple[str, float, float, float]] = [
+        (str(o.kind), o.x, o.y, _EDGE.get(o.kind, 1.0) * o.radius)
+        for o in world.objects
+        if o.kind in kinds
+    ]
+    lake = world.layout.lake
+    if "water" in kinds and lake is not None:
+        out.append(("water", lake[0], lake[1], 1.2 * lake[2]))
+    return out
+
+
+def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
+    """The operator's closed route ``(M, 2)`` (0.1 m spacing): the world's route with a smooth
+    detour toward every object of ``dc.detour_kinds`` whose edge lies within ``dc.detour_range``
+    of it, passing ``dc.detour_clearance`` from that edge, as the paper's operator walks the robot
+    up to the terrain it should learn about (``water``: the lake's shore).
+
+    Tall grass is walked through (the detour reaches the patch's centre). A detour that would
+    bring the robot within ``dc.detour_clearance`` of another blocking object, onto mud or water,
+    off the world, or across less tall grass than the world's route crosses along its stretch is
+    made shallower (down to 40 %), else dropped; detours never overlap, and those toward mud and
+    water (ground the robot cannot cross) are laid first.
+    """
+    route = np.asarray(world.route, dtype=np.float64)
+    kinds = set(dc.detour_kinds)
+    if not kinds or len(route) < 3:
+        return route
+    n = len(route)
+    spacing = float(np.mean(np.linalg.norm(np.diff(route, axis=0), axis=1)))
+    normals = _left_normals(route)
+    half_w = 0.5 * world.size - 2.0
+    blocking = [
+        (o.x, o.y, _EDGE.get(o.kind, 1.0) * o.radius)
+        for o in world.objects
+        if o.kind in BLOCKING_KINDS
+    ]
+    on_grass = world.class_at(route[:, 0], route[:, 1]) == TerrainClass.TALL_GRASS
+    taken = np.zeros(n, dtype=bool)
+    taken[0] = True  # the robot starts on the world's route, facing along it
+    offsets = np.zeros(n)
+
+    def valid(pts: NDArray[np.float64], x: float, y: float, window: NDArray[np.bool_]) -> bool:
+        if not np.all(np.abs(pts) < half_w):
+            return False
+        for bx, by, br in blocking:
+            if (bx, by) != (x, y) and np.min(np.hypot(pts[:, 0] - bx, pts[:, 1] - by)) < (
+                br + dc.detour_clearance
+            ):
+                return False
+        cls = world.class_at(pts[:, 0], pts[:, 1])
+        if np.isin(cls, _KEEP_OFF).any():
+            return False
+        # the world's own tall-grass crossings stay crossed
+        return int((cls == TerrainClass.TALL_GRASS).sum()) >= int(on_grass[window].sum())
+
+    def detour(i: int, kind: str, x: float, y: float, r: float) -> bool:
+        """Lay a detour from route point ``i`` toward the landmark if one fits."""
+        nonlocal offsets, taken
+        toward = np.array([x, y]) - route[i]
+        side = 1.0 if float(toward @ normals[i]) >= 0 else -1.0
+        # the robot walks through tall grass, and up to the rest
+        target = 0.0 if kind == "tall_grass" else r + dc.detour_clearance
+        depth = float(np.hypot(*toward)) - target
+        half = round(max(dc.detour_half_length, 1.5 * depth) / spacing)
+        bump = _bump(n, i, half)
+        window = bump > 0
+        if (taken & window).any():
+            return False
+        for _ in range(6):  # the landmark seldom lies exactly along the normal
+            trial = route + normals * (offsets + side * depth * bump)[:, None]
+            short = target - float(np.min(np.hypot(trial[window, 0] - x, trial[window, 1] - y)))
+            if short <= 0.02:
+                break
+            depth -= short
+        if depth < dc.detour_clearance:  # the route passes close enough already
+            return False
+        for scale in (1.0, 0.85, 0.7, 0.55, 0.4):
+            trial = route + normals * (offsets + side * scale * depth * bump)[:, None]
+            if valid(trial[window], x, y, window):
+                offsets = offsets + side * scale * depth * bump
+                taken = taken | window
+                return True
+        return False
+
+    candidates = []
+    for kind, x, y, r in _landmarks(world, kinds):
+        d = np.hypot(route[:, 0] - x, route[:, 1] - y)
+        i = int(np.argmin(d))
+        gap = float(d[i]) - r
+        if dc.detour_clearance < gap <= dc.detour_range:
+            candidates.append((gap, i, kind, x, y, r, d))
+    # ground the robot cannot cross (mud, water) first, then the nearest
+    candidates.sort(key=lambda c: (c[2] not in ("mud", "water"), c[0]))
+    step = max(1, round(dc.detour_half_length / spacing))
+    for _, i, kind, x, y, r, d in candidates:
+        # from the nearest route point, else from points a half-length before or after it
+        for k in (0, -1, 1, -2, 2):
+            j = (i + k * step) % n
+            if float(d[j]) - r <= dc.detour_range and detour(j, kind, x, y, r):
+                break
+    out = route + normals * offsets[:, None]
+    return resample_polyline(out, spacing, closed=True)
+
+
+def predict_view(pipe: WVNPipeline, ex: ExtractedFeatures) -> ViewPrediction:
     """Per-segment traversability and confidence of featurised view ``ex`` with the current model
     (the learner's published snapshot; safe while it trains in its thread)."""
     out = pipe.learner.predict(pipe.extractor.normalize(ex.features))
@@ -156,15 +287,18 @@ def to_pixels(
 ) -> FloatArray:
     """Per-segment ``values`` ``(n,)`` painted on ``segments`` ``(h, w)`` and resized (bilinear, as
     :class:`~wvn.pipeline.Prediction`) to ``size = (H, W)``: ``(H, W)`` float32."""
-    dense = segments_to_pixels(torch.from_numpy(values), segments).numpy().astype(np.float32)
+    dense: FloatArray = (
+        segments_to_pixels(torch.from_numpy(values), segments).numpy().astype(np.float32)
+    )
     if dense.shape == size:
         return dense
-    out: FloatArray = cv2.resize(dense, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
-    return out
+    out = cv2.resize(dense, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+    return np.asarray(out, dtype=np.float32)
 
 
 def score_views(
-    traversability: Sequence[FloatArray], masks: Sequence[NDArray[np.bool_]],
+    traversability: Sequence[FloatArray],
+    masks: Sequence[NDArray[np.bool_]],
     gts: Sequence[NDArray[np.uint8]],
 ) -> ViewScores:
     """Pooled pixel accuracy and AUROCs of per-view traversability ``(H, W)`` and traversable
@@ -216,7 +350,7 @@ def horizon_accuracy(gts: Sequence[NDArray[np.uint8]], row: float) -> float:
 def plot_learning_curve(
     path: str | Path,
     steps: Sequence[int],
-    losses: dict[str, Sequence[float]],
+    losses: Mapping[str, Sequence[float]],
     evals: Sequence[EvalPoint],
     baseline: float | None = None,
     title: str = "",
@@ -304,21 +438,29 @@ class _Evaluator:
             pixel_accuracy=self.last.pixel_accuracy,
             auroc=self.last.auroc,
             auroc_lower_half=self.last.auroc_lower_half,
-            threshold=preds[0].threshold if preds else float("nan"),
+            threshold=self.pipe.learner.threshold,
         )
         self.points.append(point)
         self.overlay_preds.append(preds[: self.n_overlay])
         return point
 
 
-def _held_out(
-    sim: Simulator, world: World, pipe: WVNPipeline
-) -> list[HeldOutView]:
+def _held_out(sim: Simulator, world: World, pipe: WVNPipeline) -> list[HeldOutView]:
     views = []
     for T in held_out_views(world, sim.cfg.robot.base_to_ground):
         frame = sim.render_from(T)
         views.append(HeldOutView(rgb=frame.rgb, gt=frame.gt, extracted=pipe.extractor(frame.rgb)))
     return views
+
+
+def _path_length(points: Sequence[NDArray[np.float64]], closed: bool = False) -> float:
+    """Length, m, of a polyline of ``(2,)`` points (closed: back to the first)."""
+    if len(points) < 2:
+        return 0.0
+    p = np.asarray(points, dtype=np.float64)
+    if closed:
+        p = np.vstack([p, p[:1]])
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
 
 
 def _finite(x: float) -> float | None:
@@ -354,17 +496,18 @@ def run_demo(
     wall0 = time.perf_counter()
     cfg = demo_config(cfg or WVNConfig(), world, seed)
     dc, sc = cfg.demo, cfg.sim
-    if dc.torch_threads > 0:
-        torch.set_num_threads(dc.torch_threads)
     wld = build_world(sc.world, sc.seed, sc)
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"the output folder {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulator(wld, cfg)
     pipe = WVNPipeline(cfg)
     try:
         views = _held_out(sim, wld, pipe)
         evaluate = _Evaluator(pipe, views, dc.overlay_views)
-        operator = DemonstrationOperator.for_world(wld, sc)
+        route = demonstration_route(wld, dc)
+        operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
         n_ticks = round(sc.demo_duration * sc.control_rate)
         results: list[StepResult] = []
         demo_gts: list[NDArray[np.uint8]] = []
@@ -448,7 +591,7 @@ def run_demo(
             out / "learning_curve.png", steps, losses, evaluate.points, baseline, title
         )
         overlays = []
-        if dc.n_overlays > 0 and dc.overlay_views > 0 and evaluate.points:
+        if dc.n_overlays > 0 and dc.overlay_views > 0 and views:
             picks = np.unique(
                 np.linspace(0, len(evaluate.points) - 1, dc.n_overlays).round().astype(int)
             )
@@ -469,13 +612,13 @@ def run_demo(
         metrics: dict[str, Any] = {
             "world": sc.world,
             "seed": sc.seed,
-            "pixel_accuracy": final_scores.pixel_accuracy,
+            "pixel_accuracy": _finite(final_scores.pixel_accuracy),
             "auroc": _finite(final_scores.auroc),
             "auroc_lower_half": _finite(final_scores.auroc_lower_half),
-            "horizon_baseline_accuracy": baseline,
+            "horizon_baseline_accuracy": _finite(baseline),
             "horizon_baseline_row": row,
             "horizon_geometric_row": geometric,
-            "horizon_geometric_accuracy": horizon_accuracy(gts, geometric),
+            "horizon_geometric_accuracy": _finite(horizon_accuracy(gts, geometric)),
             "threshold": float(pipe.learner.threshold),
             "learning_steps": pipe.learner.steps,
             "learning": dc.learning,
@@ -488,7 +631,8 @@ def run_demo(
             "image_size": [sc.image_height, sc.image_width],
             "backbone": cfg.backbone.name,
             "input_size": list(cfg.backbone.input_size),
-            "distance_driven_m": float(operator.progress),
+            "distance_driven_m": _path_length(trajectory),
+            "route_length_m": _path_length(list(route), closed=True),
             "overlays": overlays,
             "wall_seconds": time.perf_counter() - wall0,
         }
