@@ -101,9 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="world preset: hilly, forest, grass-lake or flat (default: sim.world, hilly)",
     )
-    demo.add_argument(
-        "--seed", type=int, default=None, help="world seed (default: sim.seed, 0)"
-    )
+    demo.add_argument("--seed", type=int, default=None, help="world seed (default: sim.seed, 0)")
     demo.add_argument("--out", default="out/demo", help="output folder")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)
