@@ -122,7 +122,6 @@ class WVNPipeline:
         self.mission_graph = MissionGraph(self.cfg.graph)
         self.learner = Learner(self.cfg, self.extractor.feature_dim, self._batch_source)
         self._ids = itertools.count()
-        self._last_t: float | None = None
         self._lock = threading.Lock()
         # background graph interaction: the newest pose waiting to be processed
         self._graph_cv = threading.Condition()
@@ -315,7 +314,6 @@ class WVNPipeline:
         self.scorer.reset()
         self.supervision_graph.reset()
         self.mission_graph = MissionGraph(self.cfg.graph)
-        self._last_t = None
 
     def _observe(self, ex: ExtractedFeatures) -> None:
         """Feed the feature statistics with a new mission image until learning starts."""
