@@ -30,6 +30,10 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
+
+
 def check_pose(pose: object, name: str = "pose") -> FloatArray:
     """Return ``pose`` as a ``(4, 4)`` float64 array, or raise :class:`InputError`.
 
@@ -38,12 +42,14 @@ def check_pose(pose: object, name: str = "pose") -> FloatArray:
     arr = np.asarray(pose, dtype=np.float64)
     if arr.shape != (4, 4):
         raise InputError(f"{name} must be a (4, 4) homogeneous matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{name} contains NaN or infinite values: {arr.tolist()}")
-    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+    # plain max-abs tests: np.allclose costs ~10x more, and poses are checked several times per
+    # frame on the inference path
+    if np.abs(arr[3] - _LAST_ROW).max() > 1e-6:
         raise InputError(f"{name} last row must be [0, 0, 0, 1], got {arr[3].tolist()}")
     rot = arr[:3, :3]
-    if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-4):
+    if np.abs(rot @ rot.T - _EYE3).max() > 1e-4:
         raise InputError(f"{name} rotation block is not orthonormal")
     return arr
 

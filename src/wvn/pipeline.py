@@ -126,6 +126,7 @@ class WVNPipeline:
         # background graph interaction: the newest pose waiting to be processed
         self._graph_cv = threading.Condition()
         self._graph_pending: NDArray[np.float64] | None = None
+        self._graph_images: list[tuple[MissionNode, NDArray[np.uint8]]] = []
         self._graph_busy = False
         self._graph_thread: threading.Thread | None = None
         self._graph_stop = False
@@ -203,11 +204,16 @@ class WVNPipeline:
             if self.mission_graph.should_add(pose):
                 h, w = self.cfg.backbone.input_size
                 cam = camera.scaled(h, w)
-                node = self._make_node(t, pose, cam, extracted)
+                background = self.cfg.runtime.graph_interaction == "background"
+                # in the background the JPEG is encoded by the graph worker, off this path
+                node = self._make_node(t, pose, cam, extracted, encode_image=not background)
                 self._observe(extracted)
                 self.mission_graph.add(node)
-                if self.cfg.runtime.graph_interaction == "background":
-                    self._request_labels(pose)
+                if background:
+                    image = extracted.image if self.cfg.graph.keep_images else None
+                    if image is rgb:  # not resized: the caller may reuse its buffer
+                        image = image.copy()
+                    self._request_labels(pose, (node, image) if image is not None else None)
                 else:
                     relabelled = self._update_labels(pose)
         finally:
@@ -342,12 +348,11 @@ class WVNPipeline:
         camera: CameraInfo | None,
         ex: ExtractedFeatures,
         labels: NDArray[np.float32] | None = None,
+        encode_image: bool = True,
     ) -> MissionNode:
         T_world_cam = pose @ camera.T_base_cam if camera is not None else np.eye(4)
         K = camera.K if camera is not None else np.eye(3)
-        _, jpeg = cv2.imencode(
-            ".jpg", ex.image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, self.cfg.graph.jpeg_quality]
-        )
+        keep = self.cfg.graph.keep_images and encode_image
         return MissionNode(
             id=next(self._ids),
             t=t,
@@ -357,8 +362,13 @@ class WVNPipeline:
             segments=ex.segments.numpy(),
             features=ex.features.half(),
             labels=labels if labels is not None else np.zeros(ex.n_segments, dtype=np.float32),
-            image=jpeg.tobytes() if self.cfg.graph.keep_images else None,
+            image=self._encode_image(ex.image) if keep else None,
         )
+
+    def _encode_image(self, rgb: NDArray[np.uint8]) -> bytes:
+        quality = [cv2.IMWRITE_JPEG_QUALITY, self.cfg.graph.jpeg_quality]
+        _, jpeg = cv2.imencode(".jpg", rgb[..., ::-1], quality)
+        return bytes(jpeg.tobytes())
 
     def _set_threads(self) -> None:
         """Apply ``runtime.num_threads`` to the calling thread (torch's setting is per thread
@@ -385,17 +395,24 @@ class WVNPipeline:
         if timeout > 0:
             self._inference_idle.wait(timeout)
 
-    def _request_labels(self, pose: NDArray[np.float64]) -> None:
-        """Queue the graph interaction at ``pose`` for the background worker.
+    def _request_labels(
+        self,
+        pose: NDArray[np.float64],
+        image: tuple[MissionNode, NDArray[np.uint8]] | None = None,
+    ) -> None:
+        """Queue the graph interaction at ``pose`` (and the JPEG encoding of a new node's
+        ``image``) for the background worker.
 
         Requests coalesce: a worker that fell behind processes only the newest pose, which
-        reprojects the whole current track and so covers the earlier ones.
+        reprojects the whole current track and so covers the earlier ones; every image is encoded.
         """
         with self._graph_cv:
             if self._graph_error is not None:
                 err, self._graph_error = self._graph_error, None
                 raise RuntimeError("background graph interaction failed") from err
             self._graph_pending = pose
+            if image is not None:
+                self._graph_images.append(image)
             if self._graph_thread is None or not self._graph_thread.is_alive():
                 self._graph_thread = threading.Thread(
                     target=self._graph_worker, name="wvn-graph", daemon=True
@@ -413,8 +430,11 @@ class WVNPipeline:
                 if self._graph_pending is None:  # stopping, nothing left to do
                     return
                 pose, self._graph_pending = self._graph_pending, None
+                images, self._graph_images = self._graph_images, []
                 self._graph_busy = True
             try:
+                for node, rgb in images:  # before the interaction, which may freeze them
+                    self.mission_graph.set_image(node, self._encode_image(rgb))
                 self._update_labels(pose, background=True)
             except Exception as exc:  # reported by the next request or flush
                 log.exception("background graph interaction failed")

@@ -147,6 +147,25 @@ def test_freeze_drops_relabelling_data() -> None:
     assert decoded.shape == (24, 32, 3)
 
 
+def test_image_attached_later_follows_the_node_state() -> None:
+    jpeg = _jpeg(96, 128)
+    g = MissionGraph(GraphConfig(thumbnail_size=32, max_mission_nodes=2))
+    for i in range(3):
+        g.add(_node(i, 0.2 * i))
+    evicted, frozen, active = _node(0, 0.0), *g.nodes()
+    g.freeze(frozen)
+    for node in (evicted, frozen, active):
+        g.set_image(node, jpeg)
+    assert evicted.image is None  # not in the graph (a same-id stranger): left alone
+    assert active.image == jpeg
+    assert frozen.image is not None and len(frozen.image) < len(jpeg)  # the thumbnail
+    assert cv2.imdecode(np.frombuffer(frozen.image, np.uint8), cv2.IMREAD_COLOR).shape == (
+        24,
+        32,
+        3,
+    )
+
+
 def test_freeze_out_of_range_and_eviction() -> None:
     g = MissionGraph(GraphConfig(max_mission_nodes=6))
     for i in range(10):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -82,6 +83,28 @@ def test_background_graph_interaction_gives_the_inline_labels() -> None:
     assert background.relabelled_total == inline.relabelled_total > 0
     frozen = [n.frozen for n in background.mission_graph.nodes()]
     assert frozen == [n.frozen for n in inline.mission_graph.nodes()] and any(frozen)
+
+
+def test_background_worker_encodes_the_mission_images() -> None:
+    inline = WVNPipeline(config(graph_interaction="inline"))
+    background = WVNPipeline(config(graph_interaction="background"))
+    walk(inline, 6, flush=False)
+    walk(background, 6, flush=True)
+    for a, b in zip(inline.mission_graph.nodes(), background.mission_graph.nodes(), strict=True):
+        assert a.image is not None and a.image == b.image  # same bytes, encoded off the path
+        decoded = cv2.imdecode(np.frombuffer(b.image, np.uint8), cv2.IMREAD_COLOR)
+        assert decoded.shape == (H, W, 3)
+    # a frame already at the input size is not resized: the node must not alias its buffer
+    frame = resize_image(image(50), (H, W))
+    pipe = WVNPipeline(config(graph_interaction="background"))
+    pipe.add_image(0.0, frame, CAMERA, pose(0.0))
+    frame[:] = 0
+    assert pipe.flush(timeout=10.0)
+    node = pipe.mission_graph.nodes()[0]
+    assert node.image is not None
+    decoded = cv2.imdecode(np.frombuffer(node.image, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded.mean() > 40  # the frame as it was, not the zeroed buffer
+    pipe.close()
 
 
 def test_background_results_settle_after_flush_and_close_stops_the_worker() -> None:

@@ -244,8 +244,15 @@ def _drive(
     robot: _Robot,
     rgbs: Sequence[NDArray[np.uint8]],
     rate_hz: float | None = None,
+    probe: Callable[[], None] | None = None,
+    probe_every: int = 5,
 ) -> dict[str, float]:
     """Feed ``len(rgbs)`` decoded frames, back to back or at ``rate_hz``.
+
+    ``probe`` (back to back only) runs before every ``probe_every``-th frame, after a
+    :meth:`WVNPipeline.flush` so no background work overlaps it; its own time is left out of
+    the wall and CPU times. The overhead ratio times the backbone alone there, interleaved with
+    the steps, so a machine whose speed drifts (a shared host) slows both alike.
 
     Returns:
         ``step_ms`` (mean ``add_image`` latency), ``backbone_in_step_ms`` (mean backbone time
@@ -260,14 +267,22 @@ def _drive(
     steps, prop, backbone, infer_cpu = [], [], [], []
     n_nodes, n_graph = len(pipe.mission_graph), pipe.graph_interactions
     helper = pipe.extractor.parallel_segmentation
-    prop_cpu = 0.0
+    if probe is not None and rate_hz is not None:
+        raise ValueError("a probe interleaves with back-to-back frames only")
+    skip_cpu = probe_s = 0.0
     w0, c0 = time.perf_counter(), time.process_time()
     for k, rgb in enumerate(rgbs):
         if rate_hz is not None:
             time.sleep(max(0.0, w0 + k / rate_hz - time.perf_counter()))
+        if probe is not None and k % probe_every == 0:
+            pipe.flush()
+            tp, cp = time.perf_counter(), time.process_time()
+            probe()
+            probe_s += time.perf_counter() - tp
+            skip_cpu += time.process_time() - cp
         tc = time.thread_time()
         prop.append(robot.advance(pipe) / 4 * 1e3)
-        prop_cpu += time.thread_time() - tc
+        skip_cpu += time.thread_time() - tc
         t0, tc = time.perf_counter(), time.thread_time()
         pipe.add_image(robot.t, rgb, cam, robot.pose())
         steps.append((time.perf_counter() - t0) * 1e3)
@@ -276,10 +291,10 @@ def _drive(
         infer_cpu.append(cpu_k * 1e3)
         backbone.append(timings["backbone"] * 1e3)
     pipe.flush()
-    wall = time.perf_counter() - w0
+    wall = time.perf_counter() - w0 - probe_s
     if rate_hz is not None:  # n frames take n periods, the last one included
         wall = max(wall, len(rgbs) / rate_hz)
-    cpu = time.process_time() - c0 - prop_cpu
+    cpu = time.process_time() - c0 - skip_cpu
     new_nodes = len(pipe.mission_graph) - n_nodes
     return {
         "backbone_in_step_ms": statistics.mean(backbone),
@@ -341,7 +356,7 @@ def _bench_config(
     res["decode_ms"] = _median_ms(lambda i: _decode(jpegs[i % n_img]), r, device)
     res["resize_ms"] = _median_ms(lambda i: resize_image(rgbs[i % n_img], size), r, device)
     res["decode_resize_ms"] = res["decode_ms"] + res["resize_ms"]
-    res["backbone_ms"] = _median_ms(lambda i: ex.dense(smalls[i % n_img]), r, device)
+    res["backbone_median_ms"] = _median_ms(lambda i: ex.dense(smalls[i % n_img]), r, device)
     res["backbone_cpu_ms"] = _median_cpu_ms(lambda i: ex.dense(smalls[i % n_img]), r)
     segs = [torch.from_numpy(segment(s, cfg.segmentation).astype(np.int64)) for s in smalls]
     res["segmentation_ms"] = _median_ms(
@@ -390,8 +405,21 @@ def _bench_config(
     res["learn_step_ms"] = _median_ms(lambda i: pipe.learner.step(), r, device)
 
     feed = [rgbs[i % n_img] for i in range(frames)]
-    # the whole step back to back (the loop's capacity), then at the camera rate
-    res.update(_with_and_without_learner(pipe, robot, feed, None))
+    # the whole step back to back (the loop's capacity), then at the camera rate; the backbone
+    # alone is timed between blocks of those steps (mean against mean: the same statistic)
+    alone_ms: list[float] = []
+
+    def probe() -> None:
+        for _ in range(3):
+            j = len(alone_ms) % n_img
+            t0 = time.perf_counter()
+            ex.dense(smalls[j])
+            _sync(device)
+            alone_ms.append((time.perf_counter() - t0) * 1e3)
+
+    res.update(_with_and_without_learner(pipe, robot, feed, None, probe))
+    res["backbone_ms"] = statistics.mean(alone_ms)
+    res["backbone_samples"] = len(alone_ms)
     res["overhead_ratio"] = (res["step_ms"] - res["backbone_ms"]) / res["backbone_ms"]
     # the same with the backbone timed inside those very steps: what the rest of the path costs,
     # apart from the backbone slowing down beside background threads on a shared core
@@ -414,10 +442,15 @@ def _bench_config(
 
 
 def _with_and_without_learner(
-    pipe: WVNPipeline, robot: _Robot, feed: list[NDArray[np.uint8]], rate_hz: float | None
+    pipe: WVNPipeline,
+    robot: _Robot,
+    feed: list[NDArray[np.uint8]],
+    rate_hz: float | None,
+    probe: Callable[[], None] | None = None,
 ) -> dict[str, float]:
-    """:func:`_drive` with no learner, the background learner alone for 1 s, then both."""
-    alone = _drive(pipe, robot, feed, rate_hz)
+    """:func:`_drive` with no learner (with ``probe``), the background learner alone for 1 s,
+    then both."""
+    alone = _drive(pipe, robot, feed, rate_hz, probe=probe)
     alone.pop("wall_s")
     res = dict(alone)
     s0 = pipe.learner.steps

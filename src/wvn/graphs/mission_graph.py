@@ -342,6 +342,17 @@ class MissionGraph:
             if self._active.get(node.id) is node:
                 self._relabel[node.id] = state
 
+    def set_image(self, node: MissionNode, jpeg: bytes) -> None:
+        """Attach a node's JPEG after it was added (the pipeline encodes it off the inference
+        path); a node frozen meanwhile gets the thumbnail, an evicted one nothing."""
+        with self._lock:
+            if self._nodes.get(node.id) is not node:
+                return
+            if self._active.get(node.id) is node:
+                node.image = jpeg
+            elif self.cfg.thumbnail_size > 0:
+                node.image = _thumbnail(jpeg, self.cfg.thumbnail_size, self.cfg.thumbnail_quality)
+
     def freeze(self, node: MissionNode) -> None:
         """Drop what only relabelling needs: the segmentation, the relabel state, and the image
         unless a thumbnail is configured (``cfg.thumbnail_size``). Features and labels stay."""
