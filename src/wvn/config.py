@@ -69,6 +69,12 @@ class BackboneConfig:
     (3,) wins the linear proxy study (``wvn.eval.feature_study``) but confuses canopy and grass."""
     feature_stride: int | None = None
     """Output stride of EfficientNet-Lite0 / classical features; ``None``: finest layer's / 8."""
+    padding: Literal["zeros", "replicate", "reflect"] = "replicate"
+    """Border padding of the EfficientNet-Lite0 convolutions: ``zeros`` as in its ImageNet
+    training, or the edge ``replicate``-d / ``reflect``-ed. Zeros give border cells features of
+    their own (nearly twice the interior's magnitude at stride 16) that supervision from the
+    image centre never reaches, so the border was called untraversable; ``replicate`` lifted the
+    RUGD lower-half AUROC from 0.82-0.84 to 0.87-0.89 (docs/FEATURES.md)."""
 
     def __post_init__(self) -> None:
         if not self.layers or any(not 1 <= s <= 7 for s in self.layers):
@@ -261,6 +267,9 @@ class LearningConfig:
     pixel accuracy). Use (256, 32) with a DINO backbone."""
     w_trav: float = 0.03
     """Weight of the confidence-weighted traversability loss."""
+    ema: float = 0.0
+    """Decay of an exponential moving average of the weights that inference uses (and the
+    threshold is read from); 0: inference uses the weights of the last step, as in the paper."""
     w_reco: float = 0.5
     """Weight of the reconstruction loss."""
     lr: float = 1e-3

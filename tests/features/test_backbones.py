@@ -78,6 +78,24 @@ def test_same_padding_is_tensorflow_style() -> None:
     assert SameConv2d(1, 1, 5, stride=2)(torch.ones(1, 1, 7, 9)).shape[-2:] == (4, 5)
 
 
+def test_edge_padding_removes_the_border_signature() -> None:
+    # a uniform image has uniform features everywhere but where zero padding enters
+    flat = torch.full((1, 3, 96, 96), 0.4)
+    for padding, uniform in (("zeros", False), ("replicate", True), ("reflect", True)):
+        f = EfficientNetLite0Backbone((3, 5), padding=padding).extract(flat)[0]
+        spread = (f - f[:, 3:4, 3:4]).abs().amax(dim=0)
+        assert (spread.max().item() < 1e-4) is uniform, padding
+        assert spread[3, 3].item() == 0.0  # the interior agrees in every mode
+    # stride 1 keeps its size, stride 2 the SAME rule, with every padding
+    for padding in ("zeros", "replicate", "reflect"):
+        conv = SameConv2d(1, 1, 3, stride=2, padding=padding)
+        assert conv(torch.ones(1, 1, 7, 9)).shape[-2:] == (4, 5)
+        assert SameConv2d(1, 1, 5, padding=padding)(torch.ones(1, 1, 7, 9)).shape[-2:] == (7, 9)
+    conv = SameConv2d(1, 1, 3, stride=2, padding="replicate")
+    conv.weight.data.fill_(1.0)
+    assert conv(torch.ones(1, 1, 4, 4))[0, 0, 1, 1].item() == 9.0  # the edge, not zeros, fills in
+
+
 def test_lite0_weight_errors(tmp_path: Path, lite0: EfficientNetLite0) -> None:
     with pytest.raises(WeightsNotFoundError, match=r"nope\.pth"):
         load_lite0_weights(EfficientNetLite0(), tmp_path / "nope.pth")

@@ -13,6 +13,7 @@ import torch
 from wvn.config import WVNConfig, load_config_dict
 from wvn.errors import InputError
 from wvn.learning.learner import Batch, Learner
+from wvn.learning.model import NetWeights, net_forward
 
 E = 16
 _centres = np.random.default_rng(7).normal(size=(2, E)).astype(np.float32)
@@ -96,6 +97,41 @@ def test_same_seed_same_run_and_reset_reproduces_it() -> None:
     for _ in range(5):
         a.step()
     assert a.history == b.history
+
+
+def test_weight_average_is_what_inference_uses() -> None:
+    plain = Learner(cfg_with(), E, two_clusters)
+    averaged = Learner(cfg_with(ema=0.8), E, two_clusters)
+    avg = plain.model.snapshot()
+    for _ in range(6):
+        plain.step()
+        averaged.step()
+        w = plain.model.weights()
+        avg = NetWeights(
+            hidden=tuple(
+                (0.8 * a + 0.2 * x.detach(), 0.8 * b + 0.2 * y.detach())
+                for (a, b), (x, y) in zip(avg.hidden, w.hidden, strict=True)
+            ),
+            reco=(
+                0.8 * avg.reco[0] + 0.2 * w.reco[0].detach(),
+                0.8 * avg.reco[1] + 0.2 * w.reco[1],
+            ),
+            trav=(
+                0.8 * avg.trav[0] + 0.2 * w.trav[0].detach(),
+                0.8 * avg.trav[1] + 0.2 * w.trav[1],
+            ),
+        )
+    assert plain.history == averaged.history  # training itself is unchanged
+    x = torch.as_tensor(two_clusters(1, np.random.default_rng(9)).features)
+    expected = net_forward(x, avg)[0].detach()
+    got = averaged.predict(x).traversability
+    torch.testing.assert_close(got, expected, atol=1e-6, rtol=0)
+    assert not torch.allclose(got, plain.predict(x).traversability, atol=1e-4)
+    # the average survives a checkpoint round trip; a learner without it loads it too
+    restored = Learner(cfg_with(ema=0.8), E, two_clusters)
+    restored.load_state_dict(averaged.state_dict())
+    torch.testing.assert_close(restored.predict(x).traversability, got, atol=0, rtol=0)
+    Learner(cfg_with(), E, two_clusters).load_state_dict(averaged.state_dict())
 
 
 def test_threshold_updates_every_n_steps() -> None:

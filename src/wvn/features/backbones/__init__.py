@@ -38,7 +38,9 @@ __all__ = ["BACKBONES", "Backbone", "build_backbone"]
 
 
 def _efficientnet(cfg: BackboneConfig, pretrained: bool) -> Backbone:
-    return EfficientNetLite0Backbone(cfg.layers, cfg.feature_stride, cfg.weights, pretrained)
+    return EfficientNetLite0Backbone(
+        cfg.layers, cfg.feature_stride, cfg.weights, pretrained, padding=cfg.padding
+    )
 
 
 def _classical(cfg: BackboneConfig, pretrained: bool) -> Backbone:

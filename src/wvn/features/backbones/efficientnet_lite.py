@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -95,6 +96,12 @@ def stage_channels(stage: int) -> int:
     return LITE0_STAGES[stage - 1].out_ch
 
 
+Padding = Literal["zeros", "replicate", "reflect"]
+"""How convolutions pad the border: the zeros the ImageNet weights were trained with, or the
+edge pixels repeated or mirrored (border features then resemble interior ones)."""
+_PAD_MODES = {"zeros": "constant", "replicate": "replicate", "reflect": "reflect"}
+
+
 class SameConv2d(nn.Conv2d):
     """``nn.Conv2d`` with TensorFlow ``SAME`` padding: output size ``ceil(input / stride)``.
 
@@ -104,33 +111,53 @@ class SameConv2d(nn.Conv2d):
     """
 
     def __init__(
-        self, in_ch: int, out_ch: int, kernel: int, stride: int = 1, groups: int = 1
+        self,
+        in_ch: int,
+        out_ch: int,
+        kernel: int,
+        stride: int = 1,
+        groups: int = 1,
+        padding: Padding = "zeros",
     ) -> None:
         super().__init__(in_ch, out_ch, kernel, stride=stride, padding=0, groups=groups, bias=False)
+        self.pad_mode = _PAD_MODES[padding]
 
     def forward(self, x: Tensor) -> Tensor:
         ih, iw = x.shape[-2:]
         k, s = self.kernel_size[0], self.stride[0]
-        if s == 1:  # odd kernel, stride 1: SAME is symmetric, let the conv pad
+        if k == 1 and s == 1:
+            return F.conv2d(x, self.weight, None, 1, 0, 1, self.groups)
+        if s == 1 and self.pad_mode == "constant":  # SAME is symmetric: let the conv pad
             return F.conv2d(x, self.weight, None, 1, k // 2, 1, self.groups)
         pad_h = max((math.ceil(ih / s) - 1) * s + k - ih, 0)
         pad_w = max((math.ceil(iw / s) - 1) * s + k - iw, 0)
         if pad_h or pad_w:
-            x = F.pad(x, [pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2])
+            pads = [pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2]
+            x = F.pad(x, pads, mode=self.pad_mode)
         return F.conv2d(x, self.weight, None, self.stride, 0, 1, self.groups)
 
 
 class MBConv(nn.Module):
     """Inverted residual block, no squeeze-excitation: expand 1x1, depthwise kxk, project 1x1."""
 
-    def __init__(self, in_ch: int, out_ch: int, kernel: int, stride: int, expand: int) -> None:
+    def __init__(
+        self,
+        in_ch: int,
+        out_ch: int,
+        kernel: int,
+        stride: int,
+        expand: int,
+        padding: Padding = "zeros",
+    ) -> None:
         super().__init__()
         mid = in_ch * expand
         self.has_expand = expand != 1
         if self.has_expand:
             self._expand_conv = SameConv2d(in_ch, mid, 1)
             self._bn0 = nn.BatchNorm2d(mid, eps=BN_EPS)
-        self._depthwise_conv = SameConv2d(mid, mid, kernel, stride=stride, groups=mid)
+        self._depthwise_conv = SameConv2d(
+            mid, mid, kernel, stride=stride, groups=mid, padding=padding
+        )
         self._bn1 = nn.BatchNorm2d(mid, eps=BN_EPS)
         self._project_conv = SameConv2d(mid, out_ch, 1)
         self._bn2 = nn.BatchNorm2d(out_ch, eps=BN_EPS)
@@ -154,9 +181,9 @@ class EfficientNetLite0(nn.Module):
         torch.Size([1, 1000])
     """
 
-    def __init__(self) -> None:
+    def __init__(self, padding: Padding = "zeros") -> None:
         super().__init__()
-        self._conv_stem = SameConv2d(3, STEM_CH, 3, stride=2)
+        self._conv_stem = SameConv2d(3, STEM_CH, 3, stride=2, padding=padding)
         self._bn0 = nn.BatchNorm2d(STEM_CH, eps=BN_EPS)
         blocks: list[nn.Module] = []
         self.stage_ends: list[int] = []
@@ -169,6 +196,7 @@ class EfficientNetLite0(nn.Module):
                         spec.kernel,
                         spec.stride if r == 0 else 1,
                         spec.expand,
+                        padding,
                     )
                 )
             self.stage_ends.append(len(blocks) - 1)
@@ -274,6 +302,7 @@ class EfficientNetLite0Backbone(Backbone):
         weights: state-dict path; ``None`` for the packaged ImageNet weights.
         pretrained: ``False`` keeps the random initialisation (for timing and tests).
         mean, std: input normalisation the weights were trained with.
+        padding: border padding of the convolutions (:data:`Padding`).
 
     Raises:
         ConfigError: an unknown stage or an invalid stride.
@@ -287,6 +316,7 @@ class EfficientNetLite0Backbone(Backbone):
         pretrained: bool = True,
         mean: tuple[float, float, float] = IMAGENET_MEAN,
         std: tuple[float, float, float] = IMAGENET_STD,
+        padding: Padding = "zeros",
     ) -> None:
         super().__init__()
         check_lite0_layers(layers, stride)
@@ -294,7 +324,7 @@ class EfficientNetLite0Backbone(Backbone):
         self.stride = stride if stride is not None else min(stage_stride(s) for s in self.layers)
         self.feature_dim = sum(stage_channels(s) for s in self.layers)
         self.mean, self.std = mean, std
-        net = EfficientNetLite0()
+        net = EfficientNetLite0(padding)
         if pretrained:
             load_lite0_weights(net, weights)
         # Drop what the chosen stages never use, so the module holds only the trunk.
