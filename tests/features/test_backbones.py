@@ -96,6 +96,14 @@ def test_edge_padding_removes_the_border_signature() -> None:
     assert conv(torch.ones(1, 1, 4, 4))[0, 0, 1, 1].item() == 9.0  # the edge, not zeros, fills in
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA GPU is usable here")
+def test_a_cuda_device_without_a_gpu_is_a_clear_error() -> None:
+    with pytest.raises(ConfigError, match="no CUDA GPU is usable here"):
+        build_backbone(BackboneConfig(device="cuda"), random_init=True)
+    with pytest.raises(ConfigError, match="not a torch device"):
+        build_backbone(BackboneConfig(device="gpu0"), random_init=True)
+
+
 def test_lite0_weight_errors(tmp_path: Path, lite0: EfficientNetLite0) -> None:
     with pytest.raises(WeightsNotFoundError, match=r"nope\.pth"):
         load_lite0_weights(EfficientNetLite0(), tmp_path / "nope.pth")

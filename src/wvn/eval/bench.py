@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from wvn.config import PRESETS, WVNConfig, load_config_dict, merge_dicts
 from wvn.errors import ConfigError
-from wvn.features.backbones import BACKBONES, build_backbone
+from wvn.features.backbones import BACKBONES, build_backbone, check_device
 from wvn.features.extractor import FeatureExtractor, resize_image
 from wvn.features.pooling import segment_mean
 from wvn.features.segmentation import segment
@@ -697,13 +697,15 @@ def run_bench(
         names, plus ``machine``, ``backbone``, ``device``, ``targets`` and ``markdown``.
 
     Raises:
-        ConfigError: an unknown backbone or preset, or ``frames < 10``.
+        ConfigError: an unknown backbone or preset, ``frames < 10``, or a device torch cannot
+            use here.
     """
     if frames < 10:
         raise ConfigError(f"frames must be >= 10, got {frames}")
     unknown = [p for p in presets if p not in PRESETS]
     if unknown or not presets:
         raise ConfigError(f"presets must be among {sorted(PRESETS)}, got {list(presets)}")
+    check_device(device)  # before a minute of work on the CPU presets' warm-up
     machine = _machine()
     bb, random_init = _backbone_overrides(backbone, device)
     jpegs = _frames(min(frames, 40))

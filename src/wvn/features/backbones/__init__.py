@@ -34,7 +34,7 @@ from wvn.features.backbones.classical import ClassicalBackbone
 from wvn.features.backbones.efficientnet_lite import EfficientNetLite0Backbone
 from wvn.features.backbones.vit import VIT_SPECS, ViTBackbone
 
-__all__ = ["BACKBONES", "Backbone", "build_backbone"]
+__all__ = ["BACKBONES", "Backbone", "build_backbone", "check_device"]
 
 
 def _efficientnet(cfg: BackboneConfig, pretrained: bool) -> Backbone:
@@ -62,6 +62,23 @@ BACKBONES: dict[str, Callable[[BackboneConfig, bool], Backbone]] = {
 """Factories ``(cfg, pretrained) -> Backbone`` by ``BackboneConfig.name``."""
 
 
+def check_device(device: str) -> None:
+    """Raise :class:`ConfigError` unless torch can use ``device`` here (``cpu``, ``cuda[:i]``)."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError as exc:
+        raise ConfigError(f"backbone.device {device!r} is not a torch device: {exc}") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(
+            f"backbone.device is {device!r} but no CUDA GPU is usable here (torch "
+            f"{torch.__version__}, CUDA build: {torch.version.cuda is not None}); use 'cpu'"
+        )
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ConfigError(
+            f"backbone.device is {device!r} but only {torch.cuda.device_count()} GPU(s) are visible"
+        )
+
+
 def build_backbone(cfg: BackboneConfig, *, random_init: bool = False) -> Backbone:
     """Build the configured backbone: eval mode, no gradients, on ``cfg.device``.
 
@@ -77,6 +94,7 @@ def build_backbone(cfg: BackboneConfig, *, random_init: bool = False) -> Backbon
     """
     if cfg.name not in BACKBONES:
         raise ConfigError(f"backbone.name must be one of {sorted(BACKBONES)}, got {cfg.name!r}")
+    check_device(cfg.device)
     backbone = BACKBONES[cfg.name](cfg, not random_init)
     backbone.to(torch.device(cfg.device))
     return backbone
