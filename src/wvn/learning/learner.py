@@ -201,7 +201,7 @@ class Learner:
         self.confidence = ConfidenceGenerator(self.cfg.confidence)
         self._rng = np.random.default_rng(lc.seed)
         self._threshold = self._fixed_threshold()
-        self._ema: NetWeights | None = self.model.snapshot() if lc.ema > 0 else None
+        self._ema = self._average_of(self.model) if lc.ema > 0 else None
         self._steps = 0
         self._history: list[float] = []
         self._publish()
@@ -214,21 +214,24 @@ class Learner:
     def _adaptive(self) -> bool:
         return self.cfg.learning.objective == "wvn" and self.cfg.learning.threshold == "adaptive"
 
+    def _average_of(self, model: TraversabilityNet) -> TraversabilityNet:
+        """A copy of ``model`` to hold the moving average of its weights (``learning.ema``)."""
+        average = TraversabilityNet(self.feature_dim, self.cfg.learning.hidden).to(self.device)
+        average.load_state_dict(model.state_dict())
+        return average.requires_grad_(False)
+
+    @torch.no_grad()
     def _update_ema(self) -> None:
         """``ema <- d ema + (1 - d) weights`` after a step (``learning.ema = d > 0``)."""
-        decay = self.cfg.learning.ema
         if self._ema is None:
             return
-        for (aw, ab), (w, b) in zip(_layers(self._ema), _layers(self.model.weights()), strict=True):
-            aw.lerp_(w.detach(), 1.0 - decay)
-            ab.lerp_(b.detach(), 1.0 - decay)
-
-    def _published_weights(self) -> NetWeights:
-        """The weights inference gets: the model's, or their moving average (``learning.ema``)."""
-        return _clone(self._ema) if self._ema is not None else self.model.snapshot()
+        weight = 1.0 - self.cfg.learning.ema
+        for avg, p in zip(self._ema.parameters(), self.model.parameters(), strict=True):
+            avg.lerp_(p, weight)
 
     def _publish(self) -> None:
-        weights = self._published_weights()
+        # inference gets the model's weights, or their moving average
+        weights = (self._ema if self._ema is not None else self.model).snapshot()
         snap = _Snapshot(weights, self.confidence.stats, self._threshold, self._steps)
         with self._snapshot_lock:
             self._snapshot = snap
@@ -307,7 +310,7 @@ class Learner:
         if self._adaptive and self._steps % lc.threshold_update_every == 0:
             if self._ema is not None:  # the threshold belongs to the weights inference uses
                 with torch.no_grad():
-                    trav = net_forward(x, self._ema)[0]
+                    trav = self._ema(x)[0]
             new = adaptive_threshold(trav.detach(), y, conf, lc.fpr)
             if new is not None:
                 self._threshold = new
@@ -449,9 +452,7 @@ class Learner:
                     "steps": self._steps,
                     "history": list(self._history),
                     "rng": self._rng.bit_generator.state,
-                    "ema": None
-                    if self._ema is None
-                    else [t for p in _layers(self._ema) for t in p],
+                    "ema": None if self._ema is None else self._ema.state_dict(),
                 }
             )
 
@@ -488,7 +489,11 @@ class Learner:
             threshold = float(state["threshold"])
             steps = int(state["steps"])
             history = [float(v) for v in state["history"]]
-            ema = _ema_from_state(state.get("ema"), model) if lc.ema > 0 else None
+            ema = None
+            if lc.ema > 0:  # a checkpoint written without an average starts one from the model
+                ema = self._average_of(model)
+                if state.get("ema") is not None:
+                    ema.load_state_dict(state["ema"])
         except (KeyError, RuntimeError, ValueError, TypeError) as exc:
             raise CheckpointError(f"learner state is malformed: {exc}") from exc
         with self._step_lock:
@@ -497,33 +502,3 @@ class Learner:
             self._rng = rng
             self._threshold, self._steps, self._history = threshold, steps, history
             self._publish()
-
-
-def _layers(w: NetWeights) -> tuple[tuple[Tensor, Tensor], ...]:
-    return (*w.hidden, w.reco, w.trav)
-
-
-def _clone(w: NetWeights) -> NetWeights:
-    return NetWeights(
-        hidden=tuple((a.clone(), b.clone()) for a, b in w.hidden),
-        reco=(w.reco[0].clone(), w.reco[1].clone()),
-        trav=(w.trav[0].clone(), w.trav[1].clone()),
-    )
-
-
-def _ema_from_state(tensors: list[Tensor] | None, model: TraversabilityNet) -> NetWeights:
-    """The saved moving average, checked against ``model``'s shapes (its weights if none was
-    saved: a checkpoint written without ``learning.ema``)."""
-    current = model.snapshot()
-    if tensors is None:
-        return current
-    flat = [t for p in _layers(current) for t in p]
-    if len(tensors) != len(flat) or any(
-        not isinstance(a, Tensor) or a.shape != b.shape for a, b in zip(tensors, flat, strict=False)
-    ):
-        raise ValueError("the saved weight average does not match the model's layers")
-    pairs = [
-        (tensors[k].to(b.device, b.dtype), tensors[k + 1].to(b.device, b.dtype))
-        for k, b in zip(range(0, len(flat), 2), flat[::2], strict=True)
-    ]
-    return NetWeights(hidden=tuple(pairs[:-2]), reco=pairs[-2], trav=pairs[-1])
