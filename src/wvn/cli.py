@@ -19,10 +19,11 @@ import yaml
 from wvn.config import PRESETS, WVNConfig, config_to_dict, load_config, merge_dicts
 from wvn.errors import WVNError
 
-__all__ = ["main"]
+__all__ = ["main", "parse_overrides"]
 
 
-def _parse_set(items: Sequence[str]) -> dict[str, Any]:
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["learning.lr=5e-4", ...]`` -> nested dict (values parsed as YAML scalars)."""
     out: dict[str, Any] = {}
     for item in items:
@@ -41,7 +42,7 @@ def _config(args: argparse.Namespace) -> WVNConfig:
     overrides: dict[str, Any] = {}
     if getattr(args, "preset", None):
         overrides = dict(PRESETS[args.preset])
-    overrides = merge_dicts(overrides, _parse_set(args.set or []))
+    overrides = merge_dicts(overrides, parse_overrides(args.set or []))
     return load_config(args.config, overrides)
 
 

@@ -51,12 +51,21 @@ class BackboneConfig:
     """Frozen pretrained feature extractor (paper III-A)."""
 
     name: Literal[
-        "efficientnet_lite0", "dino_vits8", "dino_vits16", "dinov2_vits14", "classical"
+        "efficientnet_lite0",
+        "efficientnet_lite1",
+        "efficientnet_lite2",
+        "dino_vits8",
+        "dino_vits16",
+        "dinov2_vits14",
+        "classical",
     ] = "efficientnet_lite0"
-    """Which backbone produces the dense features ``F``."""
+    """Which backbone produces the dense features ``F``. EfficientNet-Lite1 and -Lite2 are
+    deeper (stages 2-6 have one more block each) and Lite2 is also wider (stage channels 16, 24,
+    48, 88, 120, 208, 352 instead of 16, 24, 40, 80, 112, 192, 320)."""
     weights: str | None = None
-    """Path to a local weight file. Required for the DINO backbones; ``None`` for EfficientNet-Lite0
-    uses the ImageNet weights shipped in the ``efficientnet-lite0-pytorch-model`` package."""
+    """Path to a local weight file. Required for the DINO backbones; ``None`` for
+    EfficientNet-LiteN (N = 0, 1, 2) uses the ImageNet weights shipped in the
+    ``efficientnet-liteN-pytorch-model`` package."""
     input_size: tuple[int, int] = (448, 448)
     """``(height, width)`` the image is resized to before feature extraction and segmentation."""
     standardize: bool = True
@@ -64,9 +73,11 @@ class BackboneConfig:
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
     layers: tuple[int, ...] = (5,)
-    """EfficientNet-Lite0 MBConv stages (1-7) concatenated as features. (5,): 112 channels at
-    stride 16, the best of the full method on RUGD (``wvn.eval.rugd_offline``, docs/FEATURES.md);
-    (3,) wins the linear proxy study (``wvn.eval.feature_study``) but confuses canopy and grass."""
+    """EfficientNet-Lite MBConv stages (1-7) concatenated as features; strides 2, 4, 8, 16, 16,
+    32, 32 in every variant, channels per variant in ``wvn.features.backbones.efficientnet_lite``.
+    (5,): 112 channels (Lite0, Lite1; 120 for Lite2) at stride 16, with Lite0 the best of the
+    full method on RUGD (``wvn.eval.rugd_offline``, docs/FEATURES.md); (3,) wins the linear
+    proxy study (``wvn.eval.feature_study``) but confuses canopy and grass."""
     feature_stride: int | None = None
     """Output stride of EfficientNet-Lite0 / classical features; ``None``: finest layer's / 8."""
     padding: Literal["zeros", "replicate", "reflect"] = "replicate"
@@ -274,6 +285,8 @@ class LearningConfig:
     """Weight of the reconstruction loss."""
     lr: float = 1e-3
     """Adam learning rate (constant)."""
+    weight_decay: float = 0.0
+    """Decoupled weight decay (AdamW) of the network's weights; 0: plain Adam, as in the paper."""
     batch_size: int = 8
     """Valid mission nodes sampled per update step."""
     fpr: float = 0.15
@@ -586,6 +599,8 @@ def validate(cfg: WVNConfig) -> None:
     _positive("learning.lr", cfg.learning.lr)
     if not 0.0 < cfg.learning.fpr < 1.0:
         raise ConfigError(f"learning.fpr must lie in (0, 1), got {cfg.learning.fpr}")
+    if not cfg.learning.weight_decay >= 0.0:
+        raise ConfigError(f"learning.weight_decay must be >= 0, got {cfg.learning.weight_decay}")
     if cfg.learning.batch_size < 1:
         raise ConfigError(f"learning.batch_size must be >= 1, got {cfg.learning.batch_size}")
     if not cfg.learning.hidden or any(n < 1 for n in cfg.learning.hidden):

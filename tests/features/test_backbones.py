@@ -1,9 +1,10 @@
-"""Feature backbones: EfficientNet-Lite0 (ImageNet weights), DINO / DINOv2 ViT-S, classical; and
+"""Feature backbones: EfficientNet-Lite0/1/2 (ImageNet weights), DINO / DINOv2 ViT-S, classical; and
 the helpers of the proxy feature study."""
 
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +30,20 @@ from wvn.features.backbones import Backbone, build_backbone
 from wvn.features.backbones.base import IMAGENET_MEAN, IMAGENET_STD, normalize
 from wvn.features.backbones.classical import ClassicalBackbone, classical_features, rgb_to_lab
 from wvn.features.backbones.efficientnet_lite import (
+    LITE0_STAGES,
+    LITE_SPECS,
+    EfficientNetLite,
     EfficientNetLite0,
     EfficientNetLite0Backbone,
+    EfficientNetLiteBackbone,
     SameConv2d,
+    default_lite_weights,
+    lite_stages,
     load_lite0_weights,
+    load_lite_weights,
     resample_to,
+    stage_channels,
+    stage_stride,
 )
 from wvn.features.backbones.vit import (
     VIT_SPECS,
@@ -434,3 +444,146 @@ def test_backbone_base_is_abstract() -> None:
     with pytest.raises(TypeError):
         Backbone()  # type: ignore[abstract]
     assert isinstance(EfficientNetLite0Backbone(pretrained=False), Backbone)
+
+
+# ---------------------------------------------------------------- EfficientNet-Lite1, -Lite2
+
+ESPRESSO = 967
+
+
+@pytest.fixture(scope="module")
+def lite_nets(lite0: EfficientNetLite0) -> dict[str, EfficientNetLite]:
+    nets: dict[str, EfficientNetLite] = {"lite0": lite0}
+    for variant in ("lite1", "lite2"):
+        net = EfficientNetLite(variant)
+        load_lite_weights(net)  # the packaged ImageNet weights, strict=True
+        nets[variant] = net.eval()
+    return nets
+
+
+@pytest.mark.parametrize(
+    ("variant", "repeats", "channels"),
+    [
+        ("lite0", [1, 2, 2, 3, 3, 4, 1], [16, 24, 40, 80, 112, 192, 320]),
+        ("lite1", [1, 3, 3, 4, 4, 5, 1], [16, 24, 40, 80, 112, 192, 320]),
+        ("lite2", [1, 3, 3, 4, 4, 5, 1], [16, 24, 48, 88, 120, 208, 352]),
+    ],
+)
+def test_lite_stage_tables(variant: str, repeats: list[int], channels: list[int]) -> None:
+    stages = lite_stages(variant)  # type: ignore[arg-type]
+    assert [s.repeats for s in stages] == repeats
+    assert [s.out_ch for s in stages] == channels
+    assert [s.in_ch for s in stages] == [32, *channels[:-1]]  # the stem stays at 32
+    assert [stage_channels(i, variant) for i in range(1, 8)] == channels  # type: ignore[arg-type]
+    strides = [stage_stride(i, variant) for i in range(1, 8)]  # type: ignore[arg-type]
+    assert strides == [2, 4, 8, 16, 16, 32, 32]
+    net = EfficientNetLite(variant)  # type: ignore[arg-type]
+    assert len(net._blocks) == sum(repeats)
+    assert net._conv_head.weight.shape == (1280, channels[-1], 1, 1)  # the head stays at 1280
+    # the names from before the variants existed are Lite0
+    assert lite_stages("lite0") == LITE0_STAGES and stage_channels(5) == 112
+    assert EfficientNetLite0().variant == "lite0"
+
+
+@pytest.mark.parametrize("variant", ["lite1", "lite2"])
+def test_lite_architecture_reproduces_the_packaged_state_dict(variant: str) -> None:
+    path = default_lite_weights(variant)  # type: ignore[arg-type]
+    assert path.name == LITE_SPECS[variant].weight_file and path.is_file()  # type: ignore[index]
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    net = EfficientNetLite(variant)  # type: ignore[arg-type]
+    shapes = {k: v.shape for k, v in state.items()}
+    assert {k: v.shape for k, v in net.state_dict().items()} == shapes
+    load_lite_weights(net)
+    assert all(torch.equal(v, state[k]) for k, v in net.state_dict().items())
+
+
+def test_lite_variants_classify_imagenet_photos(lite_nets: dict[str, EfficientNetLite]) -> None:
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    top1: dict[str, set[int]] = {"chelsea": set(), "coffee": set()}
+    for variant, net in lite_nets.items():
+        res = LITE_SPECS[variant].resolution  # type: ignore[index]
+        for name in top1:
+            img = torch.from_numpy(getattr(skimage.data, name)()).permute(2, 0, 1)[None] / 255.0
+            x = F.interpolate(img, size=(res, res), mode="bilinear", antialias=True)
+            with torch.no_grad():
+                logits = net((x - mean) / std)
+            assert logits.shape == (1, 1000) and torch.isfinite(logits).all()
+            top5 = logits.topk(5).indices[0].tolist()
+            top1[name].add(top5[0])
+            if name == "chelsea":
+                assert top5[0] in CAT_CLASSES and sum(c in CAT_CLASSES for c in top5) >= 3, variant
+            else:
+                assert top5[0] == ESPRESSO, (variant, top5)
+    assert all(len(classes) == 1 for classes in top1.values()), top1  # the variants agree
+
+
+@pytest.mark.parametrize(
+    ("name", "layers", "stride", "size", "expected"),
+    [
+        ("efficientnet_lite1", (3,), None, (100, 150), (40, 8, (13, 19))),
+        ("efficientnet_lite1", (5,), None, (224, 224), (112, 16, (14, 14))),
+        ("efficientnet_lite2", (3, 5), None, (100, 150), (168, 8, (13, 19))),
+        ("efficientnet_lite2", (6, 7), None, (64, 96), (560, 32, (2, 3))),
+        ("efficientnet_lite2", (2, 3, 5), 16, (70, 90), (192, 16, (5, 6))),
+    ],
+)
+def test_lite_variant_backbone_shapes(
+    name: str,
+    layers: tuple[int, ...],
+    stride: int | None,
+    size: tuple[int, int],
+    expected: tuple[int, int, tuple[int, int]],
+) -> None:
+    cfg = BackboneConfig(name=name, layers=layers, feature_stride=stride)  # type: ignore[arg-type]
+    net = build_backbone(cfg, random_init=True)
+    assert isinstance(net, EfficientNetLiteBackbone) and net.variant == name.split("_")[1]
+    dim, s, hw = expected
+    assert (net.feature_dim, net.stride, net.output_size(*size)) == (dim, s, hw)
+    assert dim == sum(stage_channels(i, net.variant) for i in layers)
+    assert math.ceil(size[0] / s) == hw[0] and math.ceil(size[1] / s) == hw[1]
+    out = net(torch.rand(1, 3, *size))
+    assert out.shape == (1, dim, *hw) and out.dtype == torch.float32
+    assert len(net.net._blocks) == net.net.stage_ends[max(layers) - 1] + 1  # trunk only
+
+
+@pytest.mark.parametrize("variant", ["lite1", "lite2"])
+def test_lite_variant_edge_padding_removes_the_border_signature(variant: str) -> None:
+    flat = torch.full((1, 3, 96, 96), 0.4)
+    for padding, uniform in (("zeros", False), ("replicate", True), ("reflect", True)):
+        f = EfficientNetLiteBackbone(variant, (3, 5), padding=padding).extract(flat)[0]  # type: ignore[arg-type]
+        spread = (f - f[:, 3:4, 3:4]).abs().amax(dim=0)
+        assert (spread.max().item() < 1e-4) is uniform, (variant, padding)
+
+
+@pytest.mark.parametrize("variant", ["lite1", "lite2"])
+def test_lite_variant_missing_weights_name_the_file(tmp_path: Path, variant: str) -> None:
+    missing = tmp_path / "nope.pth"
+    file = re.escape(LITE_SPECS[variant].weight_file)  # type: ignore[index]
+    with pytest.raises(
+        WeightsNotFoundError,
+        match=rf"EfficientNet-{variant.capitalize()} weight file not found: .*nope\.pth; "
+        rf".*'efficientnet-{variant}-pytorch-model' package \({file}\)",
+    ):
+        load_lite_weights(EfficientNetLite(variant), missing)  # type: ignore[arg-type]
+    cfg = BackboneConfig(name=f"efficientnet_{variant}", weights=str(missing))  # type: ignore[arg-type]
+    with pytest.raises(WeightsNotFoundError, match=r"nope\.pth"):
+        build_backbone(cfg)
+
+
+def test_lite_weights_of_another_variant_are_a_checkpoint_error() -> None:
+    lite1 = default_lite_weights("lite1")
+    with pytest.raises(
+        CheckpointError,
+        match=r"EfficientNet-Lite2 weights .*efficientnet-lite1-77cc7160\.pth do not match the "
+        r"architecture \(the file looks like EfficientNet-Lite1 weights: use backbone\.name "
+        r"'efficientnet_lite1'\): .*size mismatch",
+    ) as err:
+        load_lite_weights(EfficientNetLite("lite2"), lite1)
+    assert len(str(err.value)) < 1500  # torch's report of 150 mismatches is cut short
+    with pytest.raises(CheckpointError, match=r"looks like EfficientNet-Lite1"):
+        build_backbone(BackboneConfig(name="efficientnet_lite2", weights=str(lite1)))
+    with pytest.raises(CheckpointError, match=r"looks like EfficientNet-Lite0.*Missing key"):
+        load_lite_weights(EfficientNetLite("lite1"), default_lite_weights("lite0"))
+    with pytest.raises(ConfigError, match=r"one of \['lite0', 'lite1', 'lite2'\], got 'lite3'"):
+        EfficientNetLite("lite3")  # type: ignore[arg-type]

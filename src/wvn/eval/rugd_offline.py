@@ -1,6 +1,12 @@
 """The offline path on real frames: RUGD images with a given supervision image ``S``.
 
-Protocol (``python -m wvn.eval.rugd_offline --json out.json``):
+``python -m wvn.eval.rugd_offline`` runs the leave-one-sequence-out protocol of
+:mod:`wvn.eval.offline` (train on six sequences, test on the seventh, every fold, seeds 0-2):
+the protocol every choice is measured with (docs/QUALITY.md). ``--protocol fixed-split`` runs the
+older split below, kept for comparison; it tests on later frames of sequences seen in training,
+so it flatters the model.
+
+Fixed split (``--protocol fixed-split``):
 
 - the 12 RUGD frames of ``shared/data/rugd``; train on 8, test on 4 (the fixed split of
   :mod:`wvn.eval.feature_study`: each test frame is a later frame of a sequence seen in training);
@@ -126,7 +132,25 @@ def run_rugd_offline(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    # --help goes on to the chosen protocol's own parser
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], add_help=False)
+    parser.add_argument(
+        "--protocol",
+        choices=["leave-sequence-out", "fixed-split"],
+        default="leave-sequence-out",
+        help="leave-sequence-out (default; python -m wvn.eval.offline with its options) or the "
+        "old fixed split",
+    )
+    known, rest = parser.parse_known_args(argv)
+    if known.protocol == "leave-sequence-out":
+        from wvn.eval.offline import main as offline_main
+
+        return offline_main(["--dataset", "rugd", *rest])
+    return _fixed_split_main(rest)
+
+
+def _fixed_split_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description="RUGD fixed split (8 train, 4 test frames)")
     parser.add_argument("--root", default="../shared/data/rugd", help="RUGD folder")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument(

@@ -197,7 +197,7 @@ class Learner:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(lc.seed)
             self.model = TraversabilityNet(self.feature_dim, lc.hidden).to(self.device)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=lc.lr)
+        self.optimizer = self._optimizer(self.model)
         self.confidence = ConfidenceGenerator(self.cfg.confidence)
         self._rng = np.random.default_rng(lc.seed)
         self._threshold = self._fixed_threshold()
@@ -205,6 +205,13 @@ class Learner:
         self._steps = 0
         self._history: list[float] = []
         self._publish()
+
+    def _optimizer(self, model: TraversabilityNet) -> torch.optim.Optimizer:
+        """Adam (the paper's), with decoupled weight decay when ``learning.weight_decay > 0``."""
+        lc = self.cfg.learning
+        if lc.weight_decay > 0:
+            return torch.optim.AdamW(model.parameters(), lr=lc.lr, weight_decay=lc.weight_decay)
+        return torch.optim.Adam(model.parameters(), lr=lc.lr)
 
     def _fixed_threshold(self) -> float:
         lc = self.cfg.learning
@@ -478,7 +485,7 @@ class Learner:
             )
         lc = self.cfg.learning
         model = TraversabilityNet(self.feature_dim, lc.hidden).to(self.device)
-        optimizer = torch.optim.Adam(model.parameters(), lr=lc.lr)
+        optimizer = self._optimizer(model)
         confidence = ConfidenceGenerator(self.cfg.confidence)
         rng = np.random.default_rng()
         try:
