@@ -33,6 +33,14 @@ def test_bad_value_is_named() -> None:
         load_config_dict({"graph": {"d_mis": "far"}})
     with pytest.raises(ConfigError, match=r"backbone\.name must be one of"):
         load_config_dict({"backbone": {"name": "resnet"}})
+    with pytest.raises(ConfigError, match=r"learning\.dropout"):
+        load_config_dict({"learning": {"dropout": 1.0}})
+    with pytest.raises(ConfigError, match=r"learning\.weight_decay"):
+        load_config_dict({"learning": {"weight_decay": -0.1}})
+    with pytest.raises(ConfigError, match=r"learning\.threshold_momentum"):
+        load_config_dict({"learning": {"threshold_momentum": 1.0}})
+    with pytest.raises(ConfigError, match=r"learning\.threshold must be one of"):
+        load_config_dict({"learning": {"threshold": "otsu"}})
 
 
 def test_dino_needs_weights() -> None:

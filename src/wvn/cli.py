@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--backbone",
         default="efficientnet_lite0",
-        help="efficientnet_lite0, vit_s8_random (ViT-S/8 shape, random weights), classical",
+        help="efficientnet_lite0/1/2, vit_s8_random (ViT-S/8 shape, random weights), classical",
     )
     bench.add_argument("--frames", type=int, default=30)
     bench.add_argument("--json", type=Path, default=None)

@@ -58,7 +58,7 @@ class BackboneConfig:
         "dino_vits16",
         "dinov2_vits14",
         "classical",
-    ] = "efficientnet_lite0"
+    ] = "efficientnet_lite2"
     """Which backbone produces the dense features ``F``. EfficientNet-Lite1 and -Lite2 are
     deeper (stages 2-6 have one more block each) and Lite2 is also wider (stage channels 16, 24,
     48, 88, 120, 208, 352 instead of 16, 24, 40, 80, 112, 192, 320)."""
@@ -72,12 +72,13 @@ class BackboneConfig:
     """Standardise each feature channel (running statistics frozen after warm-up) before pooling."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
-    layers: tuple[int, ...] = (5,)
-    """EfficientNet-Lite MBConv stages (1-7) concatenated as features; strides 2, 4, 8, 16, 16,
-    32, 32 in every variant, channels per variant in ``wvn.features.backbones.efficientnet_lite``.
-    (5,): 112 channels (Lite0, Lite1; 120 for Lite2) at stride 16, with Lite0 the best of the
-    full method on RUGD (``wvn.eval.rugd_offline``, docs/FEATURES.md); (3,) wins the linear
-    proxy study (``wvn.eval.feature_study``) but confuses canopy and grass."""
+    layers: tuple[int, ...] = (5, 6)
+    """EfficientNet-Lite MBConv stages (1-7) concatenated as features at the finest one's stride;
+    strides 2, 4, 8, 16, 16, 32, 32 in every variant, channels per variant in
+    ``wvn.features.backbones.efficientnet_lite``. Default (5, 6) of Lite2: 120 + 208 = 328
+    channels at stride 16 (stage 6 upsampled); on unseen RUGD sequences it ranks far better than
+    stage 5 alone (docs/QUALITY.md). (3,) wins the linear proxy study
+    (``wvn.eval.feature_study``) but confuses canopy and grass."""
     feature_stride: int | None = None
     """Output stride of EfficientNet-Lite0 / classical features; ``None``: finest layer's / 8."""
     padding: Literal["zeros", "replicate", "reflect"] = "replicate"
@@ -273,9 +274,10 @@ class LearningConfig:
 
     hidden: tuple[int, ...] = (256, 8)
     """Hidden sizes of the shared MLP; the last is the reconstruction bottleneck. The paper's
-    [256, 32] compresses 384-dim DINO ViT-S features 12x; the default EfficientNet-Lite0 features
-    have 112 channels, so the bottleneck shrinks to 8 (on RUGD: 32 -> 0.76, 16 -> 0.79, 8 -> 0.82
-    pixel accuracy). Use (256, 32) with a DINO backbone."""
+    [256, 32] compresses 384-dim DINO ViT-S features 12x; a small bottleneck makes the
+    reconstruction a sharper novelty detector (with EfficientNet-Lite0 stage 5, 112 channels, on
+    RUGD: 32 -> 0.76, 16 -> 0.79, 8 -> 0.82 pixel accuracy); 8 is kept for the default Lite2
+    (5, 6) features. Use (256, 32) with a DINO backbone."""
     w_trav: float = 0.03
     """Weight of the confidence-weighted traversability loss."""
     ema: float = 0.0
@@ -287,6 +289,10 @@ class LearningConfig:
     """Adam learning rate (constant)."""
     weight_decay: float = 0.0
     """Decoupled weight decay (AdamW) of the network's weights; 0: plain Adam, as in the paper."""
+    dropout: float = 0.4
+    """Dropout on the input features and hidden units during learning steps (the reconstruction
+    target stays the clean features, a denoising auto-encoder); 0: none, as in the paper. Without
+    it the ranking on unseen sequences decays with every step after ~200 (docs/QUALITY.md)."""
     batch_size: int = 8
     """Valid mission nodes sampled per update step."""
     fpr: float = 0.15
@@ -297,8 +303,15 @@ class LearningConfig:
     """``wvn``: the full method; ``trav``: plain MSE regression (every unsupervised segment to 0 at
     full weight, the paper's "c = 1"), no reconstruction, fixed threshold; ``anomaly``: only the
     reconstruction is learned, traversable where confidence > 0.5 (the paper's Study 2)."""
-    threshold: Literal["adaptive", "fixed"] = "adaptive"
-    """``adaptive`` reads the threshold at ``fpr``; ``fixed`` uses ``fixed_threshold``."""
+    threshold: Literal["midpoint", "adaptive", "fixed"] = "midpoint"
+    """How the traversability threshold is set. ``midpoint``: halfway in log-odds between the
+    median score of the batch's supervised segments and that of its unsupervised ones
+    (:func:`wvn.learning.threshold.log_odds_midpoint`); ``adaptive``: the paper's rule, read off
+    the self-supervised ROC where the false-positive rate reaches ``fpr``; ``fixed``:
+    ``fixed_threshold``. Measured on unseen sequences in docs/QUALITY.md."""
+    threshold_momentum: float = 0.9
+    """Each new threshold is blended with the last in log-odds, ``m old + (1 - m) new`` (the first
+    is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""
     fixed_threshold: float = 0.5
     """Threshold used when ``threshold`` is ``fixed``."""
     seed: int = 0
@@ -480,15 +493,19 @@ class DemoConfig:
     input_size: tuple[int, int] | None = None
     """``(height, width)`` backbone input for the demo; ``None`` keeps ``backbone.input_size``."""
     detour_kinds: tuple[str, ...] = ("mud", "bush", "rock", "water")
-    """Kinds of world objects the operator's route detours to approach (near, never into; tall
-    grass: through; ``water``: the lake's shore), as the paper's operator walks up to what the
-    robot should learn about; empty: the world's own route."""
+    """Kinds of world objects the operator's route detours to approach (near, not into unless
+    ``mud_entry``; tall grass: through; ``water``: the lake's shore), as the paper's operator walks
+    up to what the robot should learn about; empty: the world's own route."""
     detour_range: float = 5.0
     """Objects whose edge lies within this distance of the world's route get a detour, m."""
     detour_clearance: float = 0.7
     """Closest approach of the detoured route (the robot's centre) to an object's edge, m."""
     detour_half_length: float = 4.0
     """Shortest half-length of a detour along the route, m (longer for deep detours)."""
+    mud_entry: float | None = None
+    """How far past the actual edge of a mud patch the detour toward it reaches, m: ``> 0`` steps
+    into the mud (where it slows the robot), ``< 0`` stops that far short of it; ``None``: it
+    stops ``detour_clearance`` short of the patch's estimated edge (1.3 radii)."""
 
     def __post_init__(self) -> None:
         for name in ("steps_per_frame", "eval_every"):
@@ -502,6 +519,10 @@ class DemoConfig:
         for name in ("detour_range", "detour_clearance", "detour_half_length"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"demo.{name} must be > 0, got {getattr(self, name)}")
+        if self.mud_entry is not None and not abs(self.mud_entry) < 5.0:
+            raise ConfigError(
+                f"demo.mud_entry must lie in (-5, 5) m or be None, got {self.mud_entry}"
+            )
         kinds = {"mud", "bush", "rock", "tree", "fir", "tall_grass", "water"}
         if not set(self.detour_kinds) <= kinds:
             raise ConfigError(
@@ -599,6 +620,12 @@ def validate(cfg: WVNConfig) -> None:
     _positive("learning.lr", cfg.learning.lr)
     if not 0.0 < cfg.learning.fpr < 1.0:
         raise ConfigError(f"learning.fpr must lie in (0, 1), got {cfg.learning.fpr}")
+    if not 0.0 <= cfg.learning.threshold_momentum < 1.0:
+        raise ConfigError(
+            f"learning.threshold_momentum must lie in [0, 1), got {cfg.learning.threshold_momentum}"
+        )
+    if not 0.0 <= cfg.learning.dropout < 1.0:
+        raise ConfigError(f"learning.dropout must lie in [0, 1), got {cfg.learning.dropout}")
     if not cfg.learning.weight_decay >= 0.0:
         raise ConfigError(f"learning.weight_decay must be >= 0, got {cfg.learning.weight_decay}")
     if cfg.learning.batch_size < 1:
@@ -746,11 +773,12 @@ def config_to_dict(cfg: WVNConfig) -> dict[str, Any]:
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "realtime": {
-        "backbone": {"input_size": [224, 224]},
+        "backbone": {"name": "efficientnet_lite0", "layers": [5], "input_size": [224, 224]},
         "runtime": {"graph_interaction": "background"},
     },
 }
-"""Named configurations: ``default`` (quality) and ``realtime`` (224x224 input, 10 Hz on a CPU)."""
+"""Named configurations: ``default`` (quality) and ``realtime`` (EfficientNet-Lite0 stage 5 at
+224x224, ~30 Hz on 2 CPU cores; ranks worse on unseen scenes, docs/QUALITY.md)."""
 
 
 def preset(name: str) -> WVNConfig:

@@ -28,7 +28,14 @@ def test_default_backbone_learns_traversability_on_rugd(shared_data: Path, tmp_p
 @pytest.mark.slow
 def test_classical_baseline_on_rugd(shared_data: Path) -> None:
     r = run_rugd_offline(
-        shared_data / "rugd", load_config_dict({"backbone": {"name": "classical"}})
+        shared_data / "rugd",
+        # the paper's learning settings, which the classical features were measured with
+        load_config_dict(
+            {
+                "backbone": {"name": "classical"},
+                "learning": {"dropout": 0.0, "threshold": "adaptive", "threshold_momentum": 0.0},
+            }
+        ),
     )
     # colour + texture carries signal but less than the pretrained features
     assert r["auroc_lower_half"] >= 0.75

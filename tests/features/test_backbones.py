@@ -147,7 +147,10 @@ def test_lite0_backbone_shapes(
     size: tuple[int, int],
     expected: tuple[int, int, tuple[int, int]],
 ) -> None:
-    net = build_backbone(BackboneConfig(layers=layers, feature_stride=stride), random_init=True)
+    net = build_backbone(
+        BackboneConfig(name="efficientnet_lite0", layers=layers, feature_stride=stride),
+        random_init=True,
+    )
     dim, s, hw = expected
     assert (net.feature_dim, net.stride, net.output_size(*size)) == (dim, s, hw)
     out = net(torch.rand(1, 3, *size))
@@ -157,9 +160,9 @@ def test_lite0_backbone_shapes(
 def test_lite0_multiscale_is_the_stages_concatenated() -> None:
     torch.manual_seed(0)
     x = torch.rand(1, 3, 96, 128)
-    both = build_backbone(BackboneConfig(layers=(3, 5)))(x)
-    s3 = build_backbone(BackboneConfig(layers=(3,)))(x)
-    s5 = build_backbone(BackboneConfig(layers=(5,)))(x)
+    both = build_backbone(BackboneConfig(name="efficientnet_lite0", layers=(3, 5)))(x)
+    s3 = build_backbone(BackboneConfig(name="efficientnet_lite0", layers=(3,)))(x)
+    s5 = build_backbone(BackboneConfig(name="efficientnet_lite0", layers=(5,)))(x)
     assert torch.allclose(both[:, :40], s3, atol=1e-5)
     up = F.interpolate(s5, size=s3.shape[-2:], mode="bilinear", align_corners=False)
     assert torch.allclose(both[:, 40:], up, atol=1e-5)

@@ -58,7 +58,8 @@ def one_torch_thread() -> Iterator[None]:
 
 @pytest.fixture(scope="module")
 def trained(one_torch_thread: None) -> Learner:
-    learner = Learner(cfg_with(), E, two_clusters)
+    # no dropout: the toy clusters are learned in 200 steps (dropout is tested on its own)
+    learner = Learner(cfg_with(dropout=0.0), E, two_clusters)
     for _ in range(200):
         assert learner.step() is not None
     return learner
@@ -77,12 +78,40 @@ def test_separates_the_traversed_cluster_from_the_far_one(trained: Learner) -> N
     assert trained.history[-1] < trained.history[0]
 
 
-def test_adaptive_threshold_is_read_at_the_fpr(trained: Learner) -> None:
+def test_adaptive_threshold_is_read_at_the_fpr(one_torch_thread: None) -> None:
+    paper = Learner(cfg_with(threshold="adaptive", threshold_momentum=0.0), E, two_clusters)
+    for _ in range(200):
+        paper.step()
+    batch = two_clusters(8, np.random.default_rng(5))
+    pred = paper.predict(batch.features)
+    neg = pred.traversability[(torch.as_tensor(batch.labels) == 0) & (pred.confidence < 0.5)]
+    fpr = (neg >= paper.threshold).float().mean().item()
+    assert paper.threshold != 0.5 and 0.05 < fpr < 0.3
+
+
+def test_midpoint_threshold_sits_halfway_in_log_odds(trained: Learner) -> None:
     batch = two_clusters(8, np.random.default_rng(5))
     pred = trained.predict(batch.features)
-    neg = pred.traversability[(torch.as_tensor(batch.labels) == 0) & (pred.confidence < 0.5)]
-    fpr = (neg >= trained.threshold).float().mean().item()
-    assert trained.threshold != 0.5 and 0.05 < fpr < 0.3
+    z = torch.logit(pred.traversability.double().clamp(1e-6, 1 - 1e-6))
+    supervised = torch.as_tensor(batch.labels) != 0
+    mid = 0.5 * (z[supervised].median() + z[~supervised].median())
+    # a blend of recent batches' midpoints: near this batch's, far from either class
+    assert abs(float(torch.logit(torch.tensor(trained.threshold))) - float(mid)) < 1.0
+    assert z[~supervised].median() + 1.0 < mid < z[supervised].median() - 1.0
+
+
+def test_threshold_momentum_blends_in_log_odds(one_torch_thread: None) -> None:
+    fast = Learner(cfg_with(threshold_momentum=0.0), E, two_clusters)
+    slow = Learner(cfg_with(threshold_momentum=0.95), E, two_clusters)
+    seen_fast, seen_slow = [], []
+    for _ in range(100):
+        fast.step()
+        slow.step()
+        seen_fast.append(fast.threshold)
+        seen_slow.append(slow.threshold)
+    # same weights (same seed), so the first update is the same; then the slow one lags
+    assert seen_fast[9] == pytest.approx(seen_slow[9])
+    assert np.std(np.diff(seen_slow[10:])) < np.std(np.diff(seen_fast[10:]))
 
 
 def test_same_seed_same_run_and_reset_reproduces_it() -> None:
@@ -306,3 +335,18 @@ def test_throttle_limits_the_step_rate() -> None:
     time.sleep(0.2)
     assert learner.stop(timeout=2.0)
     assert 1 <= learner.steps <= 12
+
+
+def test_dropout_and_weight_decay_still_learn_the_traversed_cluster(
+    one_torch_thread: None,
+) -> None:
+    learner = Learner(cfg_with(dropout=0.2, weight_decay=0.01), E, two_clusters)
+    assert isinstance(learner.optimizer, torch.optim.AdamW)
+    for _ in range(300):
+        learner.step()
+    rng = np.random.default_rng(7)
+    near = learner.predict(cluster(TRAV, 200, rng))
+    far = learner.predict(cluster(OTHER, 200, rng))
+    assert near.traversable.float().mean() > 0.9 and far.traversable.float().mean() < 0.3
+    # the confidence statistics are those of clean reconstructions: near segments are confident
+    assert near.confidence.mean() > 0.7

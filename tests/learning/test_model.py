@@ -72,3 +72,15 @@ def test_wrong_feature_shape_is_rejected() -> None:
         net(torch.zeros(4, 5, dtype=torch.int64))
     with pytest.raises(InputError, match="hidden=\\(\\)"):
         TraversabilityNet(feature_dim=5, hidden=())
+
+
+def test_dropout_perturbs_training_passes_only() -> None:
+    torch.manual_seed(0)
+    net = TraversabilityNet(feature_dim=12)
+    x = torch.randn(50, 12)
+    clean = net_forward(x, net.weights())
+    assert torch.equal(clean[0], net_forward(x, net.weights(), 0.0)[0])
+    noisy = net_forward(x, net.weights(), 0.5)
+    assert not torch.allclose(noisy[0], clean[0]) and not torch.allclose(noisy[1], clean[1])
+    # inference (predict, snapshots) never passes a dropout: the same input, the same output
+    assert torch.equal(net_forward(x, net.snapshot())[0], clean[0])

@@ -62,8 +62,9 @@ def small_config(**sections: dict) -> WVNConfig:
         "segmentation": {"n_segments": 60},
         "graph": {"n_sup": 40, "d_sup": 0.1, "d_mis": 0.3},
         "robot": {"length": 0.8, "width": 0.5},
-        # the paper's bottleneck; the default (8) is calibrated to EfficientNet-Lite0's 112 channels
-        "learning": {"hidden": [256, 32]},
+        # the paper's bottleneck and no dropout: the classical features of this analytic world
+        # (the defaults are tuned for EfficientNet-Lite2 features, docs/QUALITY.md)
+        "learning": {"hidden": [256, 32], "dropout": 0.0},
     }
     for k, v in sections.items():
         base.setdefault(k, {}).update(v)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -14,7 +15,17 @@ pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skip
 from wvn.cli import main
 from wvn.config import load_config_dict
 from wvn.errors import ConfigError, InputError
-from wvn.sim.demo import EvalPoint, horizon_accuracy, plot_learning_curve, run_demo, score_views
+from wvn.sim import TerrainClass, build_world
+from wvn.sim.demo import (
+    EvalPoint,
+    demo_config,
+    demonstration_route,
+    horizon_accuracy,
+    plot_learning_curve,
+    run_demo,
+    score_views,
+)
+from wvn.sim.diagnostics import CLASS_NAMES, best_threshold_accuracy, per_class_scores
 
 pytestmark = pytest.mark.sim
 
@@ -80,6 +91,85 @@ def test_short_demo_learns_and_writes_its_outputs(tmp_path: Path) -> None:
     for name in pngs:
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "checkpoint.pt").is_file()
+    check_per_class(m)
+
+
+def check_per_class(m: dict) -> None:
+    """``per_class`` and the other diagnosis keys are present and consistent."""
+    per_class = m["per_class"]
+    assert set(per_class) <= set(CLASS_NAMES.values()) and {"path", "sky"} <= set(per_class)
+    assert sum(c["fraction"] for c in per_class.values()) == pytest.approx(1.0)
+    for name, c in per_class.items():
+        assert 0.0 < c["fraction"] <= 1.0
+        assert 0.0 <= c["traversable_rate"] <= 1.0 and 0.0 <= c["mean_traversability"] <= 1.0
+        assert 0.0 <= c["traversable_rate_best_threshold"] <= 1.0
+        assert 0.0 <= c["mean_confidence"] <= 1.0
+        assert (c["accuracy"] is None) == (name == "sky")
+        if name in ("path", "short_grass", "tall_grass"):  # traversable in the ground truth
+            assert c["accuracy"] == pytest.approx(c["traversable_rate"])
+        elif name != "sky":
+            assert c["accuracy"] == pytest.approx(1.0 - c["traversable_rate"])
+    known = {k: c for k, c in per_class.items() if k != "sky"}
+    weight = sum(c["fraction"] for c in known.values())
+    pooled = sum(c["fraction"] * c["accuracy"] for c in known.values()) / weight
+    assert pooled == pytest.approx(m["pixel_accuracy"])
+    assert m["pixel_accuracy_best_threshold"] >= m["pixel_accuracy"] - 1e-9
+    assert 0.0 <= m["best_threshold"] <= 1.0 + 1e-6
+    ground = m["score_by_ground_class"]
+    assert sum(g["seconds"] for g in ground.values()) == pytest.approx(m["demo_seconds"])
+    assert all(0.0 <= g["min_score"] <= g["mean_score"] <= 1.0 for g in ground.values())
+    sup = m["supervision_by_class"]
+    assert sum(c["pixels"] for c in sup.values()) == pytest.approx(1.0)
+    assert sum(c["labelled_pixels"] for c in sup.values()) == pytest.approx(1.0)
+    assert sup["path"]["labelled_share"] > 0.0
+
+
+def test_mud_entry_steps_the_route_into_mud_or_up_to_it() -> None:
+    cfg = demo_config(load_config_dict(small()), "hilly", 0)
+    world = build_world("hilly", 0, cfg.sim)
+    g = np.linspace(-world.size / 2, world.size / 2, 300)
+    gx, gy = (a.ravel() for a in np.meshgrid(g, g))
+    mud = world.class_at(gx, gy) == TerrainClass.MUD
+    closest = {}
+    for entry in (None, -0.6, 0.5):
+        route = demonstration_route(world, dataclasses.replace(cfg.demo, mud_entry=entry))
+        cls = world.class_at(route[:, 0], route[:, 1])
+        assert not (cls == TerrainClass.WATER).any()
+        in_mud = 0.1 * (cls == TerrainClass.MUD).sum()
+        if entry is not None and entry > 0:  # steps in, never across a patch
+            assert 0.5 < in_mud < 8.0
+        else:
+            assert in_mud == 0
+        d = np.hypot(route[:, None, 0] - gx[mud][None], route[:, None, 1] - gy[mud][None])
+        closest[entry] = float(d.min())
+    assert closest[-0.6] < closest[None] and closest[-0.6] > 0.3
+    with pytest.raises(ConfigError, match=r"demo\.mud_entry must lie in \(-5, 5\) m"):
+        load_config_dict({"demo": {"mud_entry": 7}})
+
+
+def test_best_threshold_accuracy_is_the_best_cut() -> None:
+    s = np.array([0.9, 0.8, 0.8, 0.4, 0.3, 0.1])
+    y = np.array([1, 1, 0, 1, 0, 0], bool)
+    acc, thr = best_threshold_accuracy(s, y)
+    # >= 0.4: 4 predicted traversable, 1 wrong (the 0.8 negative); 5 / 6 right
+    assert acc == pytest.approx(5 / 6) and thr == pytest.approx(0.4)
+    assert best_threshold_accuracy(s, np.zeros(6, bool))[0] == pytest.approx(1.0)
+    assert best_threshold_accuracy(s, np.ones(6, bool)) == (pytest.approx(1.0), 0.1)
+    assert np.isnan(best_threshold_accuracy(np.zeros(0), np.zeros(0, bool))[0])
+
+
+def test_per_class_scores_count_each_class() -> None:
+    cls = np.array([[8, 8], [0, 7], [0, 2]], dtype=np.uint8)  # sky, path, mud, tall grass
+    gt = np.array([[255, 255], [1, 0], [1, 1]], dtype=np.uint8)
+    mask = np.array([[1, 0], [1, 1], [0, 0]], dtype=bool)
+    trav = mask.astype(np.float32)
+    pc = per_class_scores([cls], [trav], [mask], [gt])
+    assert set(pc) == {"sky", "path", "mud", "tall_grass"}
+    assert pc["sky"]["fraction"] == pytest.approx(2 / 6) and pc["sky"]["accuracy"] is None
+    assert pc["path"]["traversable_rate"] == pytest.approx(0.5)
+    assert pc["path"]["accuracy"] == pytest.approx(0.5)
+    assert pc["mud"]["traversable_rate"] == 1.0 and pc["mud"]["accuracy"] == 0.0
+    assert pc["tall_grass"]["traversable_rate"] == 0.0
 
 
 def test_cli_demo_picks_the_world_and_reports_errors(

@@ -154,7 +154,7 @@ class Variant:
     name: str
     """Backbone name (``BackboneConfig.name``)."""
     layers: tuple[int, ...] = (5,)
-    """EfficientNet-Lite0 stages (ignored by the other backbones)."""
+    """EfficientNet-Lite stages (ignored by the other backbones)."""
     stride: int | None = None
     """``BackboneConfig.feature_stride``."""
     weights: str | None = None
@@ -163,9 +163,10 @@ class Variant:
     @property
     def label(self) -> str:
         """Short name for tables, e.g. ``lite0[3+5]/s16``."""
-        if self.name == "efficientnet_lite0":
+        if self.name.startswith("efficientnet_lite"):
             layers = "+".join(str(s) for s in self.layers)
-            return f"lite0[{layers}]" + (f"/s{self.stride}" if self.stride else "")
+            short = self.name.removeprefix("efficientnet_")
+            return f"{short}[{layers}]" + (f"/s{self.stride}" if self.stride else "")
         return self.name
 
     def config(self, size: int) -> BackboneConfig:

@@ -51,7 +51,7 @@ from wvn.errors import CheckpointError, ConfigError, InputError
 from wvn.learning.confidence import ConfidenceGenerator, ConfidenceStats, confidence_of
 from wvn.learning.losses import reconstruction_loss, total_loss
 from wvn.learning.model import NetWeights, TraversabilityNet, check_features, net_forward
-from wvn.learning.threshold import adaptive_threshold
+from wvn.learning.threshold import adaptive_threshold, log_odds, midpoint_threshold, sigmoid
 
 __all__ = [
     "ANOMALY_CONFIDENCE",
@@ -200,7 +200,9 @@ class Learner:
         self.optimizer = self._optimizer(self.model)
         self.confidence = ConfidenceGenerator(self.cfg.confidence)
         self._rng = np.random.default_rng(lc.seed)
+        self._dropout_rng = torch.Generator(device=self.device).manual_seed(lc.seed)
         self._threshold = self._fixed_threshold()
+        self._threshold_updates = 0
         self._ema = self._average_of(self.model) if lc.ema > 0 else None
         self._steps = 0
         self._history: list[float] = []
@@ -219,7 +221,7 @@ class Learner:
 
     @property
     def _adaptive(self) -> bool:
-        return self.cfg.learning.objective == "wvn" and self.cfg.learning.threshold == "adaptive"
+        return self.cfg.learning.objective == "wvn" and self.cfg.learning.threshold != "fixed"
 
     def _average_of(self, model: TraversabilityNet) -> TraversabilityNet:
         """A copy of ``model`` to hold the moving average of its weights (``learning.ema``)."""
@@ -297,14 +299,19 @@ class Learner:
         if n_pos == 0:
             return None
 
-        trav, reco = net_forward(x, self.model.weights())
+        trav, reco = net_forward(x, self.model.weights(), lc.dropout, self._dropout_rng)
         reco_seg = reconstruction_loss(reco, x)
+        clean_trav, clean_reco = trav.detach(), reco_seg.detach()
+        if lc.dropout > 0:  # statistics and threshold belong to the network inference runs
+            with torch.no_grad():
+                clean_trav, r = net_forward(x, self.model.weights())
+                clean_reco = reconstruction_loss(r, x)
         if lc.objective == "trav":
             # The paper's "c = 1" means full trust in the 0 target: weight 1 - c = 1 in L_trav.
             conf = torch.zeros_like(y)
             w_trav, w_reco = lc.w_trav, 0.0
         else:
-            conf = self.confidence.update(reco_seg.detach(), positive)
+            conf = self.confidence.update(clean_reco, positive)
             w_trav = 0.0 if lc.objective == "anomaly" else lc.w_trav
             w_reco = lc.w_reco
         terms = total_loss(trav, reco_seg, y, conf, w_trav, w_reco)
@@ -317,10 +324,8 @@ class Learner:
         if self._adaptive and self._steps % lc.threshold_update_every == 0:
             if self._ema is not None:  # the threshold belongs to the weights inference uses
                 with torch.no_grad():
-                    trav = self._ema(x)[0]
-            new = adaptive_threshold(trav.detach(), y, conf, lc.fpr)
-            if new is not None:
-                self._threshold = new
+                    clean_trav = self._ema(x)[0]
+            self._update_threshold(clean_trav, y, conf)
         loss = float(terms.total.detach())
         self._history.append(loss)
         self._publish()
@@ -338,6 +343,20 @@ class Learner:
             batch_s=t1 - t0,
             step_s=time.perf_counter() - t1,
         )
+
+    def _update_threshold(self, trav: Tensor, labels: Tensor, conf: Tensor) -> None:
+        """Read a new threshold off the batch (``learning.threshold``) and blend it in log-odds
+        with the last one (``learning.threshold_momentum``); the first one is taken as it is."""
+        lc = self.cfg.learning
+        if lc.threshold == "midpoint":
+            new = midpoint_threshold(trav, labels)
+        else:
+            new = adaptive_threshold(trav, labels, conf, lc.fpr)
+        if new is None:
+            return
+        m = lc.threshold_momentum if self._threshold_updates > 0 else 0.0
+        self._threshold = sigmoid(m * log_odds(self._threshold) + (1.0 - m) * log_odds(new))
+        self._threshold_updates += 1
 
     # --- inference ------------------------------------------------------------------------------
 
@@ -459,6 +478,7 @@ class Learner:
                     "steps": self._steps,
                     "history": list(self._history),
                     "rng": self._rng.bit_generator.state,
+                    "dropout_rng": self._dropout_rng.get_state(),
                     "ema": None if self._ema is None else self._ema.state_dict(),
                 }
             )
@@ -488,11 +508,14 @@ class Learner:
         optimizer = self._optimizer(model)
         confidence = ConfidenceGenerator(self.cfg.confidence)
         rng = np.random.default_rng()
+        dropout_rng = torch.Generator(device=self.device).manual_seed(lc.seed)
         try:
             model.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
             confidence.load_state_dict(state["confidence"])
             rng.bit_generator.state = state["rng"]
+            if state.get("dropout_rng") is not None:  # absent in checkpoints without dropout
+                dropout_rng.set_state(state["dropout_rng"])
             threshold = float(state["threshold"])
             steps = int(state["steps"])
             history = [float(v) for v in state["history"]]
@@ -507,5 +530,7 @@ class Learner:
             self.model, self.optimizer, self.confidence = model, optimizer, confidence
             self._ema = ema
             self._rng = rng
+            self._dropout_rng = dropout_rng
             self._threshold, self._steps, self._history = threshold, steps, history
+            self._threshold_updates = int(steps >= lc.threshold_update_every)
             self._publish()

@@ -55,19 +55,34 @@ def check_features(features: Tensor, feature_dim: int) -> None:
         raise InputError(f"features must be a floating point tensor, got {features.dtype}")
 
 
-def net_forward(features: Tensor, weights: NetWeights) -> tuple[Tensor, Tensor]:
+def _dropout(x: Tensor, p: float, generator: torch.Generator | None) -> Tensor:
+    keep = torch.rand(x.shape, generator=generator, device=x.device) >= p
+    return x * keep.to(x.dtype) / (1.0 - p)
+
+
+def net_forward(
+    features: Tensor,
+    weights: NetWeights,
+    dropout: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> tuple[Tensor, Tensor]:
     """Run the shared MLP and both heads.
 
     Args:
         features: ``(N, E)`` segment features ``f_n``.
         weights: the network's tensors.
+        dropout: probability of zeroing each input feature and hidden unit (training only: the
+            reconstruction target stays the clean ``features``, a denoising auto-encoder).
+        generator: random source of the dropout masks (``None``: torch's global one).
 
     Returns:
         ``(traversability (N,) in [0, 1], reconstruction (N, E))``.
     """
-    h = features
+    h = _dropout(features, dropout, generator) if dropout > 0 else features
     for w, b in weights.hidden:
         h = F.relu(F.linear(h, w, b))
+        if dropout > 0:
+            h = _dropout(h, dropout, generator)
     reconstruction = F.linear(h, *weights.reco)
     traversability = torch.sigmoid(F.linear(h, *weights.trav)).squeeze(-1)
     return traversability, reconstruction

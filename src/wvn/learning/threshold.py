@@ -24,7 +24,16 @@ from torch import Tensor
 
 from wvn.errors import InputError
 
-__all__ = ["NEGATIVE_CONFIDENCE", "adaptive_threshold", "roc_samples", "threshold_at_fpr"]
+__all__ = [
+    "NEGATIVE_CONFIDENCE",
+    "adaptive_threshold",
+    "log_odds",
+    "log_odds_midpoint",
+    "midpoint_threshold",
+    "roc_samples",
+    "sigmoid",
+    "threshold_at_fpr",
+]
 
 NEGATIVE_CONFIDENCE = 0.5
 """Unsupervised segments with confidence below this are the ROC's negatives (paper III-D.2)."""
@@ -96,3 +105,54 @@ def adaptive_threshold(
     if n_pos == 0 or n_pos == binary.size:
         return None
     return threshold_at_fpr(scores, binary, fpr)
+
+
+LOGIT_CLIP = 1e-6
+"""Scores are clipped to ``[LOGIT_CLIP, 1 - LOGIT_CLIP]`` before taking their log-odds."""
+
+
+def _logit(p: np.ndarray) -> np.ndarray:
+    q = np.clip(np.asarray(p, dtype=np.float64), LOGIT_CLIP, 1.0 - LOGIT_CLIP)
+    return np.log(q / (1.0 - q))
+
+
+def log_odds(p: float) -> float:
+    """``log(p / (1 - p))`` of a score, clipped to ``[LOGIT_CLIP, 1 - LOGIT_CLIP]`` first."""
+    return float(_logit(np.array(p)))
+
+
+def sigmoid(z: float) -> float:
+    """The inverse of :func:`log_odds` (up to the clipping)."""
+    return float(1.0 / (1.0 + np.exp(-z)))
+
+
+def log_odds_midpoint(positive: np.ndarray, negative: np.ndarray) -> float:
+    """The score halfway, in log-odds, between the median positive and the median negative.
+
+    ``sigmoid((median(logit(positive)) + median(logit(negative))) / 2)``: the decision boundary
+    of two equally wide, equally likely classes in log-odds space. Medians make it indifferent to
+    how far the tails reach, which is what moves with the number of learning steps.
+
+    Raises:
+        InputError: a class is empty.
+
+    Example:
+        >>> round(log_odds_midpoint(np.array([0.9, 0.8, 0.7]), np.array([0.2, 0.1, 0.01])), 3)
+        0.4
+    """
+    pos, neg = np.asarray(positive).ravel(), np.asarray(negative).ravel()
+    if pos.size == 0 or neg.size == 0:
+        raise InputError(
+            f"log_odds_midpoint needs positives and negatives, got {pos.size} and {neg.size}"
+        )
+    return sigmoid(0.5 * (np.median(_logit(pos)) + np.median(_logit(neg))))
+
+
+def midpoint_threshold(traversability: Tensor, labels: Tensor) -> float | None:
+    """:func:`log_odds_midpoint` of a batch: supervised segments (``label != 0``) against the
+    unsupervised ones; ``None`` if either is empty."""
+    t = traversability.detach().double().cpu().numpy()
+    positive = (labels != 0).cpu().numpy()
+    if positive.all() or not positive.any():
+        return None
+    return log_odds_midpoint(t[positive], t[~positive])

@@ -48,6 +48,12 @@ from wvn.features.extractor import ExtractedFeatures
 from wvn.features.pooling import segments_to_pixels
 from wvn.learning import StepResult
 from wvn.pipeline import WVNPipeline
+from wvn.sim.diagnostics import (
+    GroundScoreLog,
+    SupervisionLog,
+    best_threshold_accuracy,
+    per_class_scores,
+)
 from wvn.sim.layout import BLOCKING_KINDS, resample_polyline
 from wvn.sim.operator import (
     DemonstrationOperator,
@@ -58,7 +64,7 @@ from wvn.sim.operator import (
     horizon_row,
 )
 from wvn.sim.overview import world_map
-from wvn.sim.simulator import Simulator
+from wvn.sim.simulator import Frame, Simulator
 from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN, TerrainClass
 from wvn.sim.worlds import World, build_world
 
@@ -88,11 +94,13 @@ class HeldOutView:
         rgb: ``(H, W, 3)`` uint8 rendered image.
         gt: ``(H, W)`` uint8 ground truth: 1 traversable, 0 untraversable, 255 unknown.
         extracted: segments and raw per-segment features at the backbone input size.
+        classes: ``(H, W)`` uint8 :class:`TerrainClass` of each pixel (per-class scores).
     """
 
     rgb: NDArray[np.uint8]
     gt: NDArray[np.uint8]
     extracted: ExtractedFeatures
+    classes: NDArray[np.uint8] | None = None
 
 
 @dataclass(frozen=True)
@@ -178,17 +186,28 @@ def _landmarks(world: World, kinds: set[str]) -> list[tuple[str, float, float, f
     return out
 
 
+def _mud_edge(world: World, p: NDArray[np.float64], x: float, y: float) -> float:
+    """Distance from mud centre ``(x, y)`` to the first mud on the line from ``p`` to it, m."""
+    d = float(np.hypot(x - p[0], y - p[1]))
+    f = np.linspace(0.0, 1.0, max(2, int(d / 0.05) + 1))
+    cls = world.class_at(p[0] + f * (x - p[0]), p[1] + f * (y - p[1]))
+    hit = np.flatnonzero(cls == TerrainClass.MUD)
+    return d * (1.0 - float(f[hit[0]])) if len(hit) else 0.0
+
+
 def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
     """The operator's closed route ``(M, 2)`` (0.1 m spacing): the world's route with a smooth
     detour toward every object of ``dc.detour_kinds`` whose edge lies within ``dc.detour_range``
     of it, passing ``dc.detour_clearance`` from that edge, as the paper's operator walks the robot
     up to the terrain it should learn about (``water``: the lake's shore).
 
-    Tall grass is walked through (the detour reaches the patch's centre). A detour that would
-    bring the robot within ``dc.detour_clearance`` of another blocking object, onto mud or water,
-    off the world, or across less tall grass than the world's route crosses along its stretch is
-    made shallower (down to 40 %), else dropped; detours never overlap, and those toward mud and
-    water (ground the robot cannot cross) are laid first.
+    Tall grass is walked through (the detour reaches the patch's centre). With ``dc.mud_entry``
+    set, the detour toward a mud patch reaches that far past its actual edge (the first mud on the
+    line to its centre; negative: short of it) instead: ``> 0`` steps into the mud. A detour that
+    would bring the robot within ``dc.detour_clearance`` of another blocking object, onto (other)
+    mud or water, off the world, or across less tall grass than the world's route crosses along
+    its stretch is made shallower (down to 40 %), else dropped; detours never overlap, and those
+    toward mud and water (ground the robot cannot cross) are laid first.
     """
     route = np.asarray(world.route, dtype=np.float64)
     kinds = set(dc.detour_kinds)
@@ -207,6 +226,7 @@ def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
     taken = np.zeros(n, dtype=bool)
     taken[0] = True  # the robot starts on the world's route, facing along it
     offsets = np.zeros(n)
+    entering: tuple[float, float, float] | None = None
 
     def valid(pts: NDArray[np.float64], x: float, y: float, window: NDArray[np.bool_]) -> bool:
         if not np.all(np.abs(pts) < half_w):
@@ -217,7 +237,12 @@ def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
             ):
                 return False
         cls = world.class_at(pts[:, 0], pts[:, 1])
-        if np.isin(cls, _KEEP_OFF).any():
+        off = np.isin(cls, _KEEP_OFF)
+        if entering is not None:  # the mud patch it steps into
+            ex, ey, er = entering
+            near = np.hypot(pts[:, 0] - ex, pts[:, 1] - ey) < er
+            off &= ~(near & (cls == TerrainClass.MUD))
+        if off.any():
             return False
         # the world's own tall-grass crossings stay crossed
         return int((cls == TerrainClass.TALL_GRASS).sum()) >= int(on_grass[window].sum())
@@ -227,8 +252,13 @@ def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
         nonlocal offsets, taken
         toward = np.array([x, y]) - route[i]
         side = 1.0 if float(toward @ normals[i]) >= 0 else -1.0
-        # the robot walks through tall grass, and up to the rest
+        # the robot walks through tall grass, into mud by dc.mud_entry, and up to the rest
+        nonlocal entering
+        entering = None
         target = 0.0 if kind == "tall_grass" else r + dc.detour_clearance
+        if kind == "mud" and dc.mud_entry is not None:
+            target = max(_mud_edge(world, route[i], x, y) - dc.mud_entry, 0.0)
+            entering = (x, y, r + 0.5) if dc.mud_entry > 0 else None
         depth = float(np.hypot(*toward)) - target
         half = round(max(dc.detour_half_length, 1.5 * depth) / spacing)
         bump = _bump(n, i, half)
@@ -256,7 +286,8 @@ def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
         d = np.hypot(route[:, 0] - x, route[:, 1] - y)
         i = int(np.argmin(d))
         gap = float(d[i]) - r
-        if dc.detour_clearance < gap <= dc.detour_range:
+        entered = kind == "mud" and dc.mud_entry is not None  # however close the route passes
+        if (entered or dc.detour_clearance < gap) and gap <= dc.detour_range:
             candidates.append((gap, i, kind, x, y, r, d))
     # ground the robot cannot cross (mud, water) first, then the nearest
     candidates.sort(key=lambda c: (c[2] not in ("mud", "water"), c[0]))
@@ -413,7 +444,7 @@ def _overlay(
 
 
 class _Evaluator:
-    """Scores the held-out views and keeps what the curve and the overlays need."""
+    """Scores the held-out views and keeps what the curve, the overlays and the diagnosis need."""
 
     def __init__(self, pipe: WVNPipeline, views: Sequence[HeldOutView], n_overlay: int) -> None:
         self.pipe = pipe
@@ -422,6 +453,8 @@ class _Evaluator:
         self.points: list[EvalPoint] = []
         self.overlay_preds: list[list[ViewPrediction]] = []
         self.last: ViewScores | None = None
+        self.last_preds: list[ViewPrediction] = []
+        self.last_pixels: tuple[list[FloatArray], list[NDArray[np.bool_]]] = ([], [])
 
     def __call__(self, t: float) -> EvalPoint:
         step = self.pipe.learner.steps
@@ -432,6 +465,7 @@ class _Evaluator:
             travs.append(trav)
             masks.append(trav >= p.threshold)
         self.last = score_views(travs, masks, [v.gt for v in self.views])
+        self.last_preds, self.last_pixels = preds, (travs, masks)
         point = EvalPoint(
             step=step,
             t=t,
@@ -444,12 +478,47 @@ class _Evaluator:
         self.overlay_preds.append(preds[: self.n_overlay])
         return point
 
+    def diagnosis(self) -> dict[str, Any]:
+        """The last evaluation's per-class scores and accuracy at the best threshold (an oracle
+        chosen on these views: diagnosis only)."""
+        travs, masks = self.last_pixels
+        gts = [v.gt for v in self.views]
+        known = [g != GT_UNKNOWN for g in gts]
+        scores = [t[k] for t, k in zip(travs, known, strict=True)]
+        labels = [g[k] == GT_TRAVERSABLE for g, k in zip(gts, known, strict=True)]
+        best, thr = best_threshold_accuracy(
+            np.concatenate(scores) if scores else np.zeros(0),
+            np.concatenate(labels) if labels else np.zeros(0, bool),
+        )
+        confs = [
+            to_pixels(p.confidence, v.extracted.segments, v.gt.shape)
+            for v, p in zip(self.views, self.last_preds, strict=True)
+        ]
+        classes = [
+            v.classes if v.classes is not None else np.full(v.gt.shape, 255, np.uint8)
+            for v in self.views
+        ]
+        return {
+            "pixel_accuracy_best_threshold": _finite(best),
+            "best_threshold": _finite(thr),
+            "per_class": per_class_scores(
+                classes, travs, masks, gts, confs, thr if np.isfinite(thr) else None
+            ),
+        }
+
 
 def _held_out(sim: Simulator, world: World, pipe: WVNPipeline) -> list[HeldOutView]:
     views = []
     for T in held_out_views(world, sim.cfg.robot.base_to_ground):
         frame = sim.render_from(T)
-        views.append(HeldOutView(rgb=frame.rgb, gt=frame.gt, extracted=pipe.extractor(frame.rgb)))
+        views.append(
+            HeldOutView(
+                rgb=frame.rgb,
+                gt=frame.gt,
+                extracted=pipe.extractor(frame.rgb),
+                classes=frame.classes,
+            )
+        )
     return views
 
 
@@ -465,6 +534,210 @@ def _path_length(points: Sequence[NDArray[np.float64]], closed: bool = False) ->
 
 def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
+
+
+@dataclass
+class _Record:
+    """What the demonstration loop collected."""
+
+    results: list[StepResult] = dataclasses.field(default_factory=list)
+    demo_gts: list[NDArray[np.uint8]] = dataclasses.field(default_factory=list)
+    trajectory: list[NDArray[np.float64]] = dataclasses.field(default_factory=list)
+    ground: GroundScoreLog = dataclasses.field(default_factory=GroundScoreLog)
+    supervision: SupervisionLog = dataclasses.field(default_factory=SupervisionLog)
+    frames: int = 0
+    t: float = 0.0
+
+
+def _learn_sync(pipe: WVNPipeline, dc: DemoConfig, rec: _Record, evaluate: _Evaluator) -> None:
+    """``dc.steps_per_frame`` learning steps in this thread, evaluating every ``eval_every``."""
+    for _ in range(dc.steps_per_frame):
+        r = pipe.learner.step()
+        if r is None:
+            break
+        rec.results.append(r)
+        last = evaluate.points[-1].step if evaluate.points else 0
+        if r.step >= last + dc.eval_every:
+            evaluate(rec.t)
+
+
+def _on_frame(
+    pipe: WVNPipeline,
+    dc: DemoConfig,
+    rec: _Record,
+    evaluate: _Evaluator,
+    frame: Frame,
+    T_world_base: NDArray[np.float64],
+) -> None:
+    """Feed one camera frame (odometry pose ``T_world_base``), then learn or evaluate."""
+    res = pipe.add_image(rec.t, frame.rgb, frame.camera, T_world_base)
+    if res.mission_node is not None and res.mission_node.segments is not None:
+        rec.supervision.add(res.mission_node, frame.classes)
+    rec.demo_gts.append(frame.gt)
+    rec.frames += 1
+    if dc.learning == "sync":
+        _learn_sync(pipe, dc, rec, evaluate)
+    elif pipe.learner.steps >= evaluate.points[-1].step + dc.eval_every:
+        evaluate(rec.t)
+
+
+def _demonstrate(
+    sim: Simulator,
+    pipe: WVNPipeline,
+    route: NDArray[np.float64],
+    evaluate: _Evaluator,
+    progress: bool,
+) -> _Record:
+    """Drive the demonstration, feeding the pipeline and learning beside it (``demo.learning``);
+    the untrained model is evaluated first, the final one is not."""
+    from tqdm import tqdm
+
+    cfg = sim.cfg
+    dc, sc = cfg.demo, cfg.sim
+    operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
+    rec = _Record()
+    command = np.zeros(3)  # the command in force while the measured velocity was reached
+    bar = tqdm(
+        total=round(sc.demo_duration * sc.control_rate),
+        disable=not progress,
+        desc=f"wvn demo {sc.world}/{sc.seed}",
+        unit="tick",
+        dynamic_ncols=True,
+    )
+    if dc.learning == "thread":
+        pipe.start_learning()
+    evaluate(rec.t)  # the untrained model
+    for sample in demonstrate(sim, operator, sc.demo_duration):
+        rec.t = t = sample.t
+        score = pipe.add_proprioception(t, sample.T_world_base, sample.twist, command)
+        xy = sim.pose()[:2, 3]
+        rec.ground.add(
+            int(sim.world.class_at(xy[0], xy[1])),
+            score,
+            float(np.hypot(*command[:2])),
+            float(np.hypot(*sample.twist[:2])),
+        )
+        command = sample.command
+        rec.trajectory.append(sample.T_world_base[:2, 3].copy())
+        if sample.frame is not None:
+            _on_frame(pipe, dc, rec, evaluate, sample.frame, sample.T_world_base)
+            if evaluate.last is not None:
+                bar.set_postfix(
+                    step=pipe.learner.steps,
+                    acc=f"{evaluate.last.pixel_accuracy:.3f}",
+                    refresh=False,
+                )
+        bar.update(1)
+    if dc.learning == "thread":
+        pipe.stop_learning()
+        if pipe.learner.error is not None:
+            raise pipe.learner.error
+    bar.close()
+    return rec
+
+
+def _losses(
+    cfg: WVNConfig, pipe: WVNPipeline, rec: _Record
+) -> tuple[list[int], dict[str, list[float]]]:
+    """Learning steps and the losses at each (their weighted terms in ``sync`` mode)."""
+    if cfg.demo.learning == "sync":
+        results = rec.results
+        return [r.step for r in results], {
+            "total": [r.loss for r in results],
+            "w_trav L_trav": [cfg.learning.w_trav * r.trav for r in results],
+            "w_reco L_reco": [cfg.learning.w_reco * r.reco for r in results],
+        }
+    history = pipe.learner.history
+    return list(range(1, len(history) + 1)), {"total": history}
+
+
+def _write_overlays(out: Path, dc: DemoConfig, evaluate: _Evaluator) -> list[str]:
+    """Overlay PNGs at ``dc.n_overlays`` evaluation points spread over the run; their names."""
+    views = evaluate.views
+    if dc.n_overlays <= 0 or dc.overlay_views <= 0 or not views:
+        return []
+    names = []
+    picks = np.unique(np.linspace(0, len(evaluate.points) - 1, dc.n_overlays).round().astype(int))
+    for i in picks:
+        step = evaluate.points[i].step
+        name = f"overlay_step{step:05d}.png"
+        write_png(out / name, _overlay(views[: dc.overlay_views], evaluate.overlay_preds[i], step))
+        names.append(name)
+    return names
+
+
+def _metrics(
+    cfg: WVNConfig,
+    sim: Simulator,
+    pipe: WVNPipeline,
+    rec: _Record,
+    evaluate: _Evaluator,
+    route: NDArray[np.float64],
+) -> dict[str, Any]:
+    """The contents of ``metrics.json`` (``overlays`` and ``wall_seconds`` are added later)."""
+    sc = cfg.sim
+    final = evaluate.last
+    assert final is not None
+    gts = [v.gt for v in evaluate.views]
+    row = best_horizon_row(rec.demo_gts) if rec.demo_gts else horizon_row(sim.camera)
+    geometric = horizon_row(sim.camera)
+    diagnosis = evaluate.diagnosis()
+    return {
+        "world": sc.world,
+        "seed": sc.seed,
+        "pixel_accuracy": _finite(final.pixel_accuracy),
+        "pixel_accuracy_best_threshold": diagnosis["pixel_accuracy_best_threshold"],
+        "best_threshold": diagnosis["best_threshold"],
+        "auroc": _finite(final.auroc),
+        "auroc_lower_half": _finite(final.auroc_lower_half),
+        "horizon_baseline_accuracy": _finite(horizon_accuracy(gts, row)),
+        "horizon_baseline_row": row,
+        "horizon_geometric_row": geometric,
+        "horizon_geometric_accuracy": _finite(horizon_accuracy(gts, geometric)),
+        "threshold": float(pipe.learner.threshold),
+        "per_class": diagnosis["per_class"],
+        "supervision_by_class": rec.supervision.summary(),
+        "score_by_ground_class": rec.ground.summary(1.0 / sc.control_rate),
+        "learning_steps": pipe.learner.steps,
+        "learning": cfg.demo.learning,
+        "demo_seconds": sc.demo_duration,
+        "frames": rec.frames,
+        "mission_nodes": len(pipe.mission_graph),
+        "supervised_mission_nodes": sum(1 for n in pipe.mission_graph.nodes() if n.supervised),
+        "held_out_views": len(evaluate.views),
+        "per_view_accuracy": [_finite(a) for a in final.per_view_accuracy],
+        "image_size": [sc.image_height, sc.image_width],
+        "backbone": cfg.backbone.name,
+        "input_size": list(cfg.backbone.input_size),
+        "distance_driven_m": _path_length(rec.trajectory),
+        "route_length_m": _path_length(list(route), closed=True),
+    }
+
+
+def _write_outputs(
+    out: Path, cfg: WVNConfig, sim: Simulator, pipe: WVNPipeline, rec: _Record, evaluate: _Evaluator
+) -> list[str]:
+    """Learning curve, overlays, world map, checkpoint and ``curve.json``; the overlays' names."""
+    sc = cfg.sim
+    steps, losses = _losses(cfg, pipe, rec)
+    row = best_horizon_row(rec.demo_gts) if rec.demo_gts else horizon_row(sim.camera)
+    baseline = horizon_accuracy([v.gt for v in evaluate.views], row)
+    title = (
+        f"{sc.world} seed {sc.seed}: {sc.demo_duration:g} s demonstration, "
+        f"{cfg.backbone.name} {cfg.backbone.input_size[0]}x{cfg.backbone.input_size[1]}"
+    )
+    plot_learning_curve(out / "learning_curve.png", steps, losses, evaluate.points, baseline, title)
+    overlays = _write_overlays(out, cfg.demo, evaluate)
+    traj = np.asarray(rec.trajectory) if rec.trajectory else None
+    write_png(out / "world_map.png", world_map(sim.world, 512, trajectory=traj))
+    pipe.save(out / "checkpoint.pt")
+    curve = {
+        "evaluations": [dataclasses.asdict(p) for p in evaluate.points],
+        "steps": steps,
+        "losses": losses,
+    }
+    (out / "curve.json").write_text(json.dumps(curve, allow_nan=True))
+    return overlays
 
 
 def run_demo(
@@ -485,17 +758,21 @@ def run_demo(
         progress: show a tqdm progress bar on stderr.
 
     Returns:
-        The metrics written to ``out_dir/metrics.json``.
+        The metrics written to ``out_dir/metrics.json``. Beside the scores of the module's
+        docstring: ``pixel_accuracy_best_threshold`` (and ``best_threshold``), the accuracy at the
+        threshold that maximises it on the held-out views themselves (an oracle, for diagnosis
+        only: how much a better threshold rule could give); ``per_class``, per terrain class of
+        the held-out views (:func:`~wvn.sim.diagnostics.per_class_scores`); ``supervision_by_class``
+        (the labels the mission nodes got, per class) and ``score_by_ground_class`` (the score
+        while the robot stood on each class).
 
     Raises:
         InputError: unknown world preset.
         RenderError: no offscreen OpenGL backend.
     """
-    from tqdm import tqdm
-
     wall0 = time.perf_counter()
     cfg = demo_config(cfg or WVNConfig(), world, seed)
-    dc, sc = cfg.demo, cfg.sim
+    sc = cfg.sim
     wld = build_world(sc.world, sc.seed, sc)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -504,144 +781,16 @@ def run_demo(
     sim = Simulator(wld, cfg)
     pipe = WVNPipeline(cfg)
     try:
-        views = _held_out(sim, wld, pipe)
-        evaluate = _Evaluator(pipe, views, dc.overlay_views)
-        route = demonstration_route(wld, dc)
-        operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
-        n_ticks = round(sc.demo_duration * sc.control_rate)
-        results: list[StepResult] = []
-        demo_gts: list[NDArray[np.uint8]] = []
-        trajectory: list[NDArray[np.float64]] = []
-        frames = 0
-        command = np.zeros(3)  # the command in force while the measured velocity was reached
-        bar = tqdm(
-            total=n_ticks,
-            disable=not progress,
-            desc=f"wvn demo {sc.world}/{sc.seed}",
-            unit="tick",
-            dynamic_ncols=True,
-        )
-        if dc.learning == "thread":
-            pipe.start_learning()
-        t = 0.0
-        evaluate(t)  # the untrained model
-        next_eval = dc.eval_every
-        for sample in demonstrate(sim, operator, sc.demo_duration):
-            t = sample.t
-            pipe.add_proprioception(t, sample.T_world_base, sample.twist, command)
-            command = sample.command
-            trajectory.append(sample.T_world_base[:2, 3].copy())
-            if sample.frame is not None:
-                frame = sample.frame
-                pipe.add_image(t, frame.rgb, frame.camera, sample.T_world_base)
-                demo_gts.append(frame.gt)
-                frames += 1
-                if dc.learning == "sync":
-                    for _ in range(dc.steps_per_frame):
-                        r = pipe.learner.step()
-                        if r is None:
-                            break
-                        results.append(r)
-                        if r.step >= next_eval:
-                            evaluate(t)
-                            next_eval = r.step + dc.eval_every
-                elif pipe.learner.steps >= next_eval and pipe.learner.steps > 0:
-                    evaluate(t)
-                    next_eval = pipe.learner.steps + dc.eval_every
-                if evaluate.last is not None:
-                    bar.set_postfix(
-                        step=pipe.learner.steps,
-                        acc=f"{evaluate.last.pixel_accuracy:.3f}",
-                        refresh=False,
-                    )
-            bar.update(1)
-        if dc.learning == "thread":
-            pipe.stop_learning()
-            if pipe.learner.error is not None:
-                raise pipe.learner.error
-        bar.close()
-        final = evaluate(t + 1.0 / sc.control_rate)
+        evaluate = _Evaluator(pipe, _held_out(sim, wld, pipe), cfg.demo.overlay_views)
+        route = demonstration_route(wld, cfg.demo)
+        rec = _demonstrate(sim, pipe, route, evaluate, progress)
+        final = evaluate(rec.t + 1.0 / sc.control_rate)
         if len(evaluate.points) > 1 and evaluate.points[-2].step == final.step:
             evaluate.points.pop(-2)
             evaluate.overlay_preds.pop(-2)
-        final_scores = evaluate.last
-        assert final_scores is not None
-
-        gts = [v.gt for v in views]
-        row = best_horizon_row(demo_gts) if demo_gts else horizon_row(sim.camera)
-        geometric = horizon_row(sim.camera)
-        baseline = horizon_accuracy(gts, row)
-
-        if dc.learning == "sync":
-            steps = [r.step for r in results]
-            losses: dict[str, list[float]] = {
-                "total": [r.loss for r in results],
-                "w_trav L_trav": [cfg.learning.w_trav * r.trav for r in results],
-                "w_reco L_reco": [cfg.learning.w_reco * r.reco for r in results],
-            }
-        else:
-            history = pipe.learner.history
-            steps = list(range(1, len(history) + 1))
-            losses = {"total": history}
-        title = (
-            f"{sc.world} seed {sc.seed}: {sc.demo_duration:g} s demonstration, "
-            f"{cfg.backbone.name} {cfg.backbone.input_size[0]}x{cfg.backbone.input_size[1]}"
-        )
-        plot_learning_curve(
-            out / "learning_curve.png", steps, losses, evaluate.points, baseline, title
-        )
-        overlays = []
-        if dc.n_overlays > 0 and dc.overlay_views > 0 and views:
-            picks = np.unique(
-                np.linspace(0, len(evaluate.points) - 1, dc.n_overlays).round().astype(int)
-            )
-            for i in picks:
-                step = evaluate.points[i].step
-                name = f"overlay_step{step:05d}.png"
-                write_png(
-                    out / name,
-                    _overlay(views[: dc.overlay_views], evaluate.overlay_preds[i], step),
-                )
-                overlays.append(name)
-        write_png(
-            out / "world_map.png",
-            world_map(wld, 512, trajectory=np.asarray(trajectory) if trajectory else None),
-        )
-        pipe.save(out / "checkpoint.pt")
-        supervised = sum(1 for n in pipe.mission_graph.nodes() if n.supervised)
-        metrics: dict[str, Any] = {
-            "world": sc.world,
-            "seed": sc.seed,
-            "pixel_accuracy": _finite(final_scores.pixel_accuracy),
-            "auroc": _finite(final_scores.auroc),
-            "auroc_lower_half": _finite(final_scores.auroc_lower_half),
-            "horizon_baseline_accuracy": _finite(baseline),
-            "horizon_baseline_row": row,
-            "horizon_geometric_row": geometric,
-            "horizon_geometric_accuracy": _finite(horizon_accuracy(gts, geometric)),
-            "threshold": float(pipe.learner.threshold),
-            "learning_steps": pipe.learner.steps,
-            "learning": dc.learning,
-            "demo_seconds": sc.demo_duration,
-            "frames": frames,
-            "mission_nodes": len(pipe.mission_graph),
-            "supervised_mission_nodes": supervised,
-            "held_out_views": len(views),
-            "per_view_accuracy": [_finite(a) for a in final_scores.per_view_accuracy],
-            "image_size": [sc.image_height, sc.image_width],
-            "backbone": cfg.backbone.name,
-            "input_size": list(cfg.backbone.input_size),
-            "distance_driven_m": _path_length(trajectory),
-            "route_length_m": _path_length(list(route), closed=True),
-            "overlays": overlays,
-            "wall_seconds": time.perf_counter() - wall0,
-        }
-        curve = {
-            "evaluations": [dataclasses.asdict(p) for p in evaluate.points],
-            "steps": steps,
-            "losses": losses,
-        }
-        (out / "curve.json").write_text(json.dumps(curve, allow_nan=True))
+        metrics = _metrics(cfg, sim, pipe, rec, evaluate, route)
+        metrics["overlays"] = _write_outputs(out, cfg, sim, pipe, rec, evaluate)
+        metrics["wall_seconds"] = time.perf_counter() - wall0
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         return metrics
     finally:
