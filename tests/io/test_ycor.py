@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from wvn.errors import InputError
-from wvn.io.ycor import TRAVERSABLE_CLASSES, YcorDataset, colors_to_ids, load_colormap
+from wvn.io.ycor import TRAVERSABLE_CLASSES, YcorDataset, labels_to_ids, load_colormap
 
 COLORMAP = """r,g,b,class_name
 40,80,0,high_vegetation
@@ -67,7 +67,7 @@ def test_unknown_colour_is_named(tmp_path: Path) -> None:
     labels[:] = (40, 80, 0)
     labels[0, 0] = (1, 2, 3)
     with pytest.raises(InputError, match=r"\(1, 2, 3\)"):
-        colors_to_ids(labels, cmap)
+        labels_to_ids(labels, cmap)
 
 
 def test_missing_label_and_bad_colormap_are_reported(tmp_path: Path) -> None:

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from wvn.config import WVNConfig, load_config_dict, merge_dicts
 from wvn.errors import InputError
+from wvn.eval.feature_study import path_trapezoid
 from wvn.eval.metrics import auroc
 from wvn.features.backbones import Backbone, build_backbone
 from wvn.features.extractor import ExtractedFeatures, FeatureExtractor
@@ -71,20 +72,6 @@ class LabelledFrame:
     valid: NDArray[np.bool_]
     """``(H, W)`` labelled pixels (void excluded)."""
     class_names: tuple[str, ...]
-
-
-def path_trapezoid(height: int, width: int) -> NDArray[np.bool_]:
-    """``(H, W)`` bool mask of the robot's path ahead: a bottom-centre trapezoid.
-
-    The bottom edge spans the central 40 % of the last row, the top edge the central 10 % at
-    60 % of the height (about where the ground meets the trees in RUGD frames).
-    """
-    rows = np.arange(height)[:, None] + 0.5
-    cols = np.arange(width)[None, :] + 0.5
-    top = 0.6 * height
-    t = np.clip((rows - top) / (height - top), 0.0, 1.0)
-    half_width = (0.05 + 0.15 * t) * width
-    return (rows >= top) & (np.abs(cols - width / 2) <= half_width)
 
 
 def contiguous_blocks(names: Sequence[str], n_blocks: int) -> list[str]:

@@ -19,11 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from wvn.errors import InputError
+from wvn.io.labels import colors_to_ids, read_rgb
 
 __all__ = [
     "RUGD_CLASSES",
@@ -118,22 +118,13 @@ def load_colormap(path: str | Path) -> RugdColormap:
     return RugdColormap(tuple(names), np.asarray(colors, dtype=np.uint8))
 
 
-def _read_rgb(path: Path) -> NDArray[np.uint8]:
-    if not path.is_file():
-        raise InputError(f"image file not found: {path}")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise InputError(f"cannot decode image file {path}")
-    return np.ascontiguousarray(bgr[..., ::-1])
-
-
 def load_image(path: str | Path) -> NDArray[np.uint8]:
     """Read an image file as ``(H, W, 3)`` uint8 RGB.
 
     Raises:
         InputError: the file is absent or not a decodable image.
     """
-    return _read_rgb(Path(path))
+    return read_rgb(path)
 
 
 def annotation_to_ids(annotation: NDArray[np.uint8], colormap: RugdColormap) -> NDArray[np.int64]:
@@ -143,24 +134,7 @@ def annotation_to_ids(annotation: NDArray[np.uint8], colormap: RugdColormap) -> 
         InputError: wrong shape, or a colour that is not in the colour map (the message lists
             up to five such colours).
     """
-    if annotation.ndim != 3 or annotation.shape[2] != 3:
-        raise InputError(f"annotation must be (H, W, 3) RGB, got shape {annotation.shape}")
-    a = annotation.astype(np.int64)
-    code = (a[..., 0] << 16) | (a[..., 1] << 8) | a[..., 2]
-    c = colormap.colors.astype(np.int64)
-    keys = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
-    order = np.argsort(keys)
-    sorted_keys = keys[order]
-    pos = np.clip(np.searchsorted(sorted_keys, code), 0, len(keys) - 1)
-    found = sorted_keys[pos] == code
-    if not found.all():
-        bad = np.unique(code[~found])[:5]
-        rgb = [((int(k) >> 16) & 255, (int(k) >> 8) & 255, int(k) & 255) for k in bad]
-        raise InputError(
-            f"annotation has {int((~found).sum())} pixels with colours not in the RUGD map, "
-            f"e.g. {rgb}"
-        )
-    return order[pos].astype(np.int64)
+    return colors_to_ids(annotation, colormap.colors, "RUGD")
 
 
 def load_annotation(path: str | Path, colormap: RugdColormap) -> NDArray[np.int64]:
@@ -170,7 +144,7 @@ def load_annotation(path: str | Path, colormap: RugdColormap) -> NDArray[np.int6
         InputError: the file is absent, undecodable, or holds a colour not in ``colormap``.
     """
     try:
-        return annotation_to_ids(_read_rgb(Path(path)), colormap)
+        return annotation_to_ids(read_rgb(path), colormap)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from exc
 

@@ -19,11 +19,11 @@ import csv
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from wvn.errors import InputError
+from wvn.io.labels import colors_to_ids, read_rgb
 
 __all__ = [
     "TRAVERSABLE_CLASSES",
@@ -31,7 +31,7 @@ __all__ = [
     "YcorColormap",
     "YcorDataset",
     "YcorSample",
-    "colors_to_ids",
+    "labels_to_ids",
     "load_colormap",
 ]
 
@@ -109,35 +109,13 @@ def load_colormap(path: str | Path) -> YcorColormap:
     return cmap
 
 
-def colors_to_ids(labels: NDArray[np.uint8], colormap: YcorColormap) -> NDArray[np.int64]:
+def labels_to_ids(labels: NDArray[np.uint8], colormap: YcorColormap) -> NDArray[np.int64]:
     """``(H, W, 3)`` uint8 RGB label colours -> ``(H, W)`` int64 class ids.
 
     Raises:
         InputError: wrong shape, or colours that are not in the map (up to five are named).
     """
-    if labels.ndim != 3 or labels.shape[2] != 3:
-        raise InputError(f"labels must be (H, W, 3) RGB, got shape {labels.shape}")
-    a = labels.astype(np.int64)
-    code = (a[..., 0] << 16) | (a[..., 1] << 8) | a[..., 2]
-    c = colormap.colors.astype(np.int64)
-    keys = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
-    order = np.argsort(keys)
-    pos = np.clip(np.searchsorted(keys[order], code), 0, len(keys) - 1)
-    found = keys[order][pos] == code
-    if not found.all():
-        bad = np.unique(code[~found])[:5]
-        rgb = [((int(k) >> 16) & 255, (int(k) >> 8) & 255, int(k) & 255) for k in bad]
-        raise InputError(f"{int((~found).sum())} label pixels have colours not in the map: {rgb}")
-    return order[pos].astype(np.int64)
-
-
-def _read_rgb(path: Path) -> NDArray[np.uint8]:
-    if not path.is_file():
-        raise InputError(f"image file not found: {path}")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)  # palette PNGs come out as their colours
-    if bgr is None:
-        raise InputError(f"cannot decode image file {path}")
-    return np.ascontiguousarray(bgr[..., ::-1])
+    return colors_to_ids(labels, colormap.colors, "YCOR")
 
 
 class YcorDataset:
@@ -165,15 +143,15 @@ class YcorDataset:
         name = self.names[key] if isinstance(key, int) else key
         if name not in self.names:
             raise KeyError(f"no YCOR frame {name!r} in {self.root}")
-        image = _read_rgb(self.root / "images" / f"{name}.jpg")
-        labels = _read_rgb(self.root / "labels" / f"{name}.png")
+        image = read_rgb(self.root / "images" / f"{name}.jpg")
+        labels = read_rgb(self.root / "labels" / f"{name}.png")
         if labels.shape[:2] != image.shape[:2]:
             raise InputError(
                 f"YCOR frame {name}: label is {labels.shape[1]}x{labels.shape[0]}, "
                 f"image is {image.shape[1]}x{image.shape[0]}"
             )
         try:
-            ids = colors_to_ids(labels, self.colormap)
+            ids = labels_to_ids(labels, self.colormap)
         except InputError as exc:
             raise InputError(f"YCOR frame {name}: {exc}") from exc
         return YcorSample(name, image, ids, self.colormap)
