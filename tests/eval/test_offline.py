@@ -77,7 +77,7 @@ def test_horizon_row_finds_the_boundary() -> None:
 
 
 @pytest.mark.slow
-def test_protocol_learns_the_synthetic_path_on_held_out_groups() -> None:
+def test_protocol_learns_the_synthetic_path_on_held_out_groups(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     frames = [_frame(f"f{i}", g, rng, boundary=38 + i) for i, g in enumerate("aabbcc")]
     cfg = load_config_dict(
@@ -86,7 +86,11 @@ def test_protocol_learns_the_synthetic_path_on_held_out_groups() -> None:
             "segmentation": {"n_segments": 30},
         }
     )
-    r = run_protocol("synthetic", cfg, seeds=(0,), steps=(20, 60), frames=frames)
+    r = run_protocol(
+        "synthetic", cfg, seeds=(0,), steps=(20, 60), frames=frames, out_dir=tmp_path
+    )
+    # an overlay of every held-out frame at every step count
+    assert len(list(tmp_path.glob("step000[26]0_f*.png"))) == 12
     assert [x["fold"] for x in r["runs"]] == ["a", "a", "b", "b", "c", "c"]
     last = r["summary"]["60"]
     assert last["auroc"] > 0.9

@@ -39,7 +39,7 @@ from wvn.eval.feature_study import path_trapezoid
 from wvn.eval.metrics import auroc
 from wvn.features.backbones import Backbone, build_backbone
 from wvn.features.extractor import ExtractedFeatures, FeatureExtractor
-from wvn.pipeline import WVNPipeline
+from wvn.pipeline import Prediction, WVNPipeline
 
 __all__ = [
     "DATASETS",
@@ -292,6 +292,22 @@ class _CachedExtractor(FeatureExtractor):
         return hit
 
 
+def write_overlays(
+    out_dir: Path, tag: str, frames: Sequence[LabelledFrame], preds: Sequence[Prediction]
+) -> None:
+    """One PNG per frame: image | traversability (threshold contour) | confidence | ground truth,
+    at half size."""
+    import cv2
+
+    from wvn.eval.visualize import overlay_panel, write_png
+
+    for f, p in zip(frames, preds, strict=True):
+        gt = np.where(f.valid, f.traversable.astype(np.uint8), 255).astype(np.uint8)
+        panel = overlay_panel(f.image, p.traversability, p.confidence, gt, p.threshold)
+        small = cv2.resize(panel, (panel.shape[1] // 2, panel.shape[0] // 2))
+        write_png(out_dir / f"{tag}_{f.name}.png", np.asarray(small, dtype=np.uint8))
+
+
 def run_fold(
     frames: Sequence[LabelledFrame],
     train: Sequence[int],
@@ -300,9 +316,10 @@ def run_fold(
     steps: Sequence[int],
     extractor: FeatureExtractor | None = None,
     pair: tuple[str, str] | None = None,
+    overlay_dir: Path | None = None,
 ) -> list[Scores]:
     """Train on ``frames[train]`` with trapezoid supervision; score ``frames[test]`` after each of
-    the (increasing) ``steps``."""
+    the (increasing) ``steps``; with ``overlay_dir``, write overlays of the test frames there."""
     pipe = WVNPipeline(cfg, extractor=extractor)
     for i in train:
         f = frames[i]
@@ -316,6 +333,8 @@ def run_fold(
         preds = [pipe.predict(f.image) for f in test_frames]
         trav = [p.traversability for p in preds]
         out.append(score_frames(test_frames, trav, preds[0].threshold, horizon, n, pair))
+        if overlay_dir is not None:
+            write_overlays(overlay_dir, f"step{n:05d}", test_frames, preds)
     pipe.close()
     return out
 
@@ -328,8 +347,12 @@ def run_protocol(
     root: str | Path | None = None,
     frames: Sequence[LabelledFrame] | None = None,
     progress: Callable[[str], None] | None = None,
+    out_dir: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Leave-one-group-out over ``dataset`` for every seed; returns per-fold scores and means."""
+    """Leave-one-group-out over ``dataset`` for every seed; returns per-fold scores and means.
+
+    With ``out_dir``, overlays of every held-out frame at every step count of the first seed are
+    written there."""
     cfg = cfg or WVNConfig()
     frames = list(frames) if frames is not None else load_frames(dataset, root)
     backbone = build_backbone(cfg.backbone)
@@ -343,7 +366,8 @@ def run_protocol(
         )
         for group, train, test in leave_one_group_out(frames):
             extractor = _CachedExtractor(scfg, backbone, cache)
-            for s in run_fold(frames, train, test, scfg, steps, extractor, pair):
+            overlays = Path(out_dir) if out_dir is not None and seed == seeds[0] else None
+            for s in run_fold(frames, train, test, scfg, steps, extractor, pair, overlays):
                 runs.append({"seed": int(seed), "fold": group, **dataclasses.asdict(s)})
                 if progress is not None:
                     progress(_row(runs[-1]))
@@ -435,6 +459,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--config", default=None, help="YAML configuration file")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--json", default=None, help="write every run and the summary here")
+    parser.add_argument("--out", default=None, help="folder for overlays (first seed)")
     parser.add_argument("--quiet", action="store_true", help="print only the summary")
     args = parser.parse_args(argv)
     from wvn.config import load_config
@@ -447,6 +472,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.steps,
         args.root,
         progress=None if args.quiet else print,
+        out_dir=args.out,
     )
     print(format_summary(result))
     if args.json:
