@@ -17,7 +17,7 @@ from typing import Any
 import yaml
 
 from wvn.config import PRESETS, WVNConfig, config_to_dict, load_config, merge_dicts
-from wvn.errors import WVNError
+from wvn.errors import ConfigError, WVNError
 
 __all__ = ["main", "parse_overrides"]
 
@@ -28,7 +28,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
-            raise WVNError(f"--set expects section.key=value, got {item!r}")
+            raise ConfigError(f"--set expects section.key=value, got {item!r}")
         key, raw = item.split("=", 1)
         node = out
         parts = key.split(".")

@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from wvn.cli import parse_overrides
 from wvn.errors import ConfigError
 from wvn.eval import worlds
 from wvn.eval.worlds import (
@@ -17,7 +18,6 @@ from wvn.eval.worlds import (
     aggregate,
     format_table,
     parse_args,
-    parse_set,
     row_of,
 )
 
@@ -72,12 +72,12 @@ def test_arguments_default_to_the_report_seeds() -> None:
     assert a.world == ["hilly"] and a.seeds == [1, 2] and a.set == ["sim.mud_damping=9"]
     with pytest.raises(SystemExit):
         parse_args(["--world", "moon"])
-    assert parse_set(["sim.mud_damping=9", "demo.detour_kinds=[mud]"]) == {
+    assert parse_overrides(["sim.mud_damping=9", "demo.detour_kinds=[mud]"]) == {
         "sim": {"mud_damping": 9},
         "demo": {"detour_kinds": ["mud"]},
     }
     with pytest.raises(ConfigError, match=r"section\.key=value"):
-        parse_set(["sim.mud_damping"])
+        parse_overrides(["sim.mud_damping"])
 
 
 def test_main_runs_each_world_and_seed_in_turn(

@@ -37,7 +37,6 @@ __all__ = [
     "format_table",
     "main",
     "parse_args",
-    "parse_set",
     "row_of",
     "run_worlds",
 ]
@@ -165,32 +164,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def parse_set(items: Sequence[str]) -> dict[str, Any]:
-    """``["sim.mud_damping=3000", ...]`` -> nested overrides (values parsed as YAML scalars)."""
-    import yaml
-
-    from wvn.errors import ConfigError
-
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set expects section.key=value, got {item!r}")
-        node = out
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = yaml.safe_load(raw)
-    return out
-
-
 def main(argv: Sequence[str] | None = None) -> int:
+    from wvn.cli import parse_overrides
+
     args = parse_args(argv)
     result = run_worlds(
         args.world,
         args.seeds,
         args.out,
-        parse_set(args.set),
+        parse_overrides(args.set),
         args.config,
         progress=not args.quiet,
     )
