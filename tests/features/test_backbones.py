@@ -34,7 +34,6 @@ from wvn.features.backbones.efficientnet_lite import (
     LITE_SPECS,
     EfficientNetLite,
     EfficientNetLite0,
-    EfficientNetLite0Backbone,
     EfficientNetLiteBackbone,
     SameConv2d,
     default_lite_weights,
@@ -92,7 +91,7 @@ def test_edge_padding_removes_the_border_signature() -> None:
     # a uniform image has uniform features everywhere but where zero padding enters
     flat = torch.full((1, 3, 96, 96), 0.4)
     for padding, uniform in (("zeros", False), ("replicate", True), ("reflect", True)):
-        f = EfficientNetLite0Backbone((3, 5), padding=padding).extract(flat)[0]
+        f = EfficientNetLiteBackbone("lite0", (3, 5), padding=padding).extract(flat)[0]
         spread = (f - f[:, 3:4, 3:4]).abs().amax(dim=0)
         assert (spread.max().item() < 1e-4) is uniform, padding
         assert spread[3, 3].item() == 0.0  # the interior agrees in every mode
@@ -446,7 +445,7 @@ def test_feature_study_runs_on_rugd(shared_data: Path) -> None:
 def test_backbone_base_is_abstract() -> None:
     with pytest.raises(TypeError):
         Backbone()  # type: ignore[abstract]
-    assert isinstance(EfficientNetLite0Backbone(pretrained=False), Backbone)
+    assert isinstance(EfficientNetLiteBackbone("lite0", pretrained=False), Backbone)
 
 
 # ---------------------------------------------------------------- EfficientNet-Lite1, -Lite2

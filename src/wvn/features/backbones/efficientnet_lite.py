@@ -27,8 +27,8 @@ stage   kernel  stride  lite0       lite1       lite2
 
 :class:`EfficientNetLiteBackbone` concatenates the outputs of the chosen stages, each resampled
 to a common output stride (bilinear up-sampling or area down-sampling).
-:class:`EfficientNetLite0` and :class:`EfficientNetLite0Backbone` are the Lite0 versions with
-the signatures of before the variants existed.
+:class:`EfficientNetLite0` is the Lite0 classifier with the signature of before the variants
+existed.
 """
 
 from __future__ import annotations
@@ -52,7 +52,6 @@ __all__ = [
     "LITE_SPECS",
     "EfficientNetLite",
     "EfficientNetLite0",
-    "EfficientNetLite0Backbone",
     "EfficientNetLiteBackbone",
     "LiteSpec",
     "LiteVariant",
@@ -514,22 +513,6 @@ class EfficientNetLiteBackbone(Backbone):
         feats = self.net.stages(x, self.layers)
         size = self.output_size(images.shape[-2], images.shape[-1])
         return torch.cat([resample_to(feats[s], size) for s in self.layers], dim=1)
-
-
-class EfficientNetLite0Backbone(EfficientNetLiteBackbone):
-    """:class:`EfficientNetLiteBackbone` of variant ``lite0`` (``layers`` comes first)."""
-
-    def __init__(
-        self,
-        layers: tuple[int, ...] = (3,),
-        stride: int | None = None,
-        weights: str | Path | None = None,
-        pretrained: bool = True,
-        mean: tuple[float, float, float] = IMAGENET_MEAN,
-        std: tuple[float, float, float] = IMAGENET_STD,
-        padding: Padding = "zeros",
-    ) -> None:
-        super().__init__("lite0", layers, stride, weights, pretrained, mean, std, padding)
 
 
 def check_lite_layers(
