@@ -3,8 +3,12 @@
 Each :meth:`Learner.step` asks ``batch_source(batch_size, rng)`` for the segments of
 ``batch_size`` randomly chosen valid mission nodes (a :class:`Batch`), computes the per-segment
 reconstruction loss, fits the confidence statistics on the supervised segments, and takes one Adam
-step on ``w_trav L_trav + w_reco L_reco``. Every ``threshold_update_every`` steps the adaptive
-threshold is read off the batch's self-supervised ROC at ``fpr``.
+step on ``w_trav L_trav + w_reco L_reco``. With ``learning.dropout`` the step's forward pass drops
+inputs and hidden units (a generator of the learner's own, kept in checkpoints), and one more
+forward pass without dropout gives the confidence statistics and the threshold, so both describe
+the network inference runs. Every ``threshold_update_every`` steps a threshold is read off the
+batch (``learning.threshold``: the log-odds midpoint, or the paper's ROC at ``fpr``) and blended
+in log-odds with the last one (``learning.threshold_momentum``).
 
 Objectives (``LearningConfig.objective``, the paper's Study 2):
 
