@@ -9,9 +9,9 @@ import pytest
 
 from wvn.config import load_config_dict
 from wvn.errors import InputError
+from wvn.eval.metrics import best_threshold_accuracy
 from wvn.eval.offline import (
     LabelledFrame,
-    best_threshold_accuracy,
     contiguous_blocks,
     format_summary,
     horizon_row,
@@ -67,7 +67,7 @@ def test_best_threshold_accuracy_matches_brute_force() -> None:
     s = rng.integers(0, 10, 300) / 10.0  # ties on purpose
     y = rng.random(300) < 0.3 + 0.5 * s
     brute = max(((s >= t) == y).mean() for t in np.concatenate([np.unique(s), [2.0]]))
-    assert best_threshold_accuracy(s, y) == pytest.approx(brute)
+    assert best_threshold_accuracy(s, y)[0] == pytest.approx(brute)
 
 
 def test_horizon_row_finds_the_boundary() -> None:

@@ -15,6 +15,7 @@ pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skip
 from wvn.cli import main
 from wvn.config import load_config_dict
 from wvn.errors import ConfigError, InputError
+from wvn.eval.metrics import best_threshold_accuracy
 from wvn.sim import TerrainClass, build_world
 from wvn.sim.demo import (
     EvalPoint,
@@ -25,7 +26,7 @@ from wvn.sim.demo import (
     run_demo,
     score_views,
 )
-from wvn.sim.diagnostics import CLASS_NAMES, best_threshold_accuracy, per_class_scores
+from wvn.sim.diagnostics import CLASS_NAMES, per_class_scores
 
 pytestmark = pytest.mark.sim
 

@@ -14,11 +14,12 @@ Example:
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 from sklearn.metrics import roc_auc_score
 
 from wvn.errors import InputError
 
-__all__ = ["auroc", "pixel_accuracy"]
+__all__ = ["auroc", "best_threshold_accuracy", "pixel_accuracy"]
 
 
 def pixel_accuracy(
@@ -78,3 +79,29 @@ def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
     if y.size == 0 or y.min() == y.max():
         return float("nan")
     return float(roc_auc_score(y, s))
+
+
+def best_threshold_accuracy(
+    scores: NDArray[np.floating], labels: NDArray[np.bool_]
+) -> tuple[float, float]:
+    """``(accuracy, threshold)``: the best pixel accuracy of ``scores >= threshold`` against
+    ``labels`` (both ``(N,)``) over all thresholds, and the threshold reaching it.
+
+    An oracle on the data it is scored on (diagnosis only: it says how much accuracy a better
+    threshold could give, separating the threshold rule from the ranking). ``(nan, nan)`` if empty.
+    """
+    s = np.asarray(scores, np.float64).ravel()
+    y = np.asarray(labels, bool).ravel()
+    if s.size == 0:
+        return float("nan"), float("nan")
+    order = np.argsort(-s, kind="stable")
+    s, y = s[order], y[order]
+    # predicting the first k (highest) traversable: k = 0..N, only at ends of runs of equal scores
+    ends = np.concatenate([[0], np.flatnonzero(np.diff(s) != 0) + 1, [s.size]])
+    tp = np.concatenate([[0], np.cumsum(y)])[ends]
+    fp = ends - tp
+    correct = tp + (int((~y).sum()) - fp)
+    best = int(np.argmax(correct))
+    k = int(ends[best])
+    thr = float(s[k - 1]) if k > 0 else float(np.nextafter(s[0], np.inf))
+    return float(correct[best] / s.size), thr

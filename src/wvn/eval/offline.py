@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from wvn.config import WVNConfig, load_config_dict, merge_dicts
 from wvn.errors import InputError
 from wvn.eval.feature_study import path_trapezoid
-from wvn.eval.metrics import auroc
+from wvn.eval.metrics import auroc, best_threshold_accuracy
 from wvn.features.backbones import Backbone, build_backbone
 from wvn.features.extractor import ExtractedFeatures, FeatureExtractor
 from wvn.pipeline import Prediction, WVNPipeline
@@ -45,7 +45,6 @@ __all__ = [
     "DATASETS",
     "LabelledFrame",
     "Scores",
-    "best_threshold_accuracy",
     "contiguous_blocks",
     "horizon_row",
     "leave_one_group_out",
@@ -169,22 +168,6 @@ def leave_one_group_out(frames: Sequence[LabelledFrame]) -> list[tuple[str, list
 # --- metrics ------------------------------------------------------------------------------------
 
 
-def best_threshold_accuracy(scores: NDArray[np.floating], labels: NDArray[np.bool_]) -> float:
-    """Highest pixel accuracy of ``scores >= t`` against ``labels`` over every threshold ``t``."""
-    s = np.asarray(scores, np.float64).ravel()
-    y = np.asarray(labels, bool).ravel()
-    if s.size == 0:
-        return float("nan")
-    order = np.argsort(-s, kind="stable")
-    s, y = s[order], y[order]
-    # predicting the first k (highest) positive: correct = positives among them + negatives after
-    tp = np.concatenate([[0], np.cumsum(y)])
-    fp = np.concatenate([[0], np.cumsum(~y)])
-    tn = fp[-1] - fp
-    valid_k = np.concatenate([[True], s[1:] != s[:-1], [True]])  # cut only between distinct scores
-    return float(((tp + tn)[valid_k]).max() / s.size)
-
-
 def horizon_row(frames: Sequence[LabelledFrame]) -> float:
     """The fraction of the image height below which "traversable" scores best on ``frames``."""
     fractions = np.linspace(0.0, 1.0, 101)
@@ -259,7 +242,7 @@ def score_frames(
         steps=steps,
         threshold=float(threshold),
         pixel_accuracy=float((pred == y).mean()),
-        pixel_accuracy_best_threshold=best_threshold_accuracy(s, y),
+        pixel_accuracy_best_threshold=best_threshold_accuracy(s, y)[0],
         auroc=auroc(s, y),
         auroc_lower_half=auroc(np.concatenate(lower_s), np.concatenate(lower_y)),
         horizon_baseline_accuracy=h_correct / max(int(s.size), 1),

@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from wvn.config import DemoConfig, WVNConfig
 from wvn.errors import InputError
-from wvn.eval.metrics import auroc
+from wvn.eval.metrics import auroc, best_threshold_accuracy
 from wvn.eval.visualize import overlay_panel, write_png
 from wvn.features.extractor import ExtractedFeatures
 from wvn.features.pooling import segments_to_pixels
@@ -51,7 +51,7 @@ from wvn.pipeline import WVNPipeline
 from wvn.sim.diagnostics import (
     GroundScoreLog,
     SupervisionLog,
-    best_threshold_accuracy,
+    finite_or_none,
     per_class_scores,
 )
 from wvn.sim.layout import BLOCKING_KINDS, resample_polyline
@@ -499,8 +499,8 @@ class _Evaluator:
             for v in self.views
         ]
         return {
-            "pixel_accuracy_best_threshold": _finite(best),
-            "best_threshold": _finite(thr),
+            "pixel_accuracy_best_threshold": finite_or_none(best),
+            "best_threshold": finite_or_none(thr),
             "per_class": per_class_scores(
                 classes, travs, masks, gts, confs, thr if np.isfinite(thr) else None
             ),
@@ -530,10 +530,6 @@ def _path_length(points: Sequence[NDArray[np.float64]], closed: bool = False) ->
     if closed:
         p = np.vstack([p, p[:1]])
     return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
 
 
 @dataclass
@@ -685,15 +681,15 @@ def _metrics(
     return {
         "world": sc.world,
         "seed": sc.seed,
-        "pixel_accuracy": _finite(final.pixel_accuracy),
+        "pixel_accuracy": finite_or_none(final.pixel_accuracy),
         "pixel_accuracy_best_threshold": diagnosis["pixel_accuracy_best_threshold"],
         "best_threshold": diagnosis["best_threshold"],
-        "auroc": _finite(final.auroc),
-        "auroc_lower_half": _finite(final.auroc_lower_half),
-        "horizon_baseline_accuracy": _finite(horizon_accuracy(gts, row)),
+        "auroc": finite_or_none(final.auroc),
+        "auroc_lower_half": finite_or_none(final.auroc_lower_half),
+        "horizon_baseline_accuracy": finite_or_none(horizon_accuracy(gts, row)),
         "horizon_baseline_row": row,
         "horizon_geometric_row": geometric,
-        "horizon_geometric_accuracy": _finite(horizon_accuracy(gts, geometric)),
+        "horizon_geometric_accuracy": finite_or_none(horizon_accuracy(gts, geometric)),
         "threshold": float(pipe.learner.threshold),
         "per_class": diagnosis["per_class"],
         "supervision_by_class": rec.supervision.summary(),
@@ -705,7 +701,7 @@ def _metrics(
         "mission_nodes": len(pipe.mission_graph),
         "supervised_mission_nodes": sum(1 for n in pipe.mission_graph.nodes() if n.supervised),
         "held_out_views": len(evaluate.views),
-        "per_view_accuracy": [_finite(a) for a in final.per_view_accuracy],
+        "per_view_accuracy": [finite_or_none(a) for a in final.per_view_accuracy],
         "image_size": [sc.image_height, sc.image_width],
         "backbone": cfg.backbone.name,
         "input_size": list(cfg.backbone.input_size),

@@ -21,7 +21,7 @@ __all__ = [
     "CLASS_NAMES",
     "GroundScoreLog",
     "SupervisionLog",
-    "best_threshold_accuracy",
+    "finite_or_none",
     "per_class_scores",
 ]
 
@@ -41,34 +41,9 @@ CLASS_NAMES: dict[int, str] = {
 _N = len(TerrainClass)
 
 
-def _finite(x: float) -> float | None:
+def finite_or_none(x: float) -> float | None:
+    """``x`` as a float, or ``None`` when it is NaN or infinite (JSON has neither)."""
     return float(x) if np.isfinite(x) else None
-
-
-def best_threshold_accuracy(
-    scores: NDArray[np.floating], labels: NDArray[np.bool_]
-) -> tuple[float, float]:
-    """``(accuracy, threshold)``: the best pixel accuracy of ``scores >= threshold`` against
-    ``labels`` (both ``(N,)``) over all thresholds, and the threshold reaching it.
-
-    An oracle on the data it is scored on (diagnosis only: it says how much accuracy a better
-    threshold could give, separating the threshold rule from the ranking). ``(nan, nan)`` if empty.
-    """
-    s = np.asarray(scores, np.float64).ravel()
-    y = np.asarray(labels, bool).ravel()
-    if s.size == 0:
-        return float("nan"), float("nan")
-    order = np.argsort(-s, kind="stable")
-    s, y = s[order], y[order]
-    # predicting the first k (highest) traversable: k = 0..N, only at ends of runs of equal scores
-    ends = np.concatenate([[0], np.flatnonzero(np.diff(s) != 0) + 1, [s.size]])
-    tp = np.concatenate([[0], np.cumsum(y)])[ends]
-    fp = ends - tp
-    correct = tp + (int((~y).sum()) - fp)
-    best = int(np.argmax(correct))
-    k = int(ends[best])
-    thr = float(s[k - 1]) if k > 0 else float(np.nextafter(s[0], np.inf))
-    return float(correct[best] / s.size), thr
 
 
 def per_class_scores(
@@ -85,7 +60,7 @@ def per_class_scores(
     ``mean_traversability``, (given ``confidence``) ``mean_confidence`` and (given
     ``best_threshold``) ``traversable_rate_best_threshold``, the rate with
     ``traversability >= best_threshold`` as the mask (diagnosis, see
-    :func:`best_threshold_accuracy`).
+    :func:`wvn.eval.metrics.best_threshold_accuracy`).
 
     Keys are :data:`CLASS_NAMES`; fractions sum to 1 over the classes returned.
     """
@@ -121,7 +96,7 @@ def per_class_scores(
         entry: dict[str, Any] = {
             "fraction": float(count[k] / total),
             "traversable_rate": float(trav_pred[k] / count[k]),
-            "accuracy": _finite(correct[k] / known[k]) if known[k] else None,
+            "accuracy": finite_or_none(correct[k] / known[k]) if known[k] else None,
             "mean_traversability": float(trav_sum[k] / count[k]),
         }
         if confidence is not None:
