@@ -22,7 +22,6 @@ from wvn.errors import ConfigError, WVNError
 __all__ = ["main", "parse_overrides"]
 
 
-
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["learning.lr=5e-4", ...]`` -> nested dict (values parsed as YAML scalars)."""
     out: dict[str, Any] = {}

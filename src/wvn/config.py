@@ -170,10 +170,22 @@ class RobotConfig:
     base_to_ground: float = 0.0
     """Distance from the base frame origin down its -z axis to the ground, m; footprints are drawn
     on that plane. 0 when ``T_world_base`` already lies on the ground (a footprint frame)."""
+    height: float = 0.5
+    """Height above the ground of the volume the robot's body sweeps, m: with a depth image, the
+    points inside it at a later supervision node are labelled with that node's score
+    (:mod:`wvn.supervision.volume`). The simulated robot's box reaches 0.5 m."""
+    ground_margin: float = 0.1
+    """How far below the ground plane the swept volume reaches, m, so the ground the robot stood
+    on (uneven, or seen with depth noise) lies inside it."""
 
     def __post_init__(self) -> None:
         if not self.base_to_ground >= 0.0:
             raise ConfigError(f"robot.base_to_ground must be >= 0, got {self.base_to_ground}")
+        if not self.height > 0.0 or not self.ground_margin >= 0.0:
+            raise ConfigError(
+                f"robot.height must be > 0 and robot.ground_margin >= 0, got {self.height} and "
+                f"{self.ground_margin}"
+            )
 
 
 @dataclass
@@ -220,6 +232,14 @@ class GraphConfig:
     reproject_range: float | None = None
     """Mission nodes within this distance of the robot get re-labelled when a node is added, m.
     ``None`` uses ``n_sup * d_sup``, the supervision graph's length, as in the paper."""
+    swept_volume: bool = True
+    """Where an image comes with a depth image, label its pixels whose 3-D point lies in the
+    volume the robot's body later swept (:mod:`wvn.supervision.volume`: occlusion-aware, and it
+    labels tall grass walked through above the footprint) instead of reprojecting the footprint;
+    images without depth always use the footprint."""
+    volume_stride: int = 4
+    """Pixel step, at the model input size, of the grid of depth points labelled by the swept
+    volume (4: ~12.5k points at 448 x 448)."""
     overlap: Literal["min", "max", "last"] = "min"
     """How overlapping footprints combine in the auxiliary image ``S``: ``min`` (pessimistic, as the
     reference's ``fmin`` of footprint masks), ``max``, or ``last`` (newer footprints overwrite)."""
@@ -314,6 +334,10 @@ class LearningConfig:
     is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""
     fixed_threshold: float = 0.5
     """Threshold used when ``threshold`` is ``fixed``."""
+    positive_label: float = 0.0
+    """For the threshold rules, a supervised segment counts as traversable (a positive) when its
+    label is at least this, and as untraversable otherwise (the robot was slowed there: mud, deep
+    water); 0: every supervised segment is a positive, as in the paper."""
     seed: int = 0
     """Seed of the network initialisation and batch sampling."""
     max_steps_per_second: float | None = None
@@ -609,6 +633,8 @@ def validate(cfg: WVNConfig) -> None:
         )
     for name in ("d_sup", "d_mis"):
         _positive(f"graph.{name}", getattr(cfg.graph, name))
+    if cfg.graph.volume_stride < 1:
+        raise ConfigError(f"graph.volume_stride must be >= 1, got {cfg.graph.volume_stride}")
     if cfg.graph.n_sup < 2:
         raise ConfigError(f"graph.n_sup must be >= 2, got {cfg.graph.n_sup}")
     _positive("robot.length", cfg.robot.length)
@@ -623,6 +649,10 @@ def validate(cfg: WVNConfig) -> None:
     if not 0.0 <= cfg.learning.threshold_momentum < 1.0:
         raise ConfigError(
             f"learning.threshold_momentum must lie in [0, 1), got {cfg.learning.threshold_momentum}"
+        )
+    if not 0.0 <= cfg.learning.positive_label <= 1.0:
+        raise ConfigError(
+            f"learning.positive_label must lie in [0, 1], got {cfg.learning.positive_label}"
         )
     if not 0.0 <= cfg.learning.dropout < 1.0:
         raise ConfigError(f"learning.dropout must lie in [0, 1), got {cfg.learning.dropout}")

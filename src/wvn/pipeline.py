@@ -39,6 +39,7 @@ from wvn.learning import Batch, Learner, StepResult
 from wvn.learning.checkpoint import load_checkpoint, save_checkpoint
 from wvn.supervision import TraversabilityScorer, footprint_track, segment_labels
 from wvn.supervision.reprojection import AuxiliaryImage, update_auxiliary_images
+from wvn.supervision.volume import VolumeLabels, depth_points
 
 __all__ = ["ImageResult", "Prediction", "WVNPipeline"]
 
@@ -171,7 +172,12 @@ class WVNPipeline:
         return score
 
     def add_image(
-        self, t: float, image: object, camera: CameraInfo | None, T_world_base: object
+        self,
+        t: float,
+        image: object,
+        camera: CameraInfo | None,
+        T_world_base: object,
+        depth: object | None = None,
     ) -> ImageResult:
         """Feed one camera frame: predict it and, every ``d_mis``, store it as a mission node.
 
@@ -180,10 +186,13 @@ class WVNPipeline:
             image: ``(H, W, 3)`` uint8 RGB at the camera's native size (``camera.height x width``).
             camera: intrinsics and extrinsic of the camera that took ``image``.
             T_world_base: ``(4, 4)`` robot pose at capture time.
+            depth: optional ``(H, W)`` z-depth of the same view, m (not finite or <= 0: no
+                return). With ``graph.swept_volume`` a mission node made from this frame is
+                labelled by the volume the robot later sweeps, not by the reprojected footprint.
 
         Raises:
             InputError: a corrupt/empty image, a missing camera info, a size mismatch with the
-                camera info, or a bad pose. No state changes then.
+                camera info, a depth image of another size, or a bad pose. No state changes then.
         """
         rgb = check_image(image)
         if camera is None:
@@ -193,6 +202,7 @@ class WVNPipeline:
                 f"image is {rgb.shape[1]}x{rgb.shape[0]} but camera info says "
                 f"{camera.width}x{camera.height}"
             )
+        depth_m = _check_depth(depth, rgb.shape[:2])
         pose = check_pose(T_world_base, "T_world_base")
         t = _check_time(t)
         self._begin_inference()
@@ -209,6 +219,8 @@ class WVNPipeline:
                 node = self._make_node(t, pose, cam, extracted, encode_image=not background)
                 self._observe(extracted)
                 self.mission_graph.add(node)
+                if depth_m is not None and self.cfg.graph.swept_volume:
+                    self.mission_graph.set_relabel_state(node, self._volume_labels(node, depth_m))
                 if background:
                     image = extracted.image if self.cfg.graph.keep_images else None
                     if image is rgb:  # not resized: the caller may reuse its buffer
@@ -483,12 +495,15 @@ class WVNPipeline:
             return done
 
     def _update_labels(self, pose: NDArray[np.float64], background: bool = False) -> int:
-        """Graph interaction: reproject the footprint track into every mission node in range.
+        """Graph interaction: relabel every mission node in range from the supervision track.
 
-        Each node keeps its auxiliary image ``S`` until frozen (:class:`AuxiliaryImage`): an
-        interaction fills only the footprints new or scored lower since, for all nodes in one
-        batch, and gives the same ``S`` as reprojecting the whole track. With ``background`` (the
-        worker thread) it yields to inference before the reprojection and before each node.
+        Nodes made with a depth image (and ``graph.swept_volume``) are labelled by the volume the
+        robot's body swept (:class:`~wvn.supervision.volume.VolumeLabels`); the others by the
+        footprint track reprojected into them. Each footprint node keeps its auxiliary image
+        ``S`` until frozen (:class:`AuxiliaryImage`): an interaction fills only the footprints new
+        or scored lower since, for all nodes in one batch, and gives the same ``S`` as
+        reprojecting the whole track. With ``background`` (the worker thread) it yields to
+        inference before the reprojection and before each node.
         """
         self.graph_interactions += 1
         poses, scores = self.supervision_graph.track()
@@ -496,15 +511,20 @@ class WVNPipeline:
             return 0
         polygons, poly_scores = footprint_track(poses, scores, self.cfg.robot)
         h, w = self.cfg.backbone.input_size
-        count = 0
         nodes = [
             n
             for n in self.mission_graph.nodes_in_range(pose[:3, 3], self.reproject_range)
             if n.segments is not None
         ]
+        volumes = [(n, self.mission_graph.relabel_state(n)) for n in nodes]
+        count = self._label_volumes(
+            [(n, v) for n, v in volumes if isinstance(v, VolumeLabels)], poses, scores, background
+        )
+        nodes = [n for n, v in volumes if not isinstance(v, VolumeLabels)]
         if not nodes:
+            self.relabelled_total += count
             self.mission_graph.freeze_out_of_range(pose[:3, 3], self.reproject_range)
-            return 0
+            return count
         # Culling the polygons outside each view first changes no label (they paint no pixel)
         # and keeps the reprojection on its batched path: 3-5x faster on a forward camera.
         visible = _visible_polygons(
@@ -539,6 +559,43 @@ class WVNPipeline:
         self.mission_graph.freeze_out_of_range(pose[:3, 3], self.reproject_range)
         self.relabelled_total += count
         return count
+
+    def _label_volumes(
+        self,
+        nodes: list[tuple[MissionNode, VolumeLabels]],
+        poses: NDArray[np.float64],
+        scores: NDArray[np.float64],
+        background: bool,
+    ) -> int:
+        """Graph interaction for the nodes with depth: score their points by the swept volume of
+        the track, then relabel the segments that hold any (others keep their labels)."""
+        count = 0
+        for node, volume in nodes:
+            if background:
+                self._yield_to_inference()
+            volume.update(poses, scores, self.cfg.robot)
+            seg = node.segments
+            if seg is None:
+                continue
+            labels, hit = volume.segment_labels(seg, node.features.shape[0])
+            if hit.any():
+                self.mission_graph.update_labels(
+                    node, np.where(hit, labels, node.labels).astype(np.float32)
+                )
+                count += 1
+        return count
+
+    def _volume_labels(self, node: MissionNode, depth: NDArray[np.float32]) -> VolumeLabels:
+        """The swept-volume labelling state of a new node: its depth points on a grid at the
+        model input size."""
+        h, w = self.cfg.backbone.input_size
+        if depth.shape != (h, w):
+            depth = np.asarray(
+                cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST), dtype=np.float32
+            )
+        stride = self.cfg.graph.volume_stride
+        pts, rows, cols = depth_points(depth, node.K, node.T_world_cam, stride)
+        return VolumeLabels(pts, rows, cols)
 
     def _auxiliary_image(self, node: MissionNode) -> AuxiliaryImage:
         """The auxiliary image a mission node keeps between graph interactions (a new one at
@@ -639,6 +696,21 @@ def _planar_twist(v: object, name: str) -> NDArray[np.float64]:
     if arr.shape == (6,):
         arr = arr[[0, 1, 5]]
     return check_vector(arr, 3, name)
+
+
+def _check_depth(depth: object | None, size: tuple[int, int]) -> NDArray[np.float32] | None:
+    """``depth`` as ``(H, W)`` float32 matching the image ``size``, or ``None``."""
+    if depth is None:
+        return None
+    try:
+        d = np.asarray(depth, dtype=np.float32)
+    except (TypeError, ValueError) as e:
+        raise InputError(
+            f"depth must be an (H, W) array of metres, got {type(depth).__name__}"
+        ) from e
+    if d.shape != size:
+        raise InputError(f"depth must have the image's shape {size}, got {d.shape}")
+    return d
 
 
 def _check_time(t: float) -> float:

@@ -86,9 +86,7 @@ def test_protocol_learns_the_synthetic_path_on_held_out_groups(tmp_path: Path) -
             "segmentation": {"n_segments": 30},
         }
     )
-    r = run_protocol(
-        "synthetic", cfg, seeds=(0,), steps=(20, 60), frames=frames, out_dir=tmp_path
-    )
+    r = run_protocol("synthetic", cfg, seeds=(0,), steps=(20, 60), frames=frames, out_dir=tmp_path)
     # an overlay of every held-out frame at every step count
     assert len(list(tmp_path.glob("step000[26]0_f*.png"))) == 12
     assert [x["fold"] for x in r["runs"]] == ["a", "a", "b", "b", "c", "c"]

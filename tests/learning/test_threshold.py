@@ -7,7 +7,13 @@ import pytest
 import torch
 
 from wvn.errors import InputError
-from wvn.learning.threshold import adaptive_threshold, roc_samples, threshold_at_fpr
+from wvn.learning.threshold import (
+    adaptive_threshold,
+    log_odds_midpoint,
+    midpoint_threshold,
+    roc_samples,
+    threshold_at_fpr,
+)
 
 # 5 positives, 4 negatives, sorted by score
 SCORES = np.array([0.95, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2])
@@ -78,3 +84,22 @@ def test_roc_samples_positives_supervised_negatives_unconfident() -> None:
     assert binary.tolist() == [1, 0, 1, 0]
     assert adaptive_threshold(trav, labels, conf, 0.5) == pytest.approx(0.2)
     assert adaptive_threshold(trav, labels, torch.ones(5), 0.5) is None
+
+
+def test_slowed_supervised_segments_are_negatives_above_positive_label() -> None:
+    # segment 0 was walked but the robot was slowed there (label 0.2): a negative at 0.5
+    trav = torch.tensor([0.6, 0.9, 0.8, 0.3, 0.1])
+    labels = torch.tensor([0.2, 1.0, 0.9, 0.0, 0.0])
+    conf = torch.tensor([0.9, 0.9, 0.9, 0.9, 0.1])
+    scores, binary = roc_samples(trav, labels, conf, positive_label=0.5)
+    np.testing.assert_allclose(scores, [0.6, 0.9, 0.8, 0.1], rtol=1e-6)
+    assert binary.tolist() == [0, 1, 1, 0]
+    # the paper's rule (0): the slowed segment is a positive
+    assert roc_samples(trav, labels, conf)[1].tolist() == [1, 1, 1, 0]
+    paper = midpoint_threshold(trav, labels)
+    slowed = midpoint_threshold(trav, labels, positive_label=0.5)
+    assert paper is not None and slowed is not None
+    # positives 0.8, 0.9 against negatives 0.6, 0.3, 0.1: median positive rises, negative rises
+    expected = log_odds_midpoint(np.array([0.9, 0.8]), np.array([0.6, 0.3, 0.1]))
+    assert slowed == pytest.approx(expected)
+    assert slowed != pytest.approx(paper)

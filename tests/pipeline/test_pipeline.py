@@ -16,6 +16,7 @@ import pytest
 from wvn import CameraInfo, InputError, WVNConfig, WVNPipeline
 from wvn.config import load_config_dict
 from wvn.errors import CheckpointError
+from wvn.supervision.volume import VolumeLabels
 
 H, W = 96, 128
 T_BASE_CAM = np.array(
@@ -223,3 +224,50 @@ def test_background_learning_while_inferring() -> None:
         pipe.resume_learning()
     finally:
         pipe.stop_learning()
+
+
+def ground_depth(T_world_base: np.ndarray) -> np.ndarray:
+    """z-depth of the analytic world's ground plane seen from ``T_world_base`` (inf above it and
+    beyond the wall at 12 m, like :func:`render`)."""
+    T_wc = T_world_base @ T_BASE_CAM
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    K = CAMERA.K
+    rays_c = np.stack(
+        [(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(u)], -1
+    )
+    rays_w = rays_c @ T_wc[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -T_wc[2, 3] / rays_w[..., 2]
+    return np.where((s > 0) & (s < 12.0), s, np.inf)
+
+
+def test_depth_images_label_by_the_swept_volume() -> None:
+    pipe = WVNPipeline(small_config())
+    speed, rate = 0.5, 20.0
+    for i in range(int(4.0 / speed * rate)):
+        t = i / rate
+        T = pose(speed * t)
+        pipe.add_proprioception(t, T, [speed, 0, 0], [speed, 0, 0])
+        if i % 4 == 0:
+            img, _ = render(T, seed=i)
+            pipe.add_image(t, img, CAMERA, T, depth=ground_depth(T))
+    first = pipe.mission_graph.nodes()[0]
+    assert first.supervised and first.segments is not None
+    _, gt = render(first.T_world_base, seed=0)
+    labelled = np.flatnonzero(first.labels > 0)
+    assert np.mean([gt[first.segments == s].mean() for s in labelled]) > 0.6
+    newest = pipe.mission_graph.nodes()[-1]
+    assert isinstance(pipe.mission_graph.relabel_state(newest), VolumeLabels)
+    # on this open, flat ground the footprint labels about the same segments
+    off = WVNPipeline(small_config(graph={"swept_volume": False}))
+    walk(off, distance=4.0)
+    a, b = set(labelled), set(np.flatnonzero(off.mission_graph.nodes()[0].labels > 0))
+    assert len(a & b) / len(a | b) > 0.5
+
+
+def test_a_depth_image_of_the_wrong_size_is_rejected() -> None:
+    pipe = WVNPipeline(small_config())
+    img, _ = render(pose(0.0))
+    with pytest.raises(InputError, match="depth must have the image's shape"):
+        pipe.add_image(0.0, img, CAMERA, pose(0.0), depth=np.ones((H, W + 1)))
+    assert len(pipe.mission_graph) == 0

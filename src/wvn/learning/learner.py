@@ -353,9 +353,9 @@ class Learner:
         with the last one (``learning.threshold_momentum``); the first one is taken as it is."""
         lc = self.cfg.learning
         if lc.threshold == "midpoint":
-            new = midpoint_threshold(trav, labels)
+            new = midpoint_threshold(trav, labels, lc.positive_label)
         else:
-            new = adaptive_threshold(trav, labels, conf, lc.fpr)
+            new = adaptive_threshold(trav, labels, conf, lc.fpr, lc.positive_label)
         if new is None:
             return
         m = lc.threshold_momentum if self._threshold_updates > 0 else 0.0

@@ -5,6 +5,11 @@ supervised segments (``label != 0``) as positives and the unsupervised segments 
 below 0.5 as negatives; the threshold is read off where the false-positive rate reaches the target
 (``LearningConfig.fpr``, 0.15 in the paper).
 
+A supervised segment whose label is below ``positive_label`` (the robot was slowed or stopped
+there: mud, water) is a negative for both rules here, not a positive: the robot's own
+measurement says it is not traversable. ``positive_label = 0`` gives the paper's rule, where every
+supervised segment is a positive.
+
 Rule of :func:`threshold_at_fpr`: a sample is classified positive when ``score >= threshold``
 (the convention of ``sklearn.metrics.roc_curve``). Among the ROC's thresholds (every distinct score,
 ``drop_intermediate=False``) the *lowest* one whose FPR is ``<= fpr`` is returned: it gives the
@@ -75,8 +80,16 @@ def threshold_at_fpr(scores: np.ndarray, labels: np.ndarray, fpr: float) -> floa
     return float(thresholds[i])
 
 
+def _split(labels: Tensor, positive_label: float) -> tuple[Tensor, Tensor]:
+    """``(positive, slowed)`` masks: supervised segments at or above ``positive_label``, and the
+    supervised ones below it."""
+    supervised = labels != 0
+    positive = supervised & (labels >= positive_label)
+    return positive, supervised & ~positive
+
+
 def roc_samples(
-    traversability: Tensor, labels: Tensor, confidence: Tensor
+    traversability: Tensor, labels: Tensor, confidence: Tensor, positive_label: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Self-supervised ROC samples of a batch.
 
@@ -84,23 +97,29 @@ def roc_samples(
         traversability: ``(N,)`` predicted traversability.
         labels: ``(N,)`` supervision, 0 = unsupervised.
         confidence: ``(N,)`` confidence.
+        positive_label: supervised labels below this are negatives (see the module docstring).
 
     Returns:
-        ``(scores (M,), binary labels (M,))`` over the positives (``label != 0``) and the negatives
-        (``label == 0`` and ``confidence < 0.5``); other segments are left out.
+        ``(scores (M,), binary labels (M,))`` over the positives (``label >= positive_label``,
+        ``label != 0``) and the negatives (supervised below ``positive_label``, or unsupervised
+        with ``confidence < 0.5``); other segments are left out.
     """
-    positive = labels != 0
-    negative = ~positive & (confidence < NEGATIVE_CONFIDENCE)
+    positive, slowed = _split(labels, positive_label)
+    negative = slowed | ((labels == 0) & (confidence < NEGATIVE_CONFIDENCE))
     keep = positive | negative
     scores = traversability.detach()[keep].double().cpu().numpy()
     return scores, positive[keep].cpu().numpy().astype(np.int64)
 
 
 def adaptive_threshold(
-    traversability: Tensor, labels: Tensor, confidence: Tensor, fpr: float
+    traversability: Tensor,
+    labels: Tensor,
+    confidence: Tensor,
+    fpr: float,
+    positive_label: float = 0.0,
 ) -> float | None:
     """:func:`threshold_at_fpr` on the batch's :func:`roc_samples`; ``None`` if a class is empty."""
-    scores, binary = roc_samples(traversability, labels, confidence)
+    scores, binary = roc_samples(traversability, labels, confidence, positive_label)
     n_pos = int(binary.sum())
     if n_pos == 0 or n_pos == binary.size:
         return None
@@ -148,11 +167,13 @@ def log_odds_midpoint(positive: np.ndarray, negative: np.ndarray) -> float:
     return sigmoid(0.5 * (np.median(_logit(pos)) + np.median(_logit(neg))))
 
 
-def midpoint_threshold(traversability: Tensor, labels: Tensor) -> float | None:
-    """:func:`log_odds_midpoint` of a batch: supervised segments (``label != 0``) against the
-    unsupervised ones; ``None`` if either is empty."""
+def midpoint_threshold(
+    traversability: Tensor, labels: Tensor, positive_label: float = 0.0
+) -> float | None:
+    """:func:`log_odds_midpoint` of a batch: supervised segments (``label != 0``, at or above
+    ``positive_label``) against all others; ``None`` if either is empty."""
     t = traversability.detach().double().cpu().numpy()
-    positive = (labels != 0).cpu().numpy()
+    positive = _split(labels, positive_label)[0].cpu().numpy()
     if positive.all() or not positive.any():
         return None
     return log_odds_midpoint(t[positive], t[~positive])

@@ -566,7 +566,7 @@ def _on_frame(
     T_world_base: NDArray[np.float64],
 ) -> None:
     """Feed one camera frame (odometry pose ``T_world_base``), then learn or evaluate."""
-    res = pipe.add_image(rec.t, frame.rgb, frame.camera, T_world_base)
+    res = pipe.add_image(rec.t, frame.rgb, frame.camera, T_world_base, depth=frame.depth)
     if res.mission_node is not None and res.mission_node.segments is not None:
         rec.supervision.add(res.mission_node, frame.classes)
     rec.demo_gts.append(frame.gt)
