@@ -1,8 +1,15 @@
-"""Command line: ``wvn demo``, ``wvn run LOG``, ``wvn bench``, ``wvn config``.
+"""Command line: ``wvn demo``, ``wvn record``, ``wvn run LOG``, ``wvn bench``, ``wvn config``.
 
 Each subcommand is one typed function returning an exit code. Options that are parameters of the
-system come from the configuration (``--config FILE`` and ``--set section.key=value``), not from
-flags of their own.
+system come from the configuration, not from flags of their own. The configuration is built in
+layers, each overriding the keys it names in the ones before (nested keys one by one): the
+defaults, then ``--preset NAME``, then ``--config FILE``, then each ``--set section.key=value`` in
+the order given. ``--set key=`` (nothing after ``=``) sets an empty string (an empty topic name:
+that topic is not read); ``--set key=null`` sets ``None``.
+
+Exit codes: 0 success; 2 an error (bad option, configuration, input or path; the message names
+it); 3 ``wvn run`` finished but learned nothing or skipped most of its input (``--allow-empty``
+accepts such a run).
 """
 
 from __future__ import annotations
@@ -16,41 +23,99 @@ from typing import Any
 
 import yaml
 
-from wvn.config import PRESETS, WVNConfig, config_to_dict, load_config, merge_dicts
-from wvn.errors import ConfigError, WVNError
+from wvn import __version__
+from wvn.config import (
+    PRESETS,
+    WVNConfig,
+    config_to_dict,
+    load_config_dict,
+    merge_dicts,
+    read_config_file,
+)
+from wvn.errors import ConfigError, InputError, WVNError
 
-__all__ = ["main", "parse_overrides"]
+__all__ = ["EXIT_EMPTY", "EXIT_ERROR", "build_parser", "main", "parse_overrides"]
 
+EXIT_ERROR = 2
+"""Exit code of a run stopped by an error (also argparse's for a bad option)."""
+EXIT_EMPTY = 3
+"""Exit code of a ``wvn run`` that learned nothing or skipped most of its input."""
+
+_PRECEDENCE = (
+    "Configuration layers, later ones overriding the keys they name: defaults, --preset, "
+    "--config, then each --set in order."
+)
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """``["learning.lr=5e-4", ...]`` -> nested dict (values parsed as YAML scalars)."""
+    """``["learning.lr=5e-4", ...]`` -> nested dict (values parsed as YAML scalars).
+
+    An empty value (``topics.image=``) is the empty string, not ``None`` (write ``null`` for that).
+    """
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
             raise ConfigError(f"--set expects section.key=value, got {item!r}")
         key, raw = item.split("=", 1)
+        if not key or any(not p for p in key.split(".")):
+            raise ConfigError(f"--set expects section.key=value, got {item!r}")
         node = out
         parts = key.split(".")
         for p in parts[:-1]:
             node = node.setdefault(p, {})
-        node[parts[-1]] = yaml.safe_load(raw)
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {item!r}: {p} was set to a value before")
+        try:
+            node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {item!r}: the value is not valid YAML: {exc}") from exc
     return out
 
 
-def _config(args: argparse.Namespace) -> WVNConfig:
-    overrides: dict[str, Any] = {}
+def _layers(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The merged configuration mapping: preset, file, ``extra`` (command flags), ``--set``."""
+    data: dict[str, Any] = {}
     if getattr(args, "preset", None):
-        overrides = dict(PRESETS[args.preset])
-    overrides = merge_dicts(overrides, parse_overrides(args.set or []))
-    return load_config(args.config, overrides)
+        data = merge_dicts(data, PRESETS[args.preset])
+    if getattr(args, "config", None) is not None:
+        data = merge_dicts(data, read_config_file(args.config))
+    if extra:
+        data = merge_dicts(data, extra)
+    return merge_dicts(data, parse_overrides(getattr(args, "set", None) or []))
+
+
+def _config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> WVNConfig:
+    return load_config_dict(_layers(args, extra))
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from wvn.replay import replay
+    cfg = _config(args)
+    from wvn.replay import empty_reason, replay
 
-    metrics = replay(args.log, args.out, _config(args))
+    metrics = replay(args.log, args.out, cfg, progress=not args.quiet)
     print(json.dumps({k: v for k, v in metrics.items() if k != "overlays"}, indent=2))
+    reason = empty_reason(metrics, cfg.replay)
+    if reason is not None and not args.allow_empty:
+        print(f"wvn run: {reason} (--allow-empty accepts such a run)", file=sys.stderr)
+        return EXIT_EMPTY
+    return 0
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    sim = {k: v for k, v in (("world", args.world), ("seed", args.seed)) if v is not None}
+    cfg = _config(args, {"sim": sim})
+    duration = cfg.sim.demo_duration if args.duration is None else args.duration
+    if not duration > 0:
+        raise InputError(f"--duration must be > 0 s, got {duration}")
+    if args.out.exists():
+        raise InputError(f"--out {args.out} exists already; wvn record only creates new bags")
+    from wvn.sim import build_world, record_demonstration
+
+    world = build_world(cfg.sim.world, cfg.sim.seed, cfg.sim)
+    counts = record_demonstration(
+        args.out, world, cfg, duration, compressed=args.compressed, progress=not args.quiet
+    )
+    print(json.dumps({"bag": str(args.out), "messages": counts}, indent=2))
     return 0
 
 
@@ -76,25 +141,53 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    print(yaml.safe_dump(config_to_dict(_config(args)), sort_keys=False))
+    from wvn.config_doc import commented_yaml
+
+    if args.check is not None:
+        try:
+            load_config_dict(read_config_file(args.check))
+        except ConfigError as exc:
+            raise ConfigError(f"{args.check}: {exc}") from exc
+        print(f"{args.check}: a valid wvn configuration")
+        return 0
+    cfg = _config(args)
+    print(commented_yaml(cfg) if not args.plain else _plain_yaml(cfg), end="")
     return 0
 
 
+def _plain_yaml(cfg: WVNConfig) -> str:
+    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False)
+
+
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, default=None, help="YAML configuration file")
-    p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named configuration")
-    p.add_argument(
+    g = p.add_argument_group("configuration", _PRECEDENCE)
+    g.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
+        help="named configuration, the first layer over the defaults",
+    )
+    g.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="YAML configuration file (see `wvn config`); overrides the preset's keys",
+    )
+    g.add_argument(
         "--set",
         action="append",
         metavar="SECTION.KEY=VALUE",
-        help="override one configuration value",
+        help="override one value (YAML scalar; repeatable, last wins); `KEY=` is the empty "
+        "string (empty topic: not read), `KEY=null` is None",
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="wvn", description="Wild Visual Navigation")
-    sub = parser.add_subparsers(dest="command", required=True)
+def _quiet(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
 
+
+def _add_demo(sub: Any) -> None:
     demo = sub.add_parser("demo", help="learn online in a simulated field world and evaluate")
     _common(demo)
     demo.add_argument(
@@ -103,30 +196,113 @@ def build_parser() -> argparse.ArgumentParser:
         help="world preset: hilly, forest, grass-lake or flat (default: sim.world, hilly)",
     )
     demo.add_argument("--seed", type=int, default=None, help="world seed (default: sim.seed, 0)")
-    demo.add_argument("--out", default="out/demo", help="output folder")
-    demo.add_argument("--quiet", action="store_true", help="no progress bar")
+    demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    _quiet(demo)
     demo.set_defaults(func=_cmd_demo)
 
-    run = sub.add_parser("run", help="replay a recorded log through the online loop")
+
+def _add_record(sub: Any) -> None:
+    rec = sub.add_parser(
+        "record",
+        help="record a simulated demonstration to a ROS 2 bag (MCAP) that `wvn run` replays",
+        description="Drive the demonstration route of a simulated world and record it with the "
+        "topics of docs/LOG_FORMAT.md (camera info before each image). Then: "
+        "`wvn run BAG --out DIR`.",
+    )
+    _common(rec)
+    rec.add_argument(
+        "--world",
+        default=None,
+        help="world preset: hilly, forest, grass-lake or flat (default: sim.world, hilly)",
+    )
+    rec.add_argument("--seed", type=int, default=None, help="world seed (default: sim.seed, 0)")
+    rec.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="simulated seconds to record (default: sim.demo_duration, 120)",
+    )
+    rec.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="BAG",
+        help="bag folder to create (must not exist)",
+    )
+    rec.add_argument(
+        "--compressed", action="store_true", help="JPEG CompressedImage instead of raw rgb8 Image"
+    )
+    _quiet(rec)
+    rec.set_defaults(func=_cmd_record)
+
+
+def _add_run(sub: Any) -> None:
+    run = sub.add_parser(
+        "run",
+        help="replay a recorded log through the online loop",
+        description="Replay a log through the online loop; writes overlays, metrics.json and "
+        "checkpoint.pt to --out. Exit 3 when the run learned nothing or skipped more than "
+        "replay.max_skipped_fraction of its images.",
+    )
     _common(run)
     run.add_argument("log", type=Path, help="ROS 2 bag folder (MCAP/sqlite3) or ROS 1 .bag")
     run.add_argument("--out", required=True, type=Path, help="output folder")
+    run.add_argument(
+        "--allow-empty",
+        action="store_true",
+        help="exit 0 even when nothing was learned or most images were skipped",
+    )
+    _quiet(run)
     run.set_defaults(func=_cmd_run)
 
+
+def _add_bench(sub: Any) -> None:
     bench = sub.add_parser("bench", help="per-stage timings, throughput beside learning, memory")
-    bench.add_argument("--device", default="cpu")
+    bench.add_argument("--device", default="cpu", help="torch device: cpu or cuda (default: cpu)")
     bench.add_argument(
         "--backbone",
         default="efficientnet_lite0",
         help="efficientnet_lite0/1/2, vit_s8_random (ViT-S/8 shape, random weights), classical",
     )
-    bench.add_argument("--frames", type=int, default=30)
-    bench.add_argument("--json", type=Path, default=None)
+    bench.add_argument(
+        "--frames", type=int, default=30, help="frames timed per measurement (default: 30)"
+    )
+    bench.add_argument(
+        "--json", type=Path, default=None, metavar="FILE", help="also write the results as JSON"
+    )
     bench.set_defaults(func=_cmd_bench)
 
-    cfg = sub.add_parser("config", help="print the effective configuration as YAML")
+
+def _add_config(sub: Any) -> None:
+    cfg = sub.add_parser(
+        "config",
+        help="print the effective configuration as commented YAML, or check a file",
+        description="Print the configuration (defaults, --preset, --config, --set) as YAML with "
+        "each key's meaning and unit as a comment; the output loads back with --config.",
+    )
     _common(cfg)
+    cfg.add_argument(
+        "--check",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="validate FILE alone: exit 0 if it loads, 2 with the offending key if not",
+    )
+    cfg.add_argument("--plain", action="store_true", help="YAML without the comments")
     cfg.set_defaults(func=_cmd_config)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="wvn",
+        description="Wild Visual Navigation: online self-supervised traversability learning",
+        epilog="Exit codes: 0 success, 2 error, 3 `wvn run` learned nothing or skipped most of "
+        "its input.",
+    )
+    parser.add_argument("--version", action="version", version=f"wvn {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (_add_demo, _add_record, _add_run, _add_bench, _add_config):
+        add(sub)
     return parser
 
 
@@ -136,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         code: int = args.func(args)
     except WVNError as exc:
         print(f"wvn: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_ERROR
     return code
 
 

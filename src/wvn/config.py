@@ -43,6 +43,7 @@ __all__ = [
     "load_config_dict",
     "merge_dicts",
     "preset",
+    "read_config_file",
 ]
 
 
@@ -364,6 +365,15 @@ class ReplayConfig:
     """Write an overlay PNG every this many images (0: none)."""
     max_overlays: int = 50
     """Upper bound on overlay PNGs written by one replay."""
+    max_skipped_fraction: float = 0.5
+    """A replay that skips more than this fraction of the log's images fails (``wvn run`` exit 3,
+    unless ``--allow-empty``), as does one that made no learning step."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_skipped_fraction <= 1.0:
+            raise ConfigError(
+                f"replay.max_skipped_fraction must lie in [0, 1], got {self.max_skipped_fraction}"
+            )
 
 
 @dataclass
@@ -694,7 +704,8 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         return value
     if annotation is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {value!r}")
+            hint = " (write '' for an empty string)" if value is None else ""
+            raise ConfigError(f"{key} must be a string, got {value!r}{hint}")
         return value
     return value
 
@@ -731,21 +742,28 @@ def load_config(
     Raises:
         ConfigError: the file is absent or malformed, a key is unknown, or a value is invalid.
     """
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"configuration file not found: {p}")
-        try:
-            loaded = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"configuration file {p} is not valid YAML: {exc}") from exc
-        if loaded is not None and not isinstance(loaded, dict):
-            raise ConfigError(f"configuration file {p} must contain a mapping at the top level")
-        data = loaded or {}
+    data = read_config_file(path) if path is not None else {}
     if overrides:
         data = merge_dicts(data, overrides)
     return load_config_dict(data)
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """The nested mapping of a YAML configuration file (not yet validated; empty file: ``{}``).
+
+    Raises:
+        ConfigError: the file is absent, is not valid YAML, or is not a mapping at the top level.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"configuration file not found: {p}")
+    try:
+        loaded = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"configuration file {p} is not valid YAML: {exc}") from exc
+    if loaded is not None and not isinstance(loaded, dict):
+        raise ConfigError(f"configuration file {p} must contain a mapping at the top level")
+    return loaded or {}
 
 
 def merge_dicts(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:

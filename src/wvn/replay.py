@@ -4,6 +4,9 @@ The log is a ROS 2 bag (MCAP or sqlite3) or a ROS 1 bag with standard messages o
 :class:`~wvn.config.TopicsConfig`. Odometry samples (paired with the latest command) feed the
 supervision; images (with the latest camera info and odometry pose) are predicted and become
 mission nodes; the learner trains while the log plays. Writes overlays and ``metrics.json``.
+
+The log and the output folder are checked before the heavy modules (torch, the backbone) load, so
+that a wrong path is reported at once.
 """
 
 from __future__ import annotations
@@ -12,15 +15,13 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from wvn.config import WVNConfig
+from wvn.config import ReplayConfig, TopicsConfig, WVNConfig
 from wvn.errors import InputError
-from wvn.eval.metrics import auroc, pixel_accuracy
-from wvn.eval.visualize import overlay_panel, write_png
 from wvn.geometry import CameraInfo
 from wvn.io import (
     CameraInfoEvent,
@@ -31,9 +32,12 @@ from wvn.io import (
     TransformEvent,
     read_log,
 )
-from wvn.pipeline import WVNPipeline
+from wvn.io.bag import DEFAULT_REQUIRED, LogReader
 
-__all__ = ["ReplayStats", "replay"]
+if TYPE_CHECKING:
+    from wvn.pipeline import WVNPipeline
+
+__all__ = ["ReplayStats", "empty_reason", "open_log", "prepare_output", "replay"]
 
 
 @dataclass
@@ -62,6 +66,8 @@ def _gt_metrics(
     traversability: NDArray[np.float32], mask: NDArray[np.bool_], gt_mono8: NDArray[np.uint8]
 ) -> tuple[float, float]:
     """Pixel accuracy and AUROC against a log's mono8 ground truth (255 / 0 / 128 unknown)."""
+    from wvn.eval.metrics import auroc, pixel_accuracy
+
     valid = gt_mono8 != 128
     gt = gt_mono8 == 255
     acc = pixel_accuracy(mask, gt, valid)
@@ -72,21 +78,106 @@ def _gt_metrics(
     return float(acc), float(roc)
 
 
+def open_log(log: str | Path, topics: TopicsConfig) -> LogReader:
+    """Open and validate ``log`` (path, topics, message types) without reading its messages.
+
+    A role whose topic name is empty is not read, and not required.
+    """
+    required = tuple(role for role in DEFAULT_REQUIRED if getattr(topics, role))
+    return read_log(log, topics, required=required, on_error="skip")
+
+
+def prepare_output(out_dir: str | Path) -> Path:
+    """Create the output folder (parents too); raise :class:`InputError` if that is impossible."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"the output folder {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder {out}: {exc}") from exc
+    return out
+
+
+def empty_reason(metrics: dict[str, Any], cfg: ReplayConfig) -> str | None:
+    """Why a replay's result is empty, in one line; ``None`` when it learned and kept its input.
+
+    Empty: no learning step was made, or more than ``cfg.max_skipped_fraction`` of the log's
+    images were skipped (the reasons and their counts are named).
+    """
+    skipped: dict[str, int] = metrics["skipped_images"]
+    n_skipped = sum(skipped.values())
+    total = metrics["images"] + n_skipped
+    if total == 0:
+        return "the log has no image on the image topic; nothing was learned"
+    if n_skipped > cfg.max_skipped_fraction * total:
+        why = ", ".join(f"{reason}: {n}" for reason, n in sorted(skipped.items()))
+        return (
+            f"skipped {n_skipped} of {total} images (more than replay.max_skipped_fraction="
+            f"{cfg.max_skipped_fraction:g}): {why}"
+        )
+    if metrics["learning_steps"] == 0:
+        return (
+            f"no learning step in {metrics['images']} images "
+            f"({metrics['supervised_mission_nodes']} supervised mission nodes); the checkpoint "
+            "is untrained"
+        )
+    return None
+
+
+def _progress_bar(total: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        disable=not enabled,
+        desc="wvn run",
+        unit="frame",
+        dynamic_ncols=True,
+    )
+
+
+def _postfix(stats: ReplayStats, t: float) -> str:
+    """Progress bar text: log time, learning steps, skipped frames, accuracy against log GT."""
+    parts = [f"log t={t:.1f} s", f"learning steps={stats.learning_steps}"]
+    n_skipped = sum(stats.skipped_images.values())
+    if n_skipped:
+        parts.append(f"skipped={n_skipped}")
+    if stats.pixel_accuracy:
+        parts.append(f"pixel acc vs log GT={np.mean(stats.pixel_accuracy[-10:]):.2f}")
+    return ", ".join(parts)
+
+
 def replay(
     log: str | Path,
     out_dir: str | Path,
     cfg: WVNConfig | None = None,
     pipeline: WVNPipeline | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Replay ``log`` through a fresh pipeline (or ``pipeline``), writing results under ``out_dir``.
 
+    The log and the output folder are validated before the pipeline (and its model) is built.
+    With ``progress``, a bar on stderr counts the log's images (frames), with the log time, the
+    learning steps, the skipped frames and, when the log has ground truth, the pixel accuracy of
+    the last 10 predictions against it.
+
     Returns the metrics dictionary that is also written to ``out_dir/metrics.json``.
+
+    Raises:
+        LogError: the log is absent, unreadable, or lacks a topic that is not set empty.
+        InputError: the output folder cannot be created.
     """
     cfg = cfg or WVNConfig()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    reader = open_log(log, cfg.topics)
+    out = prepare_output(out_dir)
+    # the heavy modules load once the inputs are known to be good
+    from wvn.eval.visualize import overlay_panel, write_png
+    from wvn.pipeline import WVNPipeline
+
     pipe = pipeline or WVNPipeline(cfg)
     rc = cfg.replay
+    bar = _progress_bar(reader.counts.get(cfg.topics.image, 0), progress)
     stats = ReplayStats()
     T_base_cam = np.asarray(cfg.camera.T_base_cam, dtype=np.float64).reshape(4, 4)
     camera: CameraInfo | None = None
@@ -98,7 +189,7 @@ def replay(
     if rc.learning == "thread":
         pipe.start_learning()
     try:
-        for ev in read_log(log, cfg.topics, on_error="skip"):
+        for ev in reader:
             if isinstance(ev, TransformEvent):
                 if ev.parent == cfg.topics.base_frame and ev.child == cfg.topics.camera_frame:
                     T_base_cam = ev.T
@@ -125,6 +216,8 @@ def replay(
                 else:
                     pending_gt[ev.t] = ev.mask
             elif isinstance(ev, ImageEvent):
+                bar.update(1)
+                bar.set_postfix_str(_postfix(stats, ev.t), refresh=False)
                 if camera is None:
                     stats.skip("no camera info yet")
                     continue
@@ -162,6 +255,8 @@ def replay(
                     )
                     stats.overlays.append(name)
     finally:
+        bar.close()
+        reader.close()
         if rc.learning == "thread":
             pipe.stop_learning()
             stats.learning_steps = pipe.learner.steps

@@ -62,7 +62,7 @@ class SimRecorder:
         return dict(self._bag.counts)
 
     def write(self, sample: SimSample) -> None:
-        """Write one control tick: odometry and command, and on camera ticks image, camera info and
+        """Write one control tick: odometry and command, and on camera ticks camera info, image and
         ground truth (the static camera transform precedes the first message)."""
         bag, t = self._bag, sample.t
         if not self._static_written:
@@ -75,8 +75,9 @@ class SimRecorder:
         bag.write_command(t, np.array([vx, vy, 0.0, 0.0, 0.0, wz]))
         if sample.frame is not None:
             f = sample.frame
-            bag.write_image(t, f.rgb, compressed=self.compressed)
+            # camera info first: a reader at the same stamp then has it when the image comes
             bag.write_camera_info(t, f.camera.K, f.camera.height, f.camera.width)
+            bag.write_image(t, f.rgb, compressed=self.compressed)
             bag.write_ground_truth(t, gt_to_mono8(f.gt))
 
     def close(self) -> None:
@@ -101,17 +102,41 @@ def record_demonstration(
     cfg: WVNConfig | None = None,
     duration: float | None = None,
     compressed: bool = False,
+    progress: bool = False,
 ) -> dict[str, int]:
     """Drive ``world``'s demonstration route for ``duration`` s (default ``cfg.sim.demo_duration``)
-    from its start and record it to a new bag at ``path``; returns the message count per topic."""
+    from its start and record it to a new bag at ``path``; returns the message count per topic.
+
+    With ``progress``, a bar on stderr counts simulated seconds (with the frames written)."""
+    from tqdm import tqdm
+
     cfg = cfg or WVNConfig()
+    duration = cfg.sim.demo_duration if duration is None else duration
     sim = Simulator(world, cfg)
+    bar = tqdm(
+        total=duration,
+        disable=not progress,
+        desc="wvn record",
+        bar_format=_BAR,
+        dynamic_ncols=True,
+    )
     try:
         with SimRecorder(path, cfg, sim.camera, compressed=compressed) as rec:
             for sample in demonstrate(
                 sim, DemonstrationOperator.for_world(world, cfg.sim), duration
             ):
                 rec.write(sample)
+                bar.update(1.0 / cfg.sim.control_rate)
+                if sample.frame is not None:
+                    bar.set_postfix_str(f"frames={rec.counts.get(cfg.topics.image, 0)}")
             return rec.counts
     finally:
+        bar.close()
         sim.close()
+
+
+_BAR = (
+    "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} simulated s "
+    "[{elapsed}<{remaining}, {postfix}]"
+)
+"""Progress bar layout of :func:`record_demonstration`: simulated seconds, not ticks."""
