@@ -191,6 +191,8 @@ class FeatureExtractor:
     @torch.inference_mode()
     def dense(self, image: NDArray[np.uint8]) -> torch.Tensor:
         """Dense backbone features ``(E, h/stride, w/stride)`` of an ``(h, w, 3)`` uint8 image."""
+        if not image.flags.writeable:  # e.g. decoded from a log: torch warns on read-only
+            image = image.copy()
         x = torch.from_numpy(image).to(self.device).permute(2, 0, 1)[None].float() / 255.0
         return self.backbone(x)[0].float().cpu()
 

@@ -126,7 +126,7 @@ def record_demonstration(
                 sim, DemonstrationOperator.for_world(world, cfg.sim), duration
             ):
                 rec.write(sample)
-                bar.update(1.0 / cfg.sim.control_rate)
+                bar.update(min(1.0 / cfg.sim.control_rate, duration - bar.n))
                 if sample.frame is not None:
                     bar.set_postfix_str(f"frames={rec.counts.get(cfg.topics.image, 0)}")
             return rec.counts
@@ -137,6 +137,6 @@ def record_demonstration(
 
 _BAR = (
     "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} simulated s "
-    "[{elapsed}<{remaining}, {postfix}]"
+    "[{elapsed}<{remaining}{postfix}]"
 )
 """Progress bar layout of :func:`record_demonstration`: simulated seconds, not ticks."""
