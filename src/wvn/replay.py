@@ -144,7 +144,7 @@ def _postfix(stats: ReplayStats, t: float) -> str:
     if n_skipped:
         parts.append(f"skipped={n_skipped}")
     if stats.pixel_accuracy:
-        parts.append(f"pixel acc vs log GT={np.mean(stats.pixel_accuracy[-10:]):.2f}")
+        parts.append(f"pixel acc vs log GT (last 10)={np.mean(stats.pixel_accuracy[-10:]):.2f}")
     return ", ".join(parts)
 
 

@@ -48,7 +48,7 @@ def test_progress_on_stderr_and_quiet(tmp_path: Path, cfg_path: Path, capsys) ->
     assert _run(tmp_path / "walk", tmp_path / "a", cfg_path) == 0
     captured = capsys.readouterr()
     assert "wvn run: 100%" in captured.err and "frame" in captured.err
-    assert "learning steps=" in captured.err and "pixel acc vs log GT=" in captured.err
+    assert "learning steps=" in captured.err and "pixel acc vs log GT (last 10)=" in captured.err
     assert json.loads(captured.out)["skipped_images"] == {}
     # --quiet: the same run, no bar; stdout keeps the metrics
     assert _run(tmp_path / "walk", tmp_path / "b", cfg_path, "--quiet") == 0
