@@ -134,5 +134,5 @@ def test_every_option_of_every_command_has_help() -> None:
     for name, p in sub.choices.items():
         for action in p._actions:
             assert action.help and action.help != argparse.SUPPRESS, (name, action.dest)
-        for word in ("--quiet",) if name in ("demo", "record", "run") else ():
-            assert word in p.format_help()
+        if name != "config":  # every long command can be silenced
+            assert "--quiet" in p.format_help(), name

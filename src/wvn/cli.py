@@ -4,7 +4,8 @@ Each subcommand is one typed function returning an exit code. Options that are p
 system come from the configuration, not from flags of their own. The configuration is built in
 layers, each overriding the keys it names in the ones before (nested keys one by one): the
 defaults, then ``--preset NAME``, then ``--config FILE``, then each ``--set section.key=value`` in
-the order given. ``--set key=`` (nothing after ``=``) sets an empty string (an empty topic name:
+the order given; a command's own flags (``--world``, ``--seed``) win over all of them.
+``--set key=`` (nothing after ``=``) sets an empty string (an empty topic name:
 that topic is not read); ``--set key=null`` sets ``None``.
 
 Exit codes: 0 success; 2 an error (bad option, configuration, input or path; the message names
@@ -73,15 +74,15 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
 
 
 def _layers(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The merged configuration mapping: preset, file, ``extra`` (command flags), ``--set``."""
+    """The merged configuration mapping: preset, file, ``--set``, then ``extra`` (the values of a
+    command's own flags, such as ``--world``, which win as ``wvn demo``'s do)."""
     data: dict[str, Any] = {}
     if getattr(args, "preset", None):
         data = merge_dicts(data, PRESETS[args.preset])
     if getattr(args, "config", None) is not None:
         data = merge_dicts(data, read_config_file(args.config))
-    if extra:
-        data = merge_dicts(data, extra)
-    return merge_dicts(data, parse_overrides(getattr(args, "set", None) or []))
+    data = merge_dicts(data, parse_overrides(getattr(args, "set", None) or []))
+    return merge_dicts(data, extra) if extra else data
 
 
 def _config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> WVNConfig:
@@ -134,7 +135,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from wvn.eval.bench import run_bench
 
     result = run_bench(
-        device=args.device, backbone=args.backbone, frames=args.frames, json_path=args.json
+        device=args.device,
+        backbone=args.backbone,
+        frames=args.frames,
+        json_path=args.json,
+        progress=not args.quiet,
     )
     print(result["markdown"])
     return 0
@@ -270,6 +275,7 @@ def _add_bench(sub: Any) -> None:
     bench.add_argument(
         "--json", type=Path, default=None, metavar="FILE", help="also write the results as JSON"
     )
+    _quiet(bench)
     bench.set_defaults(func=_cmd_bench)
 
 

@@ -137,9 +137,9 @@ def _progress_bar(total: int, enabled: bool) -> Any:
     )
 
 
-def _postfix(stats: ReplayStats, t: float) -> str:
+def _postfix(stats: ReplayStats, t: float, steps: int) -> str:
     """Progress bar text: log time, learning steps, skipped frames, accuracy against log GT."""
-    parts = [f"log t={t:.1f} s", f"learning steps={stats.learning_steps}"]
+    parts = [f"log t={t:.1f} s", f"learning steps={steps}"]
     n_skipped = sum(stats.skipped_images.values())
     if n_skipped:
         parts.append(f"skipped={n_skipped}")
@@ -217,7 +217,8 @@ def replay(
                     pending_gt[ev.t] = ev.mask
             elif isinstance(ev, ImageEvent):
                 bar.update(1)
-                bar.set_postfix_str(_postfix(stats, ev.t), refresh=False)
+                steps = stats.learning_steps if rc.learning == "sync" else pipe.learner.steps
+                bar.set_postfix_str(_postfix(stats, ev.t, steps), refresh=False)
                 if camera is None:
                     stats.skip("no camera info yet")
                     continue

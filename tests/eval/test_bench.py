@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from wvn.errors import ConfigError
-from wvn.eval.bench import MISSION_NODES, TARGETS, run_bench
+from wvn.eval.bench import BENCH_STAGES, MISSION_NODES, TARGETS, run_bench
 
 TINY = {
     "backbone": {"input_size": [64, 64]},
@@ -18,7 +18,7 @@ TINY = {
 }
 
 
-def test_bench_writes_every_key_and_the_table(tmp_path: Path) -> None:
+def test_bench_writes_every_key_and_the_table(tmp_path: Path, capsys) -> None:
     out = tmp_path / "bench.json"
     result = run_bench(
         backbone="classical",
@@ -27,7 +27,11 @@ def test_bench_writes_every_key_and_the_table(tmp_path: Path) -> None:
         presets=("realtime",),
         overrides=TINY,
         rate_hz=50.0,
+        progress=True,
     )
+    err = capsys.readouterr().err
+    assert "wvn bench: 100%" in err and f"{len(BENCH_STAGES)}/{len(BENCH_STAGES)}" in err
+    assert all(f"realtime: {stage}" in err for stage in BENCH_STAGES)
     saved = json.loads(out.read_text())
     assert saved["markdown"] == result["markdown"]
     for key in (

@@ -324,10 +324,26 @@ def _build_pipeline(cfg: WVNConfig, random_init: bool) -> WVNPipeline:
     return WVNPipeline(cfg, extractor=ex)
 
 
+BENCH_STAGES = ("warm-up", "per-stage timings", "loop beside the learner", "paced loop", "memory")
+"""The phases of one preset's measurement, as the progress bar of ``wvn bench`` names them."""
+
+
+def _no_stage(name: str) -> None:
+    """Stage callback that reports nothing."""
+
+
 def _bench_config(
-    cfg: WVNConfig, jpegs: list[bytes], frames: int, random_init: bool, rate_hz: float | None
+    cfg: WVNConfig,
+    jpegs: list[bytes],
+    frames: int,
+    random_init: bool,
+    rate_hz: float | None,
+    stage: Callable[[str], None] = _no_stage,
 ) -> dict[str, Any]:
+    """Measure one configuration; ``stage(name)`` is called as each of :data:`BENCH_STAGES`
+    starts (between measurements, never inside one)."""
     device = cfg.backbone.device
+    stage(BENCH_STAGES[0])
     pipe = _build_pipeline(cfg, random_init)
     ex = pipe.extractor
     size = cfg.backbone.input_size
@@ -353,6 +369,7 @@ def _bench_config(
         },
     }
     r = frames
+    stage(BENCH_STAGES[1])
     res["decode_ms"] = _median_ms(lambda i: _decode(jpegs[i % n_img]), r, device)
     res["resize_ms"] = _median_ms(lambda i: resize_image(rgbs[i % n_img], size), r, device)
     res["decode_resize_ms"] = res["decode_ms"] + res["resize_ms"]
@@ -405,6 +422,7 @@ def _bench_config(
     res["learn_step_ms"] = _median_ms(lambda i: pipe.learner.step(), r, device)
 
     feed = [rgbs[i % n_img] for i in range(frames)]
+    stage(BENCH_STAGES[2])
     # the whole step back to back (the loop's capacity), then at the camera rate; the backbone
     # alone is timed between blocks of those steps (mean against mean: the same statistic)
     alone_ms: list[float] = []
@@ -429,6 +447,7 @@ def _bench_config(
     res["overhead_ratio_cpu"] = (res["inference_cpu_ms"] - res["backbone_cpu_ms"]) / res[
         "backbone_cpu_ms"
     ]
+    stage(BENCH_STAGES[3])
     if rate_hz is not None:
         paced = _with_and_without_learner(pipe, robot, feed, rate_hz)
         paced["rate_hz"] = rate_hz
@@ -437,6 +456,7 @@ def _bench_config(
             "backbone_in_step_ms"
         ]
         res["paced"] = paced
+    stage(BENCH_STAGES[4])
     res.update(_memory(pipe))
     return res
 
@@ -670,6 +690,18 @@ def _backbone_overrides(backbone: str, device: str) -> tuple[dict[str, Any], boo
     return over, random_init
 
 
+def _stage_bar(n_presets: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(
+        total=n_presets * len(BENCH_STAGES),
+        disable=not enabled,
+        desc="wvn bench",
+        unit="stage",
+        dynamic_ncols=True,
+    )
+
+
 def run_bench(
     device: str = "cpu",
     backbone: str = "efficientnet_lite0",
@@ -678,6 +710,7 @@ def run_bench(
     presets: Sequence[str] = _BENCH_PRESETS,
     overrides: dict[str, Any] | None = None,
     rate_hz: float | None = 10.0,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result (also written as JSON to ``json_path``).
 
@@ -691,6 +724,8 @@ def run_bench(
         overrides: nested configuration overrides applied to every preset.
         rate_hz: also feed the frames at this camera rate (``paced`` in the result); ``None``
             skips it.
+        progress: a bar on stderr counting the measurement stages of every preset (named in
+            :data:`BENCH_STAGES`); it is redrawn only between measurements.
 
     Returns:
         The measurements of the first preset at the top level, the others under their preset
@@ -710,13 +745,22 @@ def run_bench(
     bb, random_init = _backbone_overrides(backbone, device)
     jpegs = _frames(min(frames, 40))
     results: dict[str, dict[str, Any]] = {}
+    bar = _stage_bar(len(presets), progress)
     for name in presets:
         data = merge_dicts(PRESETS[name], {"backbone": bb})
         if overrides:
             data = merge_dicts(data, overrides)
         cfg = load_config_dict(data)
-        results[name] = _bench_config(cfg, jpegs, frames, random_init, rate_hz)
+
+        def stage(what: str, preset: str = name) -> None:
+            if what != BENCH_STAGES[0]:
+                bar.update(1)
+            bar.set_postfix_str(f"{preset}: {what}")
+
+        results[name] = _bench_config(cfg, jpegs, frames, random_init, rate_hz, stage)
+        bar.update(1)
         gc.collect()
+    bar.close()
     first = presets[0]
     out: dict[str, Any] = dict(results[first])
     out["preset"] = first
