@@ -13,6 +13,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ __all__ = [
     "DemoConfig",
     "GraphConfig",
     "LearningConfig",
+    "LimitsConfig",
     "ReplayConfig",
     "RobotConfig",
     "RuntimeConfig",
@@ -570,6 +572,36 @@ class RuntimeConfig:
 
 
 @dataclass
+class LimitsConfig:
+    """Bounds on inputs (docs/RELIABILITY.md): beyond them an input is refused with
+    :class:`~wvn.errors.InputError` (Python API) or dropped and counted (log replay), before it
+    can allocate much or reach a filter."""
+
+    max_speed: float = 10.0
+    """Largest plausible planar speed ``|(vx, vy)|``, measured or commanded, m/s."""
+    max_yaw_rate: float = 10.0
+    """Largest plausible yaw rate ``|wz|``, measured or commanded, rad/s."""
+    max_position: float = 1.0e6
+    """Largest plausible absolute coordinate of a pose's translation, m."""
+    max_pose_jump: float = 5.0
+    """A base pose this far (m) from the previous sample's is an odometry reset: the footprint
+    track restarts there, so no footprint spans the jump."""
+    max_time_jump: float = 10.0
+    """A proprioceptive timestamp more than this (s) after the last one is refused unless the
+    next sample confirms the new clock (one glitch cannot lock out every later sample)."""
+    max_image_pixels: int = 4096 * 4096
+    """Largest image (``H * W``) accepted, checked before any resize or decode."""
+    max_message_bytes: int = 64 * 2**20
+    """Log messages larger than this (bytes) are dropped with a warning and counted."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed", "max_yaw_rate", "max_position", "max_pose_jump",
+                     "max_time_jump", "max_image_pixels", "max_message_bytes"):  # fmt: skip
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"limits.{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
 class WVNConfig:
     """Everything wvn needs, with the paper's defaults."""
 
@@ -586,6 +618,7 @@ class WVNConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     demo: DemoConfig = field(default_factory=DemoConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -683,6 +716,8 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{key} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} must be a finite number, got {value!r}")
         return float(value)
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):

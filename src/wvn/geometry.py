@@ -65,20 +65,33 @@ def check_vector(vec: object, size: int, name: str) -> FloatArray:
     return arr
 
 
-def check_image(image: object, name: str = "image") -> NDArray[np.uint8]:
-    """Return an RGB image as a contiguous ``(H, W, 3)`` uint8 array, or raise :class:`InputError`.
+def check_image(
+    image: object, name: str = "image", max_pixels: int | None = None
+) -> NDArray[np.uint8]:
+    """Return an RGB image as a contiguous, writable ``(H, W, 3)`` uint8 array, or raise
+    :class:`InputError`.
 
-    Float images in ``[0, 1]`` are accepted and converted.
+    Float images in ``[0, 1]`` are accepted and converted. A read-only array is copied (torch
+    cannot share it). ``max_pixels`` bounds ``H * W`` before anything is converted or resized.
     """
     if image is None:
-        raise InputError(f"{name} is None")
-    arr = np.asarray(image)
+        raise InputError(f"{name} is None; expected an (H, W, 3) uint8 RGB array")
+    try:
+        arr = np.asarray(image)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} is not an array ({type(image).__name__}): {exc}") from exc
     if arr.ndim != 3 or arr.shape[2] != 3:
         raise InputError(f"{name} must have shape (H, W, 3), got {arr.shape}")
     if arr.shape[0] < 8 or arr.shape[1] < 8:
         raise InputError(f"{name} is empty or too small: shape {arr.shape}, need at least 8x8")
+    if max_pixels is not None and arr.shape[0] * arr.shape[1] > max_pixels:
+        raise InputError(
+            f"{name} of {arr.shape[1]}x{arr.shape[0]} = {arr.shape[0] * arr.shape[1]} pixels is "
+            f"larger than limits.max_image_pixels={max_pixels}"
+        )
     if arr.dtype == np.uint8:
-        return np.ascontiguousarray(arr)
+        out = np.ascontiguousarray(arr)
+        return out if out.flags.writeable else out.copy()
     if np.issubdtype(arr.dtype, np.floating):
         if not np.all(np.isfinite(arr)):
             raise InputError(f"{name} contains NaN or infinite values")

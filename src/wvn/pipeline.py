@@ -31,7 +31,7 @@ import torch
 from numpy.typing import NDArray
 
 from wvn.config import WVNConfig, config_to_dict, load_config_dict
-from wvn.errors import CheckpointError, InputError
+from wvn.errors import CheckpointError, ConfigError, InputError
 from wvn.features.extractor import ExtractedFeatures, FeatureExtractor
 from wvn.geometry import CameraInfo, check_image, check_pose, check_vector
 from wvn.graphs import MissionGraph, MissionNode, SupervisionGraph
@@ -122,6 +122,9 @@ class WVNPipeline:
         self.mission_graph = MissionGraph(self.cfg.graph)
         self.learner = Learner(self.cfg, self.extractor.feature_dim, self._batch_source)
         self._ids = itertools.count()
+        self._clock = _Clock(self.cfg.limits.max_time_jump)
+        self.track_restarts = 0
+        """Footprint tracks restarted by a pose jump beyond ``limits.max_pose_jump``."""
         self._lock = threading.Lock()
         # background graph interaction: the newest pose waiting to be processed
         self._graph_cv = threading.Condition()
@@ -142,6 +145,47 @@ class WVNPipeline:
         when requests coalesce)."""
 
     # ------------------------------------------------------------------ inputs
+    def _check_pose(self, T_world_base: object) -> NDArray[np.float64]:
+        pose = check_pose(T_world_base, "T_world_base")
+        bound = self.cfg.limits.max_position
+        if np.abs(pose[:3, 3]).max() > bound:
+            raise InputError(
+                f"T_world_base translation {pose[:3, 3].tolist()} m is beyond "
+                f"limits.max_position={bound:g} m"
+            )
+        return pose
+
+    def _check_twist(self, v: object, name: str) -> NDArray[np.float64]:
+        twist = _planar_twist(v, name)
+        lim = self.cfg.limits
+        speed = float(np.hypot(twist[0], twist[1]))
+        if speed > lim.max_speed:
+            raise InputError(
+                f"{name} planar speed {speed:.6g} m/s is beyond limits.max_speed={lim.max_speed:g}"
+            )
+        if abs(twist[2]) > lim.max_yaw_rate:
+            raise InputError(
+                f"{name} yaw rate {twist[2]:.6g} rad/s is beyond "
+                f"limits.max_yaw_rate={lim.max_yaw_rate:g}"
+            )
+        return twist
+
+    def _restart_track_after_jump(self, pose: NDArray[np.float64]) -> None:
+        """An odometry reset (a jump beyond ``limits.max_pose_jump``) restarts the footprint
+        track, so that no footprint ribbon spans the jump."""
+        nodes = self.supervision_graph.nodes()
+        if not nodes:
+            return
+        jump = float(np.linalg.norm(pose[:3, 3] - nodes[-1].T_world_base[:3, 3]))
+        if jump > self.cfg.limits.max_pose_jump:
+            log.warning(
+                "base pose jumped %.3g m (limits.max_pose_jump=%g m): footprint track restarted",
+                jump,
+                self.cfg.limits.max_pose_jump,
+            )
+            self.supervision_graph.reset()
+            self.track_restarts += 1
+
     @property
     def reproject_range(self) -> float:
         g = self.cfg.graph
@@ -159,15 +203,18 @@ class WVNPipeline:
             v_command: commanded base twist, same layout.
 
         Raises:
-            InputError: NaN/inf values, wrong shapes, or time going backwards. Nothing is
-                updated then.
+            InputError: NaN/inf values, wrong shapes, a non-numeric time or one going backwards,
+                values beyond ``cfg.limits`` (speed, yaw rate, position, a forward time jump not
+                yet confirmed). Nothing is updated then.
         """
-        pose = check_pose(T_world_base, "T_world_base")
-        v_meas = _planar_twist(v_measured, "v_measured")
-        v_cmd = _planar_twist(v_command, "v_command")
-        t = _check_time(t)
+        pose = self._check_pose(T_world_base)
+        v_meas = self._check_twist(v_measured, "v_measured")
+        v_cmd = self._check_twist(v_command, "v_command")
+        t = self._clock.check(t)
         score = self.scorer.update(t, v_cmd, v_meas)
+        self._restart_track_after_jump(pose)
         self.supervision_graph.add(t, pose, score)
+        self._clock.commit(t)
         return score
 
     def add_image(
@@ -182,10 +229,10 @@ class WVNPipeline:
             T_world_base: ``(4, 4)`` robot pose at capture time.
 
         Raises:
-            InputError: a corrupt/empty image, a missing camera info, a size mismatch with the
-                camera info, or a bad pose. No state changes then.
+            InputError: a corrupt/empty/oversized image, a missing camera info, a size mismatch
+                with the camera info, a bad pose or timestamp. No state changes then.
         """
-        rgb = check_image(image)
+        rgb = check_image(image, max_pixels=self.cfg.limits.max_image_pixels)
         if camera is None:
             raise InputError("camera info is missing: add_image needs the CameraInfo of the image")
         if rgb.shape[:2] != (camera.height, camera.width):
@@ -193,7 +240,7 @@ class WVNPipeline:
                 f"image is {rgb.shape[1]}x{rgb.shape[0]} but camera info says "
                 f"{camera.width}x{camera.height}"
             )
-        pose = check_pose(T_world_base, "T_world_base")
+        pose = self._check_pose(T_world_base)
         t = _check_time(t)
         self._begin_inference()
         try:
@@ -234,7 +281,7 @@ class WVNPipeline:
         Returns:
             The mission node, labelled by the per-segment mean of ``S`` (untouched segments 0).
         """
-        rgb = check_image(image)
+        rgb = check_image(image, max_pixels=self.cfg.limits.max_image_pixels)
         S = np.asarray(supervision, dtype=np.float32)
         if S.shape != rgb.shape[:2]:
             raise InputError(f"supervision must have shape {rgb.shape[:2]}, got {S.shape}")
@@ -260,7 +307,7 @@ class WVNPipeline:
     # ------------------------------------------------------------------ prediction
     def predict(self, image: object) -> Prediction:
         """Dense traversability, confidence and traversable mask of an ``(H, W, 3)`` RGB image."""
-        rgb = check_image(image)
+        rgb = check_image(image, max_pixels=self.cfg.limits.max_image_pixels)
         self._begin_inference()
         try:
             return self._predict_extracted(self.extractor(rgb), rgb.shape[:2])
@@ -319,6 +366,7 @@ class WVNPipeline:
         self.learner.reset()
         self.scorer.reset()
         self.supervision_graph.reset()
+        self._clock = _Clock(self.cfg.limits.max_time_jump)
         self.mission_graph = MissionGraph(self.cfg.graph)
 
     def _observe(self, ex: ExtractedFeatures) -> None:
@@ -563,11 +611,18 @@ class WVNPipeline:
         save_checkpoint(path, self.learner, extra)
 
     def load(self, path: str | Path) -> None:
-        """Load a checkpoint written by :meth:`save` into this pipeline (same feature backbone)."""
+        """Load a checkpoint written by :meth:`save` into this pipeline (same feature backbone).
+
+        Everything is checked before anything is replaced: on a :class:`CheckpointError` the
+        pipeline keeps its model, threshold and statistics.
+        """
         state = load_checkpoint(path)
-        saved_cfg = state.get("extra", {}).get("config")
+        extra = state.get("extra")
+        if not isinstance(extra, dict):
+            raise CheckpointError(f"checkpoint {path} has no 'extra' mapping")
+        saved_cfg = extra.get("config")
         if saved_cfg is not None:
-            saved = load_config_dict(saved_cfg)
+            saved = _saved_config(saved_cfg, path)
             if (
                 saved.backbone.name != self.cfg.backbone.name
                 or saved.backbone.input_size != self.cfg.backbone.input_size
@@ -577,8 +632,13 @@ class WVNPipeline:
                     f"{saved.backbone.input_size}, this pipeline uses {self.cfg.backbone.name} at "
                     f"{self.cfg.backbone.input_size}"
                 )
-        self.learner.load_state_dict(state["learner"])
-        std = state.get("extra", {}).get("standardizer")
+        std = extra.get("standardizer")
+        if std is not None:
+            _check_standardizer(std, self.extractor.feature_dim, path)
+        try:
+            self.learner.load_state_dict(state["learner"])
+        except CheckpointError as exc:
+            raise CheckpointError(f"cannot restore {path}: {exc}") from exc
         if std is not None and self.extractor.standardizer is not None:
             self.extractor.standardizer.load_state_dict(std)
 
@@ -586,12 +646,41 @@ class WVNPipeline:
     def from_checkpoint(cls, path: str | Path) -> WVNPipeline:
         """Build a pipeline with the configuration stored in a checkpoint, and load it."""
         state = load_checkpoint(path)
-        cfg_dict = state.get("extra", {}).get("config")
+        extra = state.get("extra")
+        cfg_dict = extra.get("config") if isinstance(extra, dict) else None
         if cfg_dict is None:
             raise CheckpointError(f"checkpoint {path} holds no configuration")
-        pipe = cls(load_config_dict(cfg_dict))
+        pipe = cls(_saved_config(cfg_dict, path))
         pipe.load(path)
         return pipe
+
+
+def _saved_config(data: object, path: str | Path) -> WVNConfig:
+    """The configuration stored in a checkpoint, or :class:`CheckpointError`."""
+    if not isinstance(data, dict):
+        raise CheckpointError(f"checkpoint {path} holds a {type(data).__name__} as configuration")
+    try:
+        return load_config_dict(data)
+    except ConfigError as exc:
+        raise CheckpointError(f"checkpoint {path} holds an invalid configuration: {exc}") from exc
+
+
+def _check_standardizer(state: object, feature_dim: int, path: str | Path) -> None:
+    """Raise :class:`CheckpointError` unless ``state`` is feature statistics of ``feature_dim``."""
+    ok = (
+        isinstance(state, dict)
+        and all(isinstance(state.get(k), torch.Tensor) for k in ("sum", "sq"))
+        and all(isinstance(state.get(k), int) for k in ("n", "count"))
+    )
+    if not ok:
+        raise CheckpointError(f"checkpoint {path} has malformed feature statistics")
+    assert isinstance(state, dict)
+    for k in ("sum", "sq"):
+        if tuple(state[k].shape) != (feature_dim,):
+            raise CheckpointError(
+                f"checkpoint {path} has feature statistics {k} of shape {tuple(state[k].shape)}, "
+                f"this pipeline's features have {feature_dim} channels"
+            )
 
 
 def _visible_polygons(
@@ -641,8 +730,43 @@ def _planar_twist(v: object, name: str) -> NDArray[np.float64]:
     return check_vector(arr, 3, name)
 
 
-def _check_time(t: float) -> float:
+def _check_time(t: object) -> float:
+    """``t`` as a finite float, or :class:`InputError` naming what was given."""
+    if isinstance(t, bool) or not isinstance(t, int | float | np.integer | np.floating):
+        raise InputError(f"timestamp must be a number of seconds, got {type(t).__name__} {t!r}")
     tf = float(t)
     if not np.isfinite(tf):
         raise InputError(f"timestamp must be finite, got {t}")
     return tf
+
+
+class _Clock:
+    """Guards the proprioceptive clock against a single forward glitch.
+
+    A timestamp more than ``max_jump`` s after the last accepted one is refused, and remembered:
+    when the next sample lies within ``max_jump`` after it, the clock really jumped and that
+    sample is taken. Going backwards is left to the scorer and the supervision graph.
+    """
+
+    def __init__(self, max_jump: float) -> None:
+        self.max_jump = max_jump
+        self.last: float | None = None
+        self._pending: float | None = None
+
+    def check(self, t: object) -> float:
+        tf = _check_time(t)
+        if self.last is None or tf <= self.last + self.max_jump:
+            return tf
+        pending, self._pending = self._pending, tf
+        if pending is not None and pending <= tf <= pending + self.max_jump:
+            return tf
+        raise InputError(
+            f"timestamp t={tf} jumped {tf - self.last:.6g} s ahead of the last sample "
+            f"t={self.last} (limits.max_time_jump={self.max_jump:g} s); it is taken once the "
+            "next sample confirms the new clock"
+        )
+
+    def commit(self, t: float) -> None:
+        """Record an accepted sample's time."""
+        self.last = t
+        self._pending = None

@@ -137,8 +137,8 @@ class TraversabilityScorer:
             v_meas: ``(3,)`` measured twist in the base frame (vx, vy, wz).
 
         Raises:
-            InputError: non-finite or wrongly shaped twist, non-finite time, or time going
-                backwards. The filter state is left as it was.
+            InputError: non-finite or wrongly shaped twist, an error that overflows, non-finite
+                time, or time going backwards. The filter state is left as it was.
         """
         cmd = check_vector(v_cmd, 3, "v_cmd")
         meas = check_vector(v_meas, 3, "v_meas")
@@ -150,9 +150,19 @@ class TraversabilityScorer:
                 f"timestamp went backwards: got t={tf}, older than the last sample t={self._t_last}"
             )
         dt = _FIRST_DT if self._t_last is None else float(np.clip(tf - self._t_last, *_DT_RANGE))
-        e = float(velocity_error(cmd[:2], meas[:2]))
+        with np.errstate(over="ignore"):
+            e = float(velocity_error(cmd[:2], meas[:2]))
+        if not np.isfinite(e):
+            raise InputError(
+                f"velocity error of v_cmd {cmd.tolist()} and v_meas {meas.tolist()} overflows; "
+                "the filter was not updated"
+            )
+        x, P = self._kf.x, self._kf.P
         self._kf.predict(self.cfg.kf_process_noise * dt)
         self._kf.update(e, self.cfg.kf_measurement_noise / dt)
+        if not (np.isfinite(self._kf.x) and np.isfinite(self._kf.P)):  # never keep a NaN state
+            self._kf.x, self._kf.P = x, P
+            raise InputError(f"velocity error {e} makes the filter non-finite; it was not updated")
         self._t_last = tf
         self.raw_error = e
         self.score = self._score(self._kf.x)
