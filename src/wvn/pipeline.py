@@ -150,8 +150,8 @@ class WVNPipeline:
         bound = self.cfg.limits.max_position
         if np.abs(pose[:3, 3]).max() > bound:
             raise InputError(
-                f"T_world_base translation {pose[:3, 3].tolist()} m is beyond "
-                f"limits.max_position={bound:g} m"
+                f"T_world_base is beyond limits.max_position={bound:g} m: translation "
+                f"{pose[:3, 3].tolist()} m"
             )
         return pose
 
@@ -161,12 +161,13 @@ class WVNPipeline:
         speed = float(np.hypot(twist[0], twist[1]))
         if speed > lim.max_speed:
             raise InputError(
-                f"{name} planar speed {speed:.6g} m/s is beyond limits.max_speed={lim.max_speed:g}"
+                f"{name} is beyond limits.max_speed={lim.max_speed:g} m/s: planar speed "
+                f"{speed:.6g} m/s"
             )
         if abs(twist[2]) > lim.max_yaw_rate:
             raise InputError(
-                f"{name} yaw rate {twist[2]:.6g} rad/s is beyond "
-                f"limits.max_yaw_rate={lim.max_yaw_rate:g}"
+                f"{name} is beyond limits.max_yaw_rate={lim.max_yaw_rate:g} rad/s: yaw rate "
+                f"{twist[2]:.6g} rad/s"
             )
         return twist
 
@@ -733,7 +734,7 @@ def _planar_twist(v: object, name: str) -> NDArray[np.float64]:
 def _check_time(t: object) -> float:
     """``t`` as a finite float, or :class:`InputError` naming what was given."""
     if isinstance(t, bool) or not isinstance(t, int | float | np.integer | np.floating):
-        raise InputError(f"timestamp must be a number of seconds, got {type(t).__name__} {t!r}")
+        raise InputError(f"timestamp must be a number of seconds: got {type(t).__name__} {t!r}")
     tf = float(t)
     if not np.isfinite(tf):
         raise InputError(f"timestamp must be finite, got {t}")
@@ -761,9 +762,9 @@ class _Clock:
         if pending is not None and pending <= tf <= pending + self.max_jump:
             return tf
         raise InputError(
-            f"timestamp t={tf} jumped {tf - self.last:.6g} s ahead of the last sample "
-            f"t={self.last} (limits.max_time_jump={self.max_jump:g} s); it is taken once the "
-            "next sample confirms the new clock"
+            f"timestamp jumped ahead by more than limits.max_time_jump={self.max_jump:g} s: "
+            f"t={tf} is {tf - self.last:.6g} s after the last sample t={self.last}; it is taken "
+            "once the next sample confirms the new clock"
         )
 
     def commit(self, t: float) -> None:

@@ -72,6 +72,18 @@ def _gt_metrics(
     return float(acc), float(roc)
 
 
+def prepare_output(out_dir: str | Path) -> Path:
+    """Create the output folder (parents too); raise :class:`InputError` if that is impossible."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"the output folder {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder {out}: {exc}") from exc
+    return out
+
+
 def replay(
     log: str | Path,
     out_dir: str | Path,
@@ -80,11 +92,16 @@ def replay(
 ) -> dict[str, Any]:
     """Replay ``log`` through a fresh pipeline (or ``pipeline``), writing results under ``out_dir``.
 
-    Returns the metrics dictionary that is also written to ``out_dir/metrics.json``.
+    Returns the metrics dictionary that is also written to ``out_dir/metrics.json``; it counts
+    the inputs that were refused (``rejected_inputs``, ``skipped_images``), the undecodable
+    messages skipped (``skipped_messages``) and those dropped for their size
+    (``oversized_messages``, per topic).
+
+    Raises:
+        InputError: ``out_dir`` exists and is not a folder, or cannot be created.
     """
     cfg = cfg or WVNConfig()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output(out_dir)
     pipe = pipeline or WVNPipeline(cfg)
     rc = cfg.replay
     stats = ReplayStats()
@@ -98,7 +115,8 @@ def replay(
     if rc.learning == "thread":
         pipe.start_learning()
     try:
-        for ev in read_log(log, cfg.topics, on_error="skip"):
+        reader = read_log(log, cfg.topics, on_error="skip", limits=cfg.limits)
+        for ev in reader:
             if isinstance(ev, TransformEvent):
                 if ev.parent == cfg.topics.base_frame and ev.child == cfg.topics.camera_frame:
                     T_base_cam = ev.T
@@ -175,6 +193,8 @@ def replay(
         "threshold": float(pipe.learner.threshold),
         "skipped_images": stats.skipped_images,
         "rejected_inputs": stats.rejected_inputs,
+        "skipped_messages": reader.skipped,
+        "oversized_messages": dict(reader.oversized),
         "wall_seconds": time.perf_counter() - t0,
         "overlays": stats.overlays,
     }

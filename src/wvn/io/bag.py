@@ -38,7 +38,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
-from wvn.config import TopicsConfig
+from wvn.config import LimitsConfig, TopicsConfig
 from wvn.errors import ConfigError, InputError
 from wvn.io.errors import LogError, LogNotFoundError, MessageDecodeError, MissingTopicError
 from wvn.io.messages import (
@@ -268,6 +268,8 @@ class LogReader(Iterator[Event]):
         counts: messages in the log per wvn topic (0 for optional topics the log lacks).
         skipped: messages skipped so far (``on_error="skip"``).
         errors: the :class:`MessageDecodeError` of each skipped message.
+        oversized: messages dropped per topic for being larger than
+            ``limits.max_message_bytes`` (not decoded; a warning is logged per topic).
     """
 
     def __init__(
@@ -277,6 +279,7 @@ class LogReader(Iterator[Event]):
         *,
         required: Collection[str] = DEFAULT_REQUIRED,
         on_error: Literal["raise", "skip"] = "raise",
+        limits: LimitsConfig | None = None,
     ) -> None:
         if on_error not in ("raise", "skip"):
             raise ConfigError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
@@ -290,6 +293,8 @@ class LogReader(Iterator[Event]):
         self._roles = _role_topics(topics)
         self.skipped = 0
         self.errors: list[MessageDecodeError] = []
+        self.limits = limits or LimitsConfig()
+        self.oversized: dict[str, int] = {}
         reader = _open(self.path)
         try:
             self.counts = self._check_topics(reader, topics, required)
@@ -326,6 +331,9 @@ class LogReader(Iterator[Event]):
             heap: list[tuple[float, int, Event]] = []
             seq = 0
             for conn, log_ns, raw in reader.messages(connections=conns):
+                if len(raw) > self.limits.max_message_bytes:
+                    self._drop_oversized(conn, log_ns, len(raw))
+                    continue
                 decoded = self._decode(reader, conn, log_ns, raw)
                 if isinstance(decoded, MessageDecodeError):
                     # deliver what precedes the bad message before raising
@@ -343,6 +351,20 @@ class LogReader(Iterator[Event]):
         finally:
             reader.close()
 
+    def _drop_oversized(self, conn: Connection, log_ns: int, size: int) -> None:
+        """Count (and log, first per topic at WARNING) a message too large to decode."""
+        first = conn.topic not in self.oversized
+        self.oversized[conn.topic] = self.oversized.get(conn.topic, 0) + 1
+        logger.log(
+            logging.WARNING if first else logging.DEBUG,
+            "dropping a %d-byte message on %s at log time %.9f s: larger than "
+            "limits.max_message_bytes=%d (more on this topic are logged at DEBUG)",
+            size,
+            conn.topic,
+            ns_to_seconds(log_ns),
+            self.limits.max_message_bytes,
+        )
+
     def _decode(
         self, reader: AnyReader, conn: Connection, log_ns: int, raw: bytes
     ) -> list[Event] | MessageDecodeError:
@@ -351,7 +373,9 @@ class LogReader(Iterator[Event]):
         msg = None
         try:
             msg = reader.deserialize(raw, conn.msgtype)
-            return events_from_msg(role, conn.msgtype, msg, log_ns)
+            return events_from_msg(
+                role, conn.msgtype, msg, log_ns, self.limits.max_image_pixels
+            )
         except (InputError, AnyReaderError) as exc:
             ns = (stamp_ns(msg) if msg is not None else 0) or log_ns
             t = ns_to_seconds(ns)
@@ -399,6 +423,7 @@ def read_log(
     *,
     required: Collection[str] = DEFAULT_REQUIRED,
     on_error: Literal["raise", "skip"] = "raise",
+    limits: LimitsConfig | None = None,
 ) -> LogReader:
     """The wvn events of a log, ordered by time.
 
@@ -414,8 +439,10 @@ def read_log(
         topics: which topic carries what (a role whose topic name is empty is not read).
         required: roles whose topics must be in the log.
         on_error: ``raise`` a :class:`MessageDecodeError` at the first message that cannot be
-            decoded (corrupt data, unsupported image encoding), or ``skip`` it, counted in
-            ``.skipped``.
+            decoded (corrupt data, unsupported image encoding, an image beyond
+            ``limits.max_image_pixels``), or ``skip`` it, counted in ``.skipped``.
+        limits: size bounds (default :class:`~wvn.config.LimitsConfig`): messages larger than
+            ``max_message_bytes`` are dropped with a warning and counted in ``.oversized``.
 
     Raises:
         LogNotFoundError: ``path`` does not exist.
@@ -423,7 +450,7 @@ def read_log(
         LogError: the log cannot be opened, or a topic carries a message type wvn does not read.
         MessageDecodeError: while iterating, with ``on_error="raise"``.
     """
-    return LogReader(path, topics, required=required, on_error=on_error)
+    return LogReader(path, topics, required=required, on_error=on_error, limits=limits)
 
 
 def log_summary(path: str | Path, topics: TopicsConfig | None = None) -> dict[str, int]:

@@ -48,6 +48,7 @@ __all__ = [
     "camera_info_from_msg",
     "camera_info_msg",
     "compressed_image_msg",
+    "compressed_image_size",
     "events_from_msg",
     "image_from_msg",
     "image_msg",
@@ -409,12 +410,50 @@ def _raw_pixels(msg: Msg, channels: int) -> NDArray[np.uint8]:
     return data[: h * step].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
 
 
-def image_from_msg(msg: Msg, msgtype: str) -> NDArray[np.uint8]:
+def _check_pixels(height: int, width: int, max_pixels: int | None, what: str) -> None:
+    if max_pixels is not None and height * width > max_pixels:
+        raise InputError(
+            f"{what} of {width}x{height} = {height * width} pixels is larger than "
+            f"limits.max_image_pixels={max_pixels}; not decoded"
+        )
+
+
+def compressed_image_size(data: bytes | NDArray[np.uint8]) -> tuple[int, int] | None:
+    """``(height, width)`` read from a PNG or JPEG header without decoding; ``None`` if the
+    header is not found (the decoder then reports the image as corrupt)."""
+    b = bytes(data[:65536]) if not isinstance(data, bytes) else data[:65536]
+    if b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) >= 24:
+        return int.from_bytes(b[20:24], "big"), int.from_bytes(b[16:20], "big")
+    if b[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 < len(b):
+        if b[i] != 0xFF:
+            return None
+        marker = b[i + 1]
+        if marker == 0xFF:  # fill byte before a marker
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+            i += 2
+            continue
+        length = int.from_bytes(b[i + 2 : i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # start of frame
+            return int.from_bytes(b[i + 5 : i + 7], "big"), int.from_bytes(b[i + 7 : i + 9], "big")
+        i += 2 + length
+    return None
+
+
+def image_from_msg(msg: Msg, msgtype: str, max_pixels: int | None = None) -> NDArray[np.uint8]:
     """``sensor_msgs/Image`` (rgb8, bgr8, rgba8, bgra8, mono8) or ``sensor_msgs/CompressedImage``
     (jpeg, png) -> ``(H, W, 3)`` uint8 RGB (a new array).
 
+    ``max_pixels`` bounds ``H * W``, read from the message fields or the PNG/JPEG header before
+    anything is decoded.
+
     Raises:
-        InputError: unsupported encoding or format, inconsistent size, or undecodable data.
+        InputError: unsupported encoding or format, inconsistent size, too many pixels, or
+            undecodable data.
     """
     if normalize_msgtype(msgtype) == "sensor_msgs/msg/CompressedImage":
         fmt = str(msg.format).lower()
@@ -422,6 +461,9 @@ def image_from_msg(msg: Msg, msgtype: str) -> NDArray[np.uint8]:
             raise InputError(
                 f"unsupported compressed image format {msg.format!r}; expected jpeg or png"
             )
+        size = compressed_image_size(_bytes(msg.data))
+        if size is not None:
+            _check_pixels(size[0], size[1], max_pixels, f"compressed image ({msg.format!r})")
         decoded = cv2.imdecode(_bytes(msg.data), cv2.IMREAD_COLOR)
         if decoded is None:
             raise InputError(
@@ -435,6 +477,7 @@ def image_from_msg(msg: Msg, msgtype: str) -> NDArray[np.uint8]:
         raise InputError(
             f"unsupported image encoding {encoding!r}; expected one of {list(IMAGE_ENCODINGS)}"
         )
+    _check_pixels(int(msg.height), int(msg.width), max_pixels, f"{encoding} image")
     px = _raw_pixels(msg, IMAGE_ENCODINGS[encoding])
     if encoding == "mono8":
         return np.repeat(px, 3, axis=2)
@@ -493,11 +536,13 @@ def transforms_from_msg(msg: Msg) -> list[tuple[int, str, str, FloatArray]]:
     return out
 
 
-def events_from_msg(role: Role, msgtype: str, msg: Msg, log_time_ns: int) -> list[Event]:
+def events_from_msg(
+    role: Role, msgtype: str, msg: Msg, log_time_ns: int, max_pixels: int | None = None
+) -> list[Event]:
     """The wvn events in one message on a topic of ``role``.
 
     Event times are header stamps; messages without a header, or with a zero stamp, take
-    ``log_time_ns`` (the bag's receive time).
+    ``log_time_ns`` (the bag's receive time). ``max_pixels`` bounds images (not decoded beyond).
 
     Raises:
         InputError: ``msgtype`` is not read for ``role``, or the message cannot be decoded.
@@ -516,7 +561,7 @@ def events_from_msg(role: Role, msgtype: str, msg: Msg, log_time_ns: int) -> lis
         ]
     t = when(stamp_ns(msg))
     if role == "image":
-        return [ImageEvent(t, image_from_msg(msg, msgtype), str(msg.header.frame_id))]
+        return [ImageEvent(t, image_from_msg(msg, msgtype, max_pixels), str(msg.header.frame_id))]
     if role == "camera_info":
         K, h, w = camera_info_from_msg(msg)
         return [CameraInfoEvent(t, K, h, w, str(msg.header.frame_id))]
