@@ -123,7 +123,10 @@ def replay(
                     if camera is not None:
                         camera = CameraInfo(camera.K, camera.height, camera.width, T_base_cam)
             elif isinstance(ev, CameraInfoEvent):
-                camera = CameraInfo(ev.K, ev.height, ev.width, T_base_cam)
+                try:
+                    camera = CameraInfo(ev.K, ev.height, ev.width, T_base_cam)
+                except InputError as exc:
+                    stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
             elif isinstance(ev, CommandEvent):
                 command = ev.twist
             elif isinstance(ev, OdometryEvent):

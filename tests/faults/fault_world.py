@@ -58,9 +58,12 @@ def render(T_world_base: np.ndarray, seed: int = 0) -> np.ndarray:
     T_wc = T_world_base @ T_BASE_CAM
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     K = CAMERA.K
-    rays = np.stack(
-        [(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(u)], -1
-    ) @ T_wc[:3, :3].T
+    rays = (
+        np.stack(
+            [(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(u)], -1
+        )
+        @ T_wc[:3, :3].T
+    )
     origin = T_wc[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
         s = -origin[2] / rays[..., 2]
@@ -178,24 +181,26 @@ TS = get_typestore(Stores.ROS2_JAZZY)
 
 def walk_messages(topics: TopicsConfig, n: int = 60) -> list[Message]:
     """The messages of a walk, in log-time order, each logged at its header stamp."""
-    out: list[Message] = [
-        (0.0, topics.tf_static, m.MSGTYPES["tf_static"],
-         m.tf_message(TS, 0.0, topics.base_frame, topics.camera_frame, T_BASE_CAM)),
-    ]  # fmt: skip
+    out: list[Message] = []
+
+    def add(t: float, role: str, msgtype: str, msg: Any) -> None:
+        out.append((t, getattr(topics, role), m.MSGTYPES[msgtype], msg))
+
+    add(0.0, "tf_static", "tf_static",
+        m.tf_message(TS, 0.0, topics.base_frame, topics.camera_frame, T_BASE_CAM))  # fmt: skip
     twist = [SPEED, 0, 0, 0, 0, 0]
     for i in range(n):
         t, T = sample(i)
         t += 0.01
-        out.append((t, topics.command, m.MSGTYPES["command"],
-                    m.twist_stamped_msg(TS, t, twist, topics.base_frame)))  # fmt: skip
-        out.append((t, topics.odometry, m.MSGTYPES["odometry"],
-                    m.odometry_msg(TS, t, T, twist, topics.world_frame, topics.base_frame)))  # fmt: skip
+        add(t, "command", "command", m.twist_stamped_msg(TS, t, twist, topics.base_frame))
+        add(t, "odometry", "odometry",
+            m.odometry_msg(TS, t, T, twist, topics.world_frame, topics.base_frame))  # fmt: skip
         if i % IMAGE_EVERY == 0:
-            out.append((t, topics.camera_info, m.MSGTYPES["camera_info"],
-                        m.camera_info_msg(TS, t, CAMERA.K, H, W, topics.camera_frame)))  # fmt: skip
-            out.append((t, topics.image, m.MSGTYPES["compressed_image"],
-                        m.compressed_image_msg(TS, t, render(T, seed=i), topics.camera_frame,
-                                               "png", 90)))  # fmt: skip
+            add(t, "camera_info", "camera_info",
+                m.camera_info_msg(TS, t, CAMERA.K, H, W, topics.camera_frame))  # fmt: skip
+            image = render(T, seed=i)
+            add(t, "image", "compressed_image",
+                m.compressed_image_msg(TS, t, image, topics.camera_frame, "png", 90))  # fmt: skip
     return out
 
 

@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 from fault_world import (
     CAMERA,
-    H,
     PROBE,
     SPEED,
+    H,
     W,
     assert_same_state,
-    reference,
     assert_unharmed,
     config,
     drive,
     pose,
+    reference,
     render,
     sample,
     trained,

@@ -326,6 +326,10 @@ def _check_K(K: object, height: int, width: int) -> FloatArray:
         raise InputError(f"camera K must be a finite (3, 3) matrix, got shape {arr.shape}")
     if int(height) <= 0 or int(width) <= 0:
         raise InputError(f"camera size must be positive, got {height}x{width}")
+    if not (arr[0, 0] > 0 and arr[1, 1] > 0):
+        raise InputError(
+            f"camera focal lengths must be positive, got fx={arr[0, 0]}, fy={arr[1, 1]}"
+        )
     return arr
 
 
@@ -461,10 +465,16 @@ def image_from_msg(msg: Msg, msgtype: str, max_pixels: int | None = None) -> NDA
             raise InputError(
                 f"unsupported compressed image format {msg.format!r}; expected jpeg or png"
             )
-        size = compressed_image_size(_bytes(msg.data))
+        size = compressed_image_size(_bytes(msg.data)[:65536])
         if size is not None:
             _check_pixels(size[0], size[1], max_pixels, f"compressed image ({msg.format!r})")
-        decoded = cv2.imdecode(_bytes(msg.data), cv2.IMREAD_COLOR)
+        data = _bytes(msg.data)
+        if data.size == 0:
+            raise InputError(f"corrupt compressed image ({msg.format!r}): no data")
+        try:
+            decoded = cv2.imdecode(data, cv2.IMREAD_COLOR)
+        except cv2.error as exc:
+            raise InputError(f"corrupt compressed image ({msg.format!r}): {exc}") from exc
         if decoded is None:
             raise InputError(
                 f"corrupt compressed image ({msg.format!r}, {_bytes(msg.data).size} bytes)"
