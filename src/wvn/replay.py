@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from wvn.config import ReplayConfig, TopicsConfig, WVNConfig
+from wvn.config import LimitsConfig, ReplayConfig, TopicsConfig, WVNConfig
 from wvn.errors import InputError
 from wvn.geometry import CameraInfo
 from wvn.io import (
@@ -78,13 +78,15 @@ def _gt_metrics(
     return float(acc), float(roc)
 
 
-def open_log(log: str | Path, topics: TopicsConfig) -> LogReader:
+def open_log(
+    log: str | Path, topics: TopicsConfig, limits: LimitsConfig | None = None
+) -> LogReader:
     """Open and validate ``log`` (path, topics, message types) without reading its messages.
 
     A role whose topic name is empty is not read, and not required.
     """
     required = tuple(role for role in DEFAULT_REQUIRED if getattr(topics, role))
-    return read_log(log, topics, required=required, on_error="skip")
+    return read_log(log, topics, required=required, on_error="skip", limits=limits)
 
 
 def prepare_output(out_dir: str | Path) -> Path:
@@ -162,14 +164,17 @@ def replay(
     learning steps, the skipped frames and, when the log has ground truth, the pixel accuracy of
     the last 10 predictions against it.
 
-    Returns the metrics dictionary that is also written to ``out_dir/metrics.json``.
+    Returns the metrics dictionary that is also written to ``out_dir/metrics.json``; it counts
+    the inputs that were refused (``rejected_inputs``, ``skipped_images``), the undecodable
+    messages skipped (``skipped_messages``) and those dropped for their size
+    (``oversized_messages``, per topic).
 
     Raises:
         LogError: the log is absent, unreadable, or lacks a topic that is not set empty.
-        InputError: the output folder cannot be created.
+        InputError: ``out_dir`` exists and is not a folder, or cannot be created.
     """
     cfg = cfg or WVNConfig()
-    reader = open_log(log, cfg.topics)
+    reader = open_log(log, cfg.topics, cfg.limits)
     out = prepare_output(out_dir)
     # the heavy modules load once the inputs are known to be good
     from wvn.eval.visualize import overlay_panel, write_png
@@ -196,7 +201,10 @@ def replay(
                     if camera is not None:
                         camera = CameraInfo(camera.K, camera.height, camera.width, T_base_cam)
             elif isinstance(ev, CameraInfoEvent):
-                camera = CameraInfo(ev.K, ev.height, ev.width, T_base_cam)
+                try:
+                    camera = CameraInfo(ev.K, ev.height, ev.width, T_base_cam)
+                except InputError as exc:
+                    stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
             elif isinstance(ev, CommandEvent):
                 command = ev.twist
             elif isinstance(ev, OdometryEvent):
@@ -271,6 +279,8 @@ def replay(
         "threshold": float(pipe.learner.threshold),
         "skipped_images": stats.skipped_images,
         "rejected_inputs": stats.rejected_inputs,
+        "skipped_messages": reader.skipped,
+        "oversized_messages": dict(reader.oversized),
         "wall_seconds": time.perf_counter() - t0,
         "overlays": stats.overlays,
     }
