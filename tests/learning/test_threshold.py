@@ -11,6 +11,7 @@ from wvn.learning.threshold import (
     adaptive_threshold,
     log_odds_midpoint,
     midpoint_threshold,
+    pu_threshold,
     roc_samples,
     threshold_at_fpr,
 )
@@ -103,3 +104,12 @@ def test_slowed_supervised_segments_are_negatives_above_positive_label() -> None
     expected = log_odds_midpoint(np.array([0.9, 0.8]), np.array([0.6, 0.3, 0.1]))
     assert slowed == pytest.approx(expected)
     assert slowed != pytest.approx(paper)
+
+
+def test_pu_threshold_is_half_the_mean_positive_score() -> None:
+    trav = torch.tensor([0.9, 0.7, 0.3, 0.1])
+    labels = torch.tensor([1.0, 0.9, 0.2, 0.0])
+    assert pu_threshold(trav, labels) == pytest.approx(0.5 * (0.9 + 0.7 + 0.3) / 3)
+    # the slowed segment (label 0.2) is no positive at positive_label 0.5
+    assert pu_threshold(trav, labels, positive_label=0.5) == pytest.approx(0.4)
+    assert pu_threshold(trav, torch.zeros(4)) is None

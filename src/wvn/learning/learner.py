@@ -55,7 +55,13 @@ from wvn.errors import CheckpointError, ConfigError, InputError
 from wvn.learning.confidence import ConfidenceGenerator, ConfidenceStats, confidence_of
 from wvn.learning.losses import reconstruction_loss, total_loss
 from wvn.learning.model import NetWeights, TraversabilityNet, check_features, net_forward
-from wvn.learning.threshold import adaptive_threshold, log_odds, midpoint_threshold, sigmoid
+from wvn.learning.threshold import (
+    adaptive_threshold,
+    log_odds,
+    midpoint_threshold,
+    pu_threshold,
+    sigmoid,
+)
 
 __all__ = [
     "ANOMALY_CONFIDENCE",
@@ -354,6 +360,8 @@ class Learner:
         lc = self.cfg.learning
         if lc.threshold == "midpoint":
             new = midpoint_threshold(trav, labels, lc.positive_label)
+        elif lc.threshold == "pu":
+            new = pu_threshold(trav, labels, lc.positive_label)
         else:
             new = adaptive_threshold(trav, labels, conf, lc.fpr, lc.positive_label)
         if new is None:

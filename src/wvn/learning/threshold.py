@@ -35,6 +35,7 @@ __all__ = [
     "log_odds",
     "log_odds_midpoint",
     "midpoint_threshold",
+    "pu_threshold",
     "roc_samples",
     "sigmoid",
     "threshold_at_fpr",
@@ -177,3 +178,25 @@ def midpoint_threshold(
     if positive.all() or not positive.any():
         return None
     return log_odds_midpoint(t[positive], t[~positive])
+
+
+def pu_threshold(
+    traversability: Tensor, labels: Tensor, positive_label: float = 0.0
+) -> float | None:
+    """Half the mean score of the batch's supervised positives (Elkan and Noto's rule for
+    learning from positive and unlabelled data); ``None`` without positives.
+
+    A model trained to tell labelled from unlabelled segments scores a traversable segment about
+    ``c`` times its probability of being traversable, ``c`` being the mean score of the labelled
+    ones; ``score >= c / 2`` is then ``P(traversable) >= 1 / 2``. Elkan & Noto, "Learning
+    classifiers from only positive and unlabeled data", KDD 2008.
+
+    Example:
+        >>> import torch
+        >>> round(pu_threshold(torch.tensor([0.9, 0.7, 0.1]), torch.tensor([1.0, 1.0, 0.0])), 3)
+        0.4
+    """
+    positive = _split(labels, positive_label)[0]
+    if not bool(positive.any()):
+        return None
+    return 0.5 * float(traversability.detach()[positive].double().mean())
