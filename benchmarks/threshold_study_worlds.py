@@ -75,6 +75,9 @@ def rules() -> dict[str, Rule]:
 
     return {
         "midpoint_all": lambda s, lab, c, pos: log_odds_midpoint(s[pos], neg_all(s, lab, c, pos)),
+        "midpoint_weighted": lambda s, lab, c, pos: log_odds_midpoint(
+            s[pos], s[~pos], np.where(lab[~pos] == 0, 1.0 - c[~pos], 1.0)
+        ),
         "midpoint_lowconf": lambda s, lab, c, pos: log_odds_midpoint(
             s[pos], neg_lowc(s, lab, c, pos)
         ),
@@ -96,7 +99,19 @@ def rules() -> dict[str, Rule]:
         "pos_q05": lambda s, lab, c, pos: float(np.quantile(s[pos], 0.05)),
         "pos_q20": lambda s, lab, c, pos: float(np.quantile(s[pos], 0.2)),
         "fixed_0.5": lambda s, lab, c, pos: 0.5,
+        # negatives measured by the robot: supervised segments where it was slowed (label < 0.5)
+        "slowed_fpr05": lambda s, lab, c, pos: _slowed_fpr(s, lab, pos, 0.05),
+        "slowed_fpr15": lambda s, lab, c, pos: _slowed_fpr(s, lab, pos, 0.15),
+        "midpoint_slowed": lambda s, lab, c, pos: log_odds_midpoint(
+            s[pos], s[(lab != 0) & (lab < 0.5)]
+        ),
     }
+
+
+def _slowed_fpr(s: np.ndarray, lab: np.ndarray, pos: np.ndarray, fpr: float) -> float:
+    slowed = (lab != 0) & (lab < 0.5) & ~pos
+    keep = pos | slowed
+    return threshold_at_fpr(s[keep], pos[keep].astype(int), fpr)
 
 
 def mission_scores(pipe: WVNPipeline) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -116,6 +131,9 @@ def main() -> None:
     ap.add_argument("--world", default="hilly")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument(
+        "--save", help="also write the scores to this .npz (mission s, lab, c; views vs, vy)"
+    )
     args = ap.parse_args()
     cfg = load_config(None, parse_overrides(args.set)) if args.set else WVNConfig()
     cfg = demo_config(cfg, args.world, args.seed)
@@ -141,6 +159,8 @@ def main() -> None:
     vy = np.concatenate(
         [v.gt[k] == GT_TRAVERSABLE for v, k in zip(evaluate.views, known, strict=True)]
     )
+    if args.save:
+        np.savez_compressed(args.save, s=s, lab=lab, c=c, vs=vs, vy=vy)
     best, best_thr = best_threshold_accuracy(vs, vy)
     result: dict[str, object] = {
         "world": args.world,

@@ -47,6 +47,7 @@ _PRECEDENCE = (
     "--config, then each --set in order."
 )
 
+
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["learning.lr=5e-4", ...]`` -> nested dict (values parsed as YAML scalars).
 

@@ -334,6 +334,10 @@ class LearningConfig:
     score of the supervised segments (Elkan-Noto, :func:`wvn.learning.threshold.pu_threshold`);
     ``fixed``:
     ``fixed_threshold``. Measured on unseen sequences in docs/QUALITY.md."""
+    midpoint_negatives: Literal["all", "unconfident"] = "all"
+    """Negatives of the ``midpoint`` rule: ``all`` segments that are not positives, or
+    ``unconfident``: each unsupervised segment weighted by ``1 - confidence``, as the
+    traversability loss weighs it (slowed supervised segments with weight 1)."""
     threshold_momentum: float = 0.9
     """Each new threshold is blended with the last in log-odds, ``m old + (1 - m) new`` (the first
     is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""

@@ -14,6 +14,7 @@ from wvn.learning.threshold import (
     pu_threshold,
     roc_samples,
     threshold_at_fpr,
+    weighted_median,
 )
 
 # 5 positives, 4 negatives, sorted by score
@@ -113,3 +114,17 @@ def test_pu_threshold_is_half_the_mean_positive_score() -> None:
     # the slowed segment (label 0.2) is no positive at positive_label 0.5
     assert pu_threshold(trav, labels, positive_label=0.5) == pytest.approx(0.4)
     assert pu_threshold(trav, torch.zeros(4)) is None
+
+
+def test_unconfident_midpoint_weighs_negatives_by_one_minus_confidence() -> None:
+    # two unsupervised segments: a confident one that looks like the positives (0.6) and an
+    # unconfident one (0.01); weighted by 1 - c the negatives' median is the unconfident one
+    trav = torch.tensor([0.99, 0.99, 0.6, 0.6, 0.6, 0.01])
+    labels = torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    conf = torch.tensor([1.0, 1.0, 0.95, 0.95, 0.95, 0.0])
+    plain = midpoint_threshold(trav, labels)
+    weighted = midpoint_threshold(trav, labels, confidence=conf)
+    assert plain == pytest.approx(log_odds_midpoint(np.array([0.99, 0.99]), np.array([0.6])))
+    assert weighted == pytest.approx(log_odds_midpoint(np.array([0.99, 0.99]), np.array([0.01])))
+    assert midpoint_threshold(trav, labels, confidence=torch.ones(6)) is None
+    assert weighted_median(np.array([3.0, 1.0, 2.0]), np.array([1.0, 1.0, 1.0])) == 2.0

@@ -373,9 +373,7 @@ class LogReader(Iterator[Event]):
         msg = None
         try:
             msg = reader.deserialize(raw, conn.msgtype)
-            return events_from_msg(
-                role, conn.msgtype, msg, log_ns, self.limits.max_image_pixels
-            )
+            return events_from_msg(role, conn.msgtype, msg, log_ns, self.limits.max_image_pixels)
         except (InputError, AnyReaderError) as exc:
             ns = (stamp_ns(msg) if msg is not None else 0) or log_ns
             t = ns_to_seconds(ns)

@@ -359,7 +359,8 @@ class Learner:
         with the last one (``learning.threshold_momentum``); the first one is taken as it is."""
         lc = self.cfg.learning
         if lc.threshold == "midpoint":
-            new = midpoint_threshold(trav, labels, lc.positive_label)
+            weights = conf if lc.midpoint_negatives == "unconfident" else None
+            new = midpoint_threshold(trav, labels, lc.positive_label, weights)
         elif lc.threshold == "pu":
             new = pu_threshold(trav, labels, lc.positive_label)
         else:

@@ -39,6 +39,7 @@ __all__ = [
     "roc_samples",
     "sigmoid",
     "threshold_at_fpr",
+    "weighted_median",
 ]
 
 NEGATIVE_CONFIDENCE = 0.5
@@ -146,12 +147,33 @@ def sigmoid(z: float) -> float:
     return float(1.0 / (1.0 + np.exp(-z)))
 
 
-def log_odds_midpoint(positive: np.ndarray, negative: np.ndarray) -> float:
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The lower weighted median: the smallest value whose cumulative weight reaches half.
+
+    Raises:
+        InputError: no positive weight.
+
+    Example:
+        >>> weighted_median(np.array([1.0, 2.0, 3.0]), np.array([1.0, 1.0, 4.0]))
+        3.0
+    """
+    v, w = np.asarray(values, dtype=np.float64).ravel(), np.asarray(weights, np.float64).ravel()
+    if v.shape != w.shape or not (w.sum() > 0):
+        raise InputError(f"weighted_median needs positive total weight, got {w.sum()}")
+    order = np.argsort(v, kind="stable")
+    cum = np.cumsum(w[order])
+    return float(v[order][int(np.searchsorted(cum, 0.5 * cum[-1]))])
+
+
+def log_odds_midpoint(
+    positive: np.ndarray, negative: np.ndarray, negative_weights: np.ndarray | None = None
+) -> float:
     """The score halfway, in log-odds, between the median positive and the median negative.
 
     ``sigmoid((median(logit(positive)) + median(logit(negative))) / 2)``: the decision boundary
     of two equally wide, equally likely classes in log-odds space. Medians make it indifferent to
-    how far the tails reach, which is what moves with the number of learning steps.
+    how far the tails reach, which is what moves with the number of learning steps. With
+    ``negative_weights`` the negatives' median is weighted (:func:`weighted_median`).
 
     Raises:
         InputError: a class is empty.
@@ -165,19 +187,38 @@ def log_odds_midpoint(positive: np.ndarray, negative: np.ndarray) -> float:
         raise InputError(
             f"log_odds_midpoint needs positives and negatives, got {pos.size} and {neg.size}"
         )
-    return sigmoid(0.5 * (np.median(_logit(pos)) + np.median(_logit(neg))))
+    if negative_weights is None:
+        neg_centre = float(np.median(_logit(neg)))
+    else:
+        neg_centre = weighted_median(_logit(neg), negative_weights)
+    return sigmoid(0.5 * (float(np.median(_logit(pos))) + neg_centre))
 
 
 def midpoint_threshold(
-    traversability: Tensor, labels: Tensor, positive_label: float = 0.0
+    traversability: Tensor,
+    labels: Tensor,
+    positive_label: float = 0.0,
+    confidence: Tensor | None = None,
 ) -> float | None:
     """:func:`log_odds_midpoint` of a batch: supervised segments (``label != 0``, at or above
-    ``positive_label``) against all others; ``None`` if either is empty."""
+    ``positive_label``) against all others; ``None`` if either is empty.
+
+    With ``confidence``, an unsupervised segment counts as a negative with weight ``1 - c`` (the
+    weight the traversability loss gives it: what looks like the supervised terrain is hardly a
+    negative) and a slowed supervised one with weight 1; ``None`` also when no weight is left.
+    """
     t = traversability.detach().double().cpu().numpy()
     positive = _split(labels, positive_label)[0].cpu().numpy()
     if positive.all() or not positive.any():
         return None
-    return log_odds_midpoint(t[positive], t[~positive])
+    if confidence is None:
+        return log_odds_midpoint(t[positive], t[~positive])
+    c = confidence.detach().double().cpu().numpy()
+    unsupervised = (labels == 0).cpu().numpy()
+    w = np.where(unsupervised, 1.0 - c, 1.0)[~positive]
+    if not w.sum() > 0:
+        return None
+    return log_odds_midpoint(t[positive], t[~positive], w)
 
 
 def pu_threshold(
