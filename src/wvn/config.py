@@ -90,10 +90,28 @@ class BackboneConfig:
     their own (nearly twice the interior's magnitude at stride 16) that supervision from the
     image centre never reaches, so the border was called untraversable; ``replicate`` lifted the
     RUGD lower-half AUROC from 0.82-0.84 to 0.87-0.89 (docs/FEATURES.md)."""
+    runtime: Literal["torch", "onnxruntime", "openvino", "tensorrt", "auto"] = "torch"
+    """Backbone inference runtime: torch, its exported ONNX graph in ONNX Runtime or OpenVINO
+    (f32), TensorRT (GPU, untested), or ``auto`` (fastest CPU one matching torch at start)."""
+    runtime_cache_dir: str | None = None
+    """Directory of the exported graphs; ``None``: ``$XDG_CACHE_HOME/wvn`` or ``~/.cache/wvn``."""
+    runtime_tolerance: float = 1e-4
+    """Largest abs difference from torch's features on a probe frame at start, else torch runs."""
+    onnxruntime_threads: int = 1
+    """ONNX Runtime intra-op threads (1 was fastest on 2 cores beside the learner)."""
+    openvino_threads: int = 1
+    """OpenVINO inference threads (1 was fastest on 2 cores beside the learner)."""
 
     def __post_init__(self) -> None:
         if not self.layers or any(not 1 <= s <= 7 for s in self.layers):
             raise ConfigError(f"backbone.layers must be stages in 1..7, got {self.layers}")
+        if not self.runtime_tolerance > 0.0:
+            raise ConfigError(
+                f"backbone.runtime_tolerance must be > 0, got {self.runtime_tolerance}"
+            )
+        for name in ("onnxruntime_threads", "openvino_threads"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"backbone.{name} must be >= 1, got {getattr(self, name)}")
         if self.feature_stride is not None and self.feature_stride not in (2, 4, 8, 16, 32):
             raise ConfigError(
                 "backbone.feature_stride must be 2, 4, 8, 16, 32 or None, "

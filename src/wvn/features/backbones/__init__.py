@@ -42,6 +42,7 @@ from wvn.features.backbones.efficientnet_lite import (
     EfficientNetLiteBackbone,
     LiteVariant,
 )
+from wvn.features.backbones.runtime import attach_runtime
 from wvn.features.backbones.vit import VIT_SPECS, ViTBackbone
 
 __all__ = ["BACKBONES", "Backbone", "build_backbone", "check_device"]
@@ -93,7 +94,8 @@ def check_device(device: str) -> None:
 
 
 def build_backbone(cfg: BackboneConfig, *, random_init: bool = False) -> Backbone:
-    """Build the configured backbone: eval mode, no gradients, on ``cfg.device``.
+    """Build the configured backbone: eval mode, no gradients, on ``cfg.device``, run by
+    ``cfg.runtime`` (:mod:`wvn.features.backbones.runtime`; torch where that fails).
 
     Args:
         cfg: the backbone section of the configuration.
@@ -104,10 +106,11 @@ def build_backbone(cfg: BackboneConfig, *, random_init: bool = False) -> Backbon
         ConfigError: unknown ``cfg.name`` or invalid layers/stride.
         WeightsNotFoundError: the weight file is absent (the message names the file to get).
         CheckpointError: the weight file is truncated or does not match the architecture.
+        RuntimeUnavailableError: ``cfg.runtime`` names a runtime that is not installed.
     """
     if cfg.name not in BACKBONES:
         raise ConfigError(f"backbone.name must be one of {sorted(BACKBONES)}, got {cfg.name!r}")
     check_device(cfg.device)
     backbone = BACKBONES[cfg.name](cfg, not random_init)
     backbone.to(torch.device(cfg.device))
-    return backbone
+    return attach_runtime(backbone, cfg)

@@ -89,6 +89,8 @@ class Backbone(nn.Module, abc.ABC):
     """Input pixels per output cell along each axis."""
     min_input_size: int = 1
     """Smallest accepted ``H`` and ``W``."""
+    runtime: str = "torch"
+    """What runs :meth:`extract`: ``torch``, or the runtime of an exported graph."""
 
     @abc.abstractmethod
     def extract(self, images: Tensor) -> Tensor:
