@@ -133,6 +133,19 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from wvn.eval.bench import run_bench
 
+    if args.runtime:
+        from wvn.eval.bench_runtimes import run_runtime_bench
+
+        compared = run_runtime_bench(
+            args.runtime,
+            device=args.device,
+            backbone=args.backbone,
+            frames=args.frames,
+            json_path=args.json,
+            progress=not args.quiet,
+        )
+        print(compared["markdown"])
+        return 0
     result = run_bench(
         device=args.device,
         backbone=args.backbone,
@@ -273,6 +286,14 @@ def _add_bench(sub: Any) -> None:
     )
     bench.add_argument(
         "--json", type=Path, default=None, metavar="FILE", help="also write the results as JSON"
+    )
+    bench.add_argument(
+        "--runtime",
+        nargs="+",
+        default=None,
+        metavar="R",
+        help="compare these backbone.runtime values side by side instead (torch first: the "
+        "reference), e.g. --runtime torch onnxruntime openvino",
     )
     _quiet(bench)
     bench.set_defaults(func=_cmd_bench)

@@ -314,6 +314,7 @@ def _drive(
 def _build_pipeline(cfg: WVNConfig, random_init: bool) -> WVNPipeline:
     if not random_init:
         return WVNPipeline(cfg)
+    torch.manual_seed(0)  # the same random weights every run: one exported graph in the cache
     net = build_backbone(cfg.backbone, random_init=True)
     ex = FeatureExtractor(
         cfg.backbone,
