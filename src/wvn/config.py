@@ -98,9 +98,9 @@ class BackboneConfig:
     runtime_tolerance: float = 1e-4
     """Largest abs difference from torch's features on a probe frame at start, else torch runs."""
     onnxruntime_threads: int = 1
-    """ONNX Runtime intra-op threads (1 was fastest on 2 cores beside the learner)."""
+    """ONNX Runtime intra-op threads (1, as torch's: the learner shares the cores; no spinning)."""
     openvino_threads: int = 1
-    """OpenVINO inference threads (1 was fastest on 2 cores beside the learner)."""
+    """OpenVINO inference threads (1, as torch's: the learner shares the cores; no pinning)."""
 
     def __post_init__(self) -> None:
         if not self.layers or any(not 1 <= s <= 7 for s in self.layers):

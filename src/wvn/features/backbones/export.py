@@ -19,6 +19,7 @@ import hashlib
 import json
 import logging
 import os
+import platform
 import tempfile
 import warnings
 from collections.abc import Iterator
@@ -41,6 +42,7 @@ __all__ = [
     "cache_key",
     "cached_graph",
     "export_onnx",
+    "record_check",
     "weights_hash",
 ]
 
@@ -175,6 +177,8 @@ class CachedGraph:
     model: bytes
     key: dict[str, Any]
     built: bool
+    checked_diff: float | None = None
+    """The start check's max abs difference from torch recorded on this CPU, if any."""
 
 
 def _paths(cfg: BackboneConfig, key: dict[str, Any]) -> tuple[Path, Path]:
@@ -184,8 +188,40 @@ def _paths(cfg: BackboneConfig, key: dict[str, Any]) -> tuple[Path, Path]:
     return root / f"{stem}.onnx", root / f"{stem}.json"
 
 
-def _read_valid(graph: Path, meta: Path, key: dict[str, Any]) -> bytes | None:
-    """The graph's bytes if both files exist, the key matches and the hash checks; else ``None``."""
+def _cpu() -> str:
+    """This machine's CPU model and architecture (a recorded start check holds only there)."""
+    model = platform.processor()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return f"{model} {platform.machine()} {os.cpu_count()}"
+
+
+def _recorded_check(record: dict[str, Any]) -> float | None:
+    check = record.get("check")
+    if not isinstance(check, dict) or check.get("cpu") != _cpu():
+        return None
+    diff = check.get("max_abs_diff")
+    return float(diff) if isinstance(diff, int | float) else None
+
+
+def record_check(graph: CachedGraph, diff: float) -> None:
+    """Record a passed start check beside the graph, so later starts on this CPU skip it."""
+    meta = graph.path.with_suffix(".json")
+    record = {
+        "key": graph.key,
+        "sha256": hashlib.sha256(graph.model).hexdigest(),
+        "check": {"cpu": _cpu(), "max_abs_diff": diff},
+    }
+    _atomic_write(meta, json.dumps(record, indent=1).encode())
+
+
+def _read_valid(
+    graph: Path, meta: Path, key: dict[str, Any]
+) -> tuple[bytes, dict[str, Any]] | None:
+    """The graph's bytes and record if both files exist, the key matches and the hash checks."""
     if not graph.is_file() or not meta.is_file():
         return None
     try:
@@ -200,7 +236,7 @@ def _read_valid(graph: Path, meta: Path, key: dict[str, Any]) -> bytes | None:
     if record.get("sha256") != hashlib.sha256(data).hexdigest():
         log.warning("backbone graph %s does not match its recorded SHA-256; rebuilding it", graph)
         return None
-    return data
+    return data, record
 
 
 def cached_graph(
@@ -215,9 +251,11 @@ def cached_graph(
     """
     key = cache_key(cfg, backbone, runtime, version)
     graph, meta = _paths(cfg, key)
-    data = None if rebuild else _read_valid(graph, meta, key)
-    if data is not None:
-        return CachedGraph(graph, data, key, built=False)
+    found = None if rebuild else _read_valid(graph, meta, key)
+    if found is not None:
+        return CachedGraph(
+            graph, found[0], key, built=False, checked_diff=_recorded_check(found[1])
+        )
     log.info(
         "exporting backbone %s to ONNX for %s (first use; cached in %s)",
         cfg.name,

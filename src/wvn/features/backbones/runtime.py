@@ -12,7 +12,8 @@ The exported graph (:mod:`wvn.features.backbones.export`) of the loaded backbone
 - ``auto``: of the installed CPU runtimes, those whose features match torch's on a probe frame,
   and torch itself, the fastest on that frame (median of :data:`AUTO_PROBE_CALLS` calls).
 
-Every runtime's features are compared with torch's on a probe frame at start: beyond
+Every runtime's features are compared with torch's on a probe frame at start (once per cached
+graph and CPU: a passed check is recorded beside the graph): beyond
 ``backbone.runtime_tolerance`` (max abs difference) the runtime is refused with a logged error
 and torch runs. So do export and load failures. A runtime asked for by name whose package is
 absent raises :class:`RuntimeUnavailableError` naming the ``runtime`` extra (``auto`` warns and
@@ -39,7 +40,7 @@ from torch import Tensor
 from wvn.config import BackboneConfig
 from wvn.errors import ConfigError
 from wvn.features.backbones.base import Backbone
-from wvn.features.backbones.export import CachedGraph, cached_graph
+from wvn.features.backbones.export import CachedGraph, cached_graph, record_check
 
 __all__ = [
     "AUTO_ORDER",
@@ -260,7 +261,11 @@ def _checked(backbone: Backbone, cfg: BackboneConfig, runtime: RuntimeName) -> B
             exc,
         )
         return None
-    diff = max_abs_diff(backbone, candidate, probe_frame(*cfg.input_size).to(cfg.device))
+    diff = candidate.graph.checked_diff
+    if diff is None or not diff <= cfg.runtime_tolerance:  # not yet checked on this CPU
+        diff = max_abs_diff(backbone, candidate, probe_frame(*cfg.input_size).to(cfg.device))
+        if diff <= cfg.runtime_tolerance:
+            _record(candidate.graph, diff)
     if not diff <= cfg.runtime_tolerance:
         log.error(
             "backbone.runtime %s: features of %s differ from torch's by %.3g on the probe "
@@ -273,6 +278,14 @@ def _checked(backbone: Backbone, cfg: BackboneConfig, runtime: RuntimeName) -> B
         return None
     log.info("backbone %s runs in %s (max abs diff from torch %.2g)", cfg.name, runtime, diff)
     return candidate
+
+
+def _record(graph: CachedGraph, diff: float) -> None:
+    """:func:`record_check`; a read-only cache only costs the check at the next start."""
+    try:
+        record_check(graph, diff)
+    except OSError as exc:
+        log.warning("cannot record the start check in %s: %s", graph.path.parent, exc)
 
 
 def _median_s(backbone: Backbone, images: Tensor) -> float:
