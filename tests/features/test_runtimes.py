@@ -195,6 +195,8 @@ def test_cache_is_reused_and_rebuilt_when_the_input_size_or_weights_change(
     again = build_backbone(cfg)
     assert isinstance(again, RuntimeBackbone) and not again.graph.built
     assert again.graph.path == path and path.stat().st_mtime_ns == mtime
+    # the start check passed once and was recorded: this start skipped it
+    assert again.graph.checked_diff is not None and again.graph.checked_diff <= TOL
 
     resized = build_backbone(_cfg(tmp_path, runtime="onnxruntime", input_size=(32, 64)))
     assert isinstance(resized, RuntimeBackbone) and resized.graph.built
