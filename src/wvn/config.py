@@ -397,6 +397,14 @@ class TopicsConfig:
     """tf2_msgs/TFMessage: static transforms, among them ``base_frame`` -> ``camera_frame``."""
     world_frame: str = "world"
     """Frame id of the fixed frame the odometry pose is expressed in."""
+    traversability: str = "/wvn/traversability"
+    """ROS node output: sensor_msgs/Image (32FC1) traversability in [0, 1], the input's header."""
+    confidence: str = "/wvn/confidence"
+    """ROS node output: sensor_msgs/Image (32FC1) confidence in [0, 1], the input's header."""
+    mask: str = "/wvn/traversable"
+    """ROS node output: sensor_msgs/Image (mono8) thresholded mask, 255 traversable, 0 not."""
+    score: str = "/wvn/score"
+    """ROS node output: std_msgs/Float32, the instantaneous traversability score of the robot."""
     reorder_window: float = 0.5
     """Log reading yields events by header stamp, holding each up to this long (s of log time)
     to undo transport latency; 0 keeps the log's own (receive-time) order."""
