@@ -33,6 +33,7 @@ from std_msgs.msg import Float32, Header  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
 from wvn import CameraInfo  # noqa: E402
+from wvn.errors import ConfigError  # noqa: E402
 from wvn.ros.convert import image_array  # noqa: E402
 from wvn.ros.node import WVNNode  # noqa: E402
 
@@ -263,6 +264,33 @@ def test_malformed_images_are_dropped_and_the_node_keeps_publishing(robot: Robot
     assert robot.out["trav"][-1].header.stamp.sec == int(t)
 
 
+def test_a_nan_pose_is_dropped(robot: Robot) -> None:
+    processed = robot.wvn.stats.odometry_processed
+    odom = Odometry(header=header(101 / RATE, "world"))
+    odom.pose.pose.position.x = float("nan")
+    odom.pose.pose.orientation.w = 1.0
+    robot.pub_odom.publish(odom)
+    robot.spin_until(lambda: robot.wvn.stats.dropped.get("odometry", 0) == 1, "the drop")
+    robot.publish_odometry(102 / RATE, SPEED * 102 / RATE)
+    assert robot.wvn.stats.odometry_processed == processed + 1
+
+
+def test_only_the_newest_waiting_image_is_processed(robot: Robot) -> None:
+    stats, n = robot.wvn.stats, len(robot.out["trav"])
+    received, stale = stats.images_received, stats.images_dropped_stale
+    stamps = [103 / RATE, 104 / RATE, 105 / RATE]
+    with robot.wvn._pipe_lock:  # inference busy: images pile up
+        for k, t in enumerate(stamps, start=received + 1):
+            robot.pub_image.publish(image_msg(t, render(SPEED * t, seed=3)))
+            robot.spin_until(lambda k=k: stats.images_received == k, f"image at t={t}")
+    robot.spin_until(
+        lambda: len(robot.out["trav"]) - n + stats.images_dropped_stale - stale == 3, "outputs"
+    )
+    assert stats.images_dropped_stale - stale >= 1
+    last = robot.out["trav"][-1].header.stamp
+    assert (last.sec, last.nanosec) == (5, 250_000_000)
+
+
 def test_pause_and_resume_learning(robot: Robot) -> None:
     robot.spin_until(lambda: robot.wvn.steps > 0, "a learning step")
     res = robot.call(SetBool, "set_learning", SetBool.Request(data=False))
@@ -302,3 +330,23 @@ def test_save_then_load_into_a_fresh_node_predicts_the_same(
         np.testing.assert_array_equal(image_array(fresh.out["trav"][-1]), before)
     finally:
         fresh.close()
+
+
+def test_an_unknown_config_key_is_rejected_with_its_name(context: Any, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("graph:\n  d_miss: 0.3\n")
+    with pytest.raises(ConfigError, match="d_miss"):
+        make_node(context, bad, tmp_path / "x.pt")
+
+
+def test_reset_forgets_the_mission(context: Any, files: tuple[Path, Path]) -> None:
+    r = Robot(context, make_node(context, files[0], files[1], learn=False), "robot3")
+    try:
+        r.walk(12)
+        assert len(r.wvn.pipeline.mission_graph) > 0
+        assert r.call(Trigger, "reset", Trigger.Request()).success
+        assert len(r.wvn.pipeline.mission_graph) == 0
+        r.walk(4)  # the clock restarts: the same stamps are accepted again
+        assert r.wvn.stats.dropped == {}
+    finally:
+        r.close()
