@@ -350,3 +350,13 @@ def test_reset_forgets_the_mission(context: Any, files: tuple[Path, Path]) -> No
         assert r.wvn.stats.dropped == {}
     finally:
         r.close()
+
+
+def test_main_exits_2_on_a_bad_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from wvn.ros.main import main
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN_ID))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("topics:\n  imagee: /x\n")
+    assert main(["wvn-ros2", "--ros-args", "-p", f"config:={bad}"]) == 2
