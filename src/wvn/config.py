@@ -344,11 +344,12 @@ class LearningConfig:
     """``wvn``: the full method; ``trav``: plain MSE regression (every unsupervised segment to 0 at
     full weight, the paper's "c = 1"), no reconstruction, fixed threshold; ``anomaly``: only the
     reconstruction is learned, traversable where confidence > 0.5 (the paper's Study 2)."""
-    threshold: Literal["midpoint", "adaptive", "pu", "fixed"] = "midpoint"
+    threshold: Literal["midpoint", "adaptive", "youden", "pu", "fixed"] = "midpoint"
     """How the traversability threshold is set. ``midpoint``: halfway in log-odds between the
     median score of the batch's supervised segments and that of its unsupervised ones
     (:func:`wvn.learning.threshold.log_odds_midpoint`); ``adaptive``: the paper's rule, read off
-    the self-supervised ROC where the false-positive rate reaches ``fpr``; ``pu``: half the mean
+    the self-supervised ROC where the false-positive rate reaches ``fpr``; ``youden``: the point
+    of the same ROC that maximises TPR - FPR; ``pu``: half the mean
     score of the supervised segments (Elkan-Noto, :func:`wvn.learning.threshold.pu_threshold`);
     ``fixed``:
     ``fixed_threshold``. Measured on unseen sequences in docs/QUALITY.md."""

@@ -15,6 +15,7 @@ from wvn.learning.threshold import (
     roc_samples,
     threshold_at_fpr,
     weighted_median,
+    youden_threshold,
 )
 
 # 5 positives, 4 negatives, sorted by score
@@ -128,3 +129,13 @@ def test_unconfident_midpoint_weighs_negatives_by_one_minus_confidence() -> None
     assert weighted == pytest.approx(log_odds_midpoint(np.array([0.99, 0.99]), np.array([0.01])))
     assert midpoint_threshold(trav, labels, confidence=torch.ones(6)) is None
     assert weighted_median(np.array([3.0, 1.0, 2.0]), np.array([1.0, 1.0, 1.0])) == 2.0
+
+
+def test_youden_threshold_maximises_tpr_minus_fpr() -> None:
+    # positives 0.9, 0.7, 0.35; unconfident negatives 0.5, 0.3, 0.1; the confident unsupervised
+    # 0.95 is no negative. J: 0.7 -> 2/3 - 0 ; 0.35 -> 1 - 1/3 ; 0.9 -> 1/3
+    trav = torch.tensor([0.9, 0.7, 0.35, 0.5, 0.3, 0.1, 0.95])
+    labels = torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    conf = torch.tensor([1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.9])
+    assert youden_threshold(trav, labels, conf) == pytest.approx(0.7)
+    assert youden_threshold(trav, labels, torch.ones(7)) is None

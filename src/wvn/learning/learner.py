@@ -61,6 +61,7 @@ from wvn.learning.threshold import (
     midpoint_threshold,
     pu_threshold,
     sigmoid,
+    youden_threshold,
 )
 
 __all__ = [
@@ -361,6 +362,8 @@ class Learner:
         if lc.threshold == "midpoint":
             weights = conf if lc.midpoint_negatives == "unconfident" else None
             new = midpoint_threshold(trav, labels, lc.positive_label, weights)
+        elif lc.threshold == "youden":
+            new = youden_threshold(trav, labels, conf, lc.positive_label)
         elif lc.threshold == "pu":
             new = pu_threshold(trav, labels, lc.positive_label)
         else:

@@ -40,6 +40,7 @@ __all__ = [
     "sigmoid",
     "threshold_at_fpr",
     "weighted_median",
+    "youden_threshold",
 ]
 
 NEGATIVE_CONFIDENCE = 0.5
@@ -111,6 +112,28 @@ def roc_samples(
     keep = positive | negative
     scores = traversability.detach()[keep].double().cpu().numpy()
     return scores, positive[keep].cpu().numpy().astype(np.int64)
+
+
+def youden_threshold(
+    traversability: Tensor, labels: Tensor, confidence: Tensor, positive_label: float = 0.0
+) -> float | None:
+    """The threshold of the batch's self-supervised ROC (:func:`roc_samples`) that maximises
+    Youden's J = TPR - FPR: the paper's positives and negatives, without a target FPR; ``None``
+    if a class is empty.
+
+    Example:
+        >>> import torch
+        >>> trav = torch.tensor([0.9, 0.8, 0.4, 0.3, 0.1])
+        >>> labels = torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0])
+        >>> round(youden_threshold(trav, labels, torch.zeros(5)), 3)
+        0.8
+    """
+    scores, binary = roc_samples(traversability, labels, confidence, positive_label)
+    n_pos = int(binary.sum())
+    if n_pos == 0 or n_pos == binary.size:
+        return None
+    fprs, tprs, thresholds = roc_curve(binary, scores, drop_intermediate=False)
+    return float(thresholds[int(np.argmax(tprs - fprs))])
 
 
 def adaptive_threshold(
