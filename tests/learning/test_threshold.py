@@ -132,9 +132,9 @@ def test_unconfident_midpoint_weighs_negatives_by_one_minus_confidence() -> None
 
 
 def test_youden_threshold_maximises_tpr_minus_fpr() -> None:
-    # positives 0.9, 0.7, 0.35; unconfident negatives 0.5, 0.3, 0.1; the confident unsupervised
-    # 0.95 is no negative. J: 0.7 -> 2/3 - 0 ; 0.35 -> 1 - 1/3 ; 0.9 -> 1/3
-    trav = torch.tensor([0.9, 0.7, 0.35, 0.5, 0.3, 0.1, 0.95])
+    # positives 0.9, 0.7, 0.2; unconfident negatives 0.5, 0.3, 0.1; the confident unsupervised
+    # 0.95 is no negative. J at 0.9: 1/3, at 0.7: 2/3, at 0.5: 1/3, at 0.2: 1/3
+    trav = torch.tensor([0.9, 0.7, 0.2, 0.5, 0.3, 0.1, 0.95])
     labels = torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
     conf = torch.tensor([1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.9])
     assert youden_threshold(trav, labels, conf) == pytest.approx(0.7)
