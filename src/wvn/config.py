@@ -571,10 +571,12 @@ class DemoConfig:
     """Closest approach of the detoured route (the robot's centre) to an object's edge, m."""
     detour_half_length: float = 4.0
     """Shortest half-length of a detour along the route, m (longer for deep detours)."""
-    mud_entry: float | None = None
+    mud_entry: float | None = 0.5
     """How far past the actual edge of a mud patch the detour toward it reaches, m: ``> 0`` steps
-    into the mud (where it slows the robot), ``< 0`` stops that far short of it; ``None``: it
-    stops ``detour_clearance`` short of the patch's estimated edge (1.3 radii)."""
+    into the mud, where its damping slows the robot and the low score labels it (mud predicted
+    traversable on 1-4 % of its pixels instead of 11 % on hilly 0, docs/QUALITY.md); ``< 0``
+    stops that far short of it; ``None``: it stops ``detour_clearance`` short of the patch's
+    estimated edge (1.3 radii)."""
 
     def __post_init__(self) -> None:
         for name in ("steps_per_frame", "eval_every"):
