@@ -150,6 +150,43 @@ def _postfix(stats: ReplayStats, t: float, steps: int) -> str:
     return ", ".join(parts)
 
 
+class _PendingOverlay:
+    """The overlay of the latest due image, held until its ground truth (which a log writes after
+    the image at the same stamp) has come or the next overlay is due."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.name = ""
+        self._held: tuple[float, NDArray[np.uint8], Any, NDArray[np.uint8] | None] | None = None
+
+    def hold(
+        self, t: float, name: str, image: NDArray[np.uint8], pred: Any, gt: NDArray[np.uint8] | None
+    ) -> None:
+        """Hold the overlay of ``image`` (mono8 ``gt`` if already known) for writing as ``name``."""
+        self.name, self._held = name, (t, image, pred, gt)
+
+    def add_ground_truth(self, t: float, mask: NDArray[np.uint8]) -> None:
+        """Mono8 ground truth at ``t``: completes and writes the held overlay if it matches."""
+        if self._held is not None and abs(self._held[0] - t) < 1e-6:
+            self._held = (*self._held[:3], mask)
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the held overlay (with a ground-truth panel when it has one)."""
+        if self._held is None:
+            return
+        from wvn.eval.visualize import gt_from_mono8, overlay_panel, write_png
+
+        t, image, pred, mask = self._held
+        gt = None if mask is None else gt_from_mono8(mask)
+        title = f"log time {t:.2f} s"
+        panel = overlay_panel(
+            image, pred.traversability, pred.confidence, gt, pred.threshold, title
+        )
+        write_png(self.out / self.name, panel)
+        self._held = None
+
+
 def replay(
     log: str | Path,
     out_dir: str | Path,
@@ -177,7 +214,6 @@ def replay(
     reader = open_log(log, cfg.topics, cfg.limits)
     out = prepare_output(out_dir)
     # the heavy modules load once the inputs are known to be good
-    from wvn.eval.visualize import overlay_panel, write_png
     from wvn.pipeline import WVNPipeline
 
     pipe = pipeline or WVNPipeline(cfg)
@@ -190,6 +226,7 @@ def replay(
     command = np.zeros(6)
     pending_gt: dict[float, NDArray[np.uint8]] = {}
     last_pred: tuple[float, Any, NDArray[np.uint8]] | None = None
+    overlay = _PendingOverlay(out)
     t0 = time.perf_counter()
     if rc.learning == "thread":
         pipe.start_learning()
@@ -221,6 +258,7 @@ def replay(
                     )
                     stats.pixel_accuracy.append(acc)
                     stats.auroc.append(roc)
+                    overlay.add_ground_truth(ev.t, ev.mask)
                 else:
                     pending_gt[ev.t] = ev.mask
             elif isinstance(ev, ImageEvent):
@@ -255,14 +293,10 @@ def replay(
                     and stats.images % rc.overlay_every == 0
                     and len(stats.overlays) < rc.max_overlays
                 ):
-                    name = f"overlay_{stats.images:05d}.png"
-                    write_png(
-                        out / name,
-                        overlay_panel(
-                            ev.image, pred.traversability, pred.confidence, threshold=pred.threshold
-                        ),
-                    )
-                    stats.overlays.append(name)
+                    overlay.flush()
+                    overlay.hold(ev.t, f"overlay_{stats.images:05d}.png", ev.image, pred, gt)
+                    stats.overlays.append(overlay.name)
+        overlay.flush()
     finally:
         bar.close()
         reader.close()

@@ -22,6 +22,7 @@ from wvn.sim.demo import (
     demo_config,
     demonstration_route,
     horizon_accuracy,
+    learning_curve_figure,
     plot_learning_curve,
     run_demo,
     score_views,
@@ -240,3 +241,21 @@ def test_demo_config_is_validated(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="unknown world preset"):
         run_demo(load_config_dict(small()), world="moon", out_dir=tmp_path / "never")
     assert not (tmp_path / "never").exists()
+
+
+def test_learning_curve_shows_total_apart_and_names_the_baseline() -> None:
+    evals = [EvalPoint(0, 0.0, 0.3, 0.5, 0.5, 0.5), EvalPoint(5, 1.0, 0.8, 0.9, 0.85, 0.4)]
+    losses = {"total": [1.0, 0.8, 0.5, 0.4, 0.3], "w_trav L_trav": [1.0, 0.8, 0.5, 0.4, 0.3]}
+    fig = learning_curve_figure([1, 2, 3, 4, 5], losses, evals, 0.7, "hilly seed 0")
+    ax_total, ax_terms, ax_eval = fig.axes
+    # the total has its own axes: a term equal to it cannot hide it
+    assert [t.get_text() for t in ax_total.get_legend().get_texts()] == [
+        "total loss (running mean)"
+    ]
+    assert "w_trav L_trav" in ax_terms.get_legend().get_texts()[0].get_text()
+    labels = [t.get_text() for t in ax_eval.get_legend().get_texts()]
+    assert "horizon baseline: pixel accuracy" in labels and "AUROC" in labels
+    for ax in fig.axes:
+        assert ax.get_xlabel() and ax.get_ylabel() and ax.get_title()
+    assert "(" in ax_total.get_xlabel()  # units
+    assert len(learning_curve_figure([1, 2], {"total": [1.0, 0.5]}, evals).axes) == 2

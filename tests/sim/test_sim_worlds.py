@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -22,6 +23,7 @@ from wvn.sim import (
     world_map,
 )
 from wvn.sim.layout import BLOCKING_KINDS
+from wvn.sim.overview import world_map_figure, write_world_map
 
 pytestmark = pytest.mark.sim
 
@@ -174,3 +176,22 @@ def test_world_saves_as_loadable_mjcf_and_draws_a_map(tmp_path) -> None:  # type
     assert (img > 200).all(axis=2).sum() > 100  # the route and start in white
     with pytest.raises(InputError, match="at least 64 px"):
         world_map(world, 32)
+
+
+def test_world_map_figure_has_title_legend_and_units(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    world = build_world("hilly", 0, SMALL)
+    traj = np.asarray(world.route[:20], dtype=np.float64)
+    fig = world_map_figure(world, trajectory=traj)
+    (ax,) = fig.axes
+    assert "hilly" in ax.get_title()
+    assert "(m" in ax.get_xlabel() and "(m" in ax.get_ylabel()
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    for want in ("operator route", "driven trajectory", "held-out camera views", "start"):
+        assert any(want in label for label in labels), want
+    kinds = {o.kind for o in world.objects if o.kind in ("tree", "fir", "bush", "rock")}
+    assert kinds and all(any(label.startswith(k) for label in labels) for k in kinds)
+    assert any(label.startswith("ground: dirt path") for label in labels)
+    path = tmp_path / "m.png"
+    write_world_map(path, world, trajectory=traj)
+    img = cv2.imread(str(path))
+    assert img is not None and img.shape == (600, 820, 3)

@@ -279,16 +279,14 @@ def write_overlays(
     out_dir: Path, tag: str, frames: Sequence[LabelledFrame], preds: Sequence[Prediction]
 ) -> None:
     """One PNG per frame: image | traversability (threshold contour) | confidence | ground truth,
-    at half size."""
-    import cv2
-
+    with colour bars and the ground-truth key, panels at most 400 px wide."""
     from wvn.eval.visualize import overlay_panel, write_png
 
     for f, p in zip(frames, preds, strict=True):
         gt = np.where(f.valid, f.traversable.astype(np.uint8), 255).astype(np.uint8)
-        panel = overlay_panel(f.image, p.traversability, p.confidence, gt, p.threshold)
-        small = cv2.resize(panel, (panel.shape[1] // 2, panel.shape[0] // 2))
-        write_png(out_dir / f"{tag}_{f.name}.png", np.asarray(small, dtype=np.uint8))
+        title = f"{f.name} ({tag})"
+        panel = overlay_panel(f.image, p.traversability, p.confidence, gt, p.threshold, title)
+        write_png(out_dir / f"{tag}_{f.name}.png", panel)
 
 
 def run_fold(

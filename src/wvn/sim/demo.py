@@ -38,12 +38,20 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from wvn.config import DemoConfig, WVNConfig
 from wvn.errors import InputError
 from wvn.eval.metrics import auroc, best_threshold_accuracy
-from wvn.eval.visualize import overlay_panel, write_png
+from wvn.eval.visualize import (
+    OverlayView,
+    figure_to_rgb,
+    overlay_figure,
+    save_figure,
+    write_png,
+)
 from wvn.features.extractor import ExtractedFeatures
 from wvn.features.pooling import segments_to_pixels
 from wvn.learning import StepResult
@@ -63,7 +71,7 @@ from wvn.sim.operator import (
     horizon_baseline,
     horizon_row,
 )
-from wvn.sim.overview import world_map
+from wvn.sim.overview import write_world_map
 from wvn.sim.simulator import Frame, Simulator
 from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN, TerrainClass
 from wvn.sim.worlds import World, build_world
@@ -76,6 +84,7 @@ __all__ = [
     "demo_config",
     "demonstration_route",
     "horizon_accuracy",
+    "learning_curve_figure",
     "plot_learning_curve",
     "predict_view",
     "run_demo",
@@ -378,6 +387,61 @@ def horizon_accuracy(gts: Sequence[NDArray[np.uint8]], row: float) -> float:
     return correct / known if known else float("nan")
 
 
+def _plot_loss(ax: Axes, x: NDArray[Any], values: Sequence[float], **style: Any) -> None:
+    """Raw loss (faint) and its running mean (labelled) against learning steps."""
+    v = np.asarray(values, dtype=np.float64)
+    ax.plot(x[: len(v)], v, lw=0.6, alpha=0.3, color=style.get("color"))
+    k = max(1, len(v) // 40)  # running mean for a readable trend
+    smooth = np.convolve(v, np.ones(k) / k, mode="valid")
+    ax.plot(x[k - 1 : len(v)], smooth, lw=1.6, **style)
+
+
+def learning_curve_figure(
+    steps: Sequence[int],
+    losses: Mapping[str, Sequence[float]],
+    evals: Sequence[EvalPoint],
+    baseline: float | None = None,
+    title: str = "",
+) -> Figure:
+    """The learning curve: the total loss (left), its weighted terms (middle, when there are
+    any) and the held-out scores with the horizon baseline (right), all against learning steps."""
+    terms = {k: v for k, v in losses.items() if k != "total" and len(v)}
+    n = 3 if terms else 2
+    fig = Figure(figsize=(4.2 * n, 3.9), dpi=100, layout="constrained")
+    axes = fig.subplots(1, n)
+    x = np.asarray(steps)
+    ax_t, ax_a = axes[0], axes[-1]
+    if len(losses.get("total", [])):
+        _plot_loss(ax_t, x, losses["total"], color="black", label="total loss (running mean)")
+    ax_t.set_title("training loss: total")
+    for ax in axes[:-1]:
+        ax.set_xlabel("learning step (optimiser updates)")
+        ax.set_ylabel("loss (unitless, log scale)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    if terms:
+        for (name, v), ls in zip(terms.items(), ["-", "--", ":", "-."], strict=False):
+            _plot_loss(axes[1], x, v, ls=ls, label=f"{name} (running mean)")
+        axes[1].set_title("training loss: weighted terms")
+        axes[1].legend(fontsize=8)
+    ax_t.legend(fontsize=8)
+    es = [e.step for e in evals]
+    ax_a.plot(es, [e.pixel_accuracy for e in evals], "o-", ms=3, label="pixel accuracy")
+    ax_a.plot(es, [e.auroc for e in evals], "s-", ms=3, label="AUROC")
+    ax_a.plot(es, [e.auroc_lower_half for e in evals], "^-", ms=3, label="AUROC, lower image half")
+    if baseline is not None:
+        ax_a.axhline(baseline, ls="--", color="grey", label="horizon baseline: pixel accuracy")
+    ax_a.set_xlabel("learning step (optimiser updates)")
+    ax_a.set_ylabel("score (fraction, 0..1)")
+    ax_a.set_ylim(0.0, 1.0)
+    ax_a.set_title("held-out views")
+    ax_a.grid(alpha=0.3)
+    ax_a.legend(fontsize=8, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
 def plot_learning_curve(
     path: str | Path,
     steps: Sequence[int],
@@ -386,61 +450,21 @@ def plot_learning_curve(
     baseline: float | None = None,
     title: str = "",
 ) -> None:
-    """Write the learning curve PNG: losses against steps (left), held-out accuracy and AUROC
-    against steps (right), the horizon baseline's accuracy dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_l, ax_a) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=100)
-    x = np.asarray(steps)
-    for name, values in losses.items():
-        v = np.asarray(values, dtype=np.float64)
-        if len(v) == 0:
-            continue
-        ax_l.plot(x, v, lw=0.6, alpha=0.35)
-        k = max(1, len(v) // 40)  # running mean for a readable trend
-        smooth = np.convolve(v, np.ones(k) / k, mode="valid")
-        ax_l.plot(x[k - 1 :], smooth, lw=1.5, label=name, color=ax_l.lines[-1].get_color())
-    ax_l.set_xlabel("learning step")
-    ax_l.set_ylabel("loss")
-    ax_l.set_yscale("log")
-    ax_l.set_title("training loss")
-    ax_l.legend(fontsize=8)
-    es = [e.step for e in evals]
-    ax_a.plot(es, [e.pixel_accuracy for e in evals], "o-", ms=3, label="pixel accuracy")
-    ax_a.plot(es, [e.auroc for e in evals], "s-", ms=3, label="AUROC")
-    ax_a.plot(es, [e.auroc_lower_half for e in evals], "^-", ms=3, label="AUROC lower half")
-    if baseline is not None:
-        ax_a.axhline(baseline, ls="--", color="grey", label="horizon baseline accuracy")
-    ax_a.set_xlabel("learning step")
-    ax_a.set_ylim(0.0, 1.0)
-    ax_a.set_title("held-out views")
-    ax_a.grid(alpha=0.3)
-    ax_a.legend(fontsize=8, loc="lower right")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p)
-    plt.close(fig)
+    """Write :func:`learning_curve_figure` as a PNG."""
+    save_figure(learning_curve_figure(steps, losses, evals, baseline, title), path)
 
 
 def _overlay(
     views: Sequence[HeldOutView], preds: Sequence[ViewPrediction], step: int
 ) -> NDArray[np.uint8]:
+    """The held-out views' overlay figure at learning ``step`` (one row per view) as RGB."""
     rows = []
     for v, p in zip(views, preds, strict=True):
         size = v.gt.shape
         trav = to_pixels(p.traversability, v.extracted.segments, size)
         conf = to_pixels(p.confidence, v.extracted.segments, size)
-        rows.append(overlay_panel(v.rgb, trav, conf, v.gt, threshold=p.threshold))
-    img = np.concatenate(rows, axis=0)
-    banner = np.full((22, img.shape[1], 3), 255, dtype=np.uint8)
-    cv2.putText(banner, f"learning step {step}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0))
-    return np.concatenate([banner, img], axis=0)
+        rows.append(OverlayView(v.rgb, trav, conf, v.gt, threshold=p.threshold))
+    return figure_to_rgb(overlay_figure(rows, f"held-out views after learning step {step}"))
 
 
 class _Evaluator:
@@ -725,7 +749,7 @@ def _write_outputs(
     plot_learning_curve(out / "learning_curve.png", steps, losses, evaluate.points, baseline, title)
     overlays = _write_overlays(out, cfg.demo, evaluate)
     traj = np.asarray(rec.trajectory) if rec.trajectory else None
-    write_png(out / "world_map.png", world_map(sim.world, 512, trajectory=traj))
+    write_world_map(out / "world_map.png", sim.world, trajectory=traj)
     pipe.save(out / "checkpoint.pt")
     curve = {
         "evaluations": [dataclasses.asdict(p) for p in evaluate.points],

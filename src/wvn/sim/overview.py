@@ -6,9 +6,13 @@ Drawn from the layout alone (no rendering), north (+y) up, for reports and demo 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import cv2
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Patch
 from numpy.typing import NDArray
 
 from wvn.errors import InputError
@@ -17,7 +21,7 @@ from wvn.sim.terrain import TerrainClass
 from wvn.sim.textures import GROUND_COLOURS
 from wvn.sim.worlds import World
 
-__all__ = ["world_map"]
+__all__ = ["world_map", "world_map_figure", "write_world_map"]
 
 _OBJECT_COLOURS = {
     "tree": (0.10, 0.35, 0.10),
@@ -25,6 +29,20 @@ _OBJECT_COLOURS = {
     "bush": (0.20, 0.42, 0.25),
     "rock": (0.55, 0.55, 0.55),
 }
+_WATER = (0.18, 0.35, 0.60)
+
+
+def _colours() -> dict[int, tuple[float, float, float]]:
+    return {**{int(c): rgb for c, rgb in GROUND_COLOURS.items()}, TerrainClass.WATER: _WATER}
+
+
+def _ground(world: World, size: int) -> NDArray[np.uint8]:
+    """The ground classes in their base colours, ``(size, size, 3)`` RGB, north up."""
+    colours = np.zeros((256, 3), dtype=np.float32)
+    for cls, rgb in _colours().items():
+        colours[cls] = rgb
+    classes = cv2.resize(world.layout.class_map, (size, size), interpolation=cv2.INTER_NEAREST)
+    return np.ascontiguousarray((np.flipud(colours[classes]) * 255).astype(np.uint8))
 
 
 def world_map(
@@ -44,12 +62,7 @@ def world_map(
     """
     if size < 64:
         raise InputError(f"map size must be at least 64 px, got {size}")
-    colours = np.zeros((256, 3), dtype=np.float32)
-    for cls, rgb in GROUND_COLOURS.items():
-        colours[cls] = rgb
-    colours[TerrainClass.WATER] = (0.18, 0.35, 0.60)
-    classes = cv2.resize(world.layout.class_map, (size, size), interpolation=cv2.INTER_NEAREST)
-    img = np.ascontiguousarray((np.flipud(colours[classes]) * 255).astype(np.uint8))
+    img = _ground(world, size)
     scale = size / world.size
 
     def px(x: float, y: float) -> tuple[int, int]:
@@ -80,3 +93,77 @@ def world_map(
     start = world.start
     cv2.circle(img, px(start[0, 3], start[1, 3]), max(3, size // 80), (255, 255, 255), -1)
     return img
+
+
+def _objects(ax: Axes, world: World) -> None:
+    """Objects as discs (tree and fir crowns), one legend entry per kind present."""
+    for kind, colour in _OBJECT_COLOURS.items():
+        objs = [o for o in world.objects if o.kind == kind]
+        for o in objs:
+            r = o.radius * (5.0 if kind in ("tree", "fir") else 1.0)  # crowns, not trunks
+            ax.add_patch(_disc((o.x, o.y), r, colour))
+        if objs:
+            ax.add_patch(_disc((np.nan, np.nan), 1.0, colour, f"{kind} ({len(objs)})"))
+
+
+def _disc(xy: tuple[float, float], r: float, colour: tuple[float, ...], label: str = "") -> Circle:
+    return Circle(xy, r, facecolor=colour, edgecolor="black", lw=0.3, label=label or None)
+
+
+def _ground_key(world: World) -> list[Patch]:
+    present = np.unique(world.layout.class_map)
+    return [
+        Patch(color=rgb, label=f"ground: {TerrainClass(c).name.lower().replace('_', ' ')}")
+        for c, rgb in sorted(_colours().items())
+        if c in present
+    ]
+
+
+def world_map_figure(
+    world: World,
+    trajectory: NDArray[np.float64] | None = None,
+    views: Sequence[NDArray[np.float64]] | None = None,
+    title: str = "",
+) -> Figure:
+    """A titled top-down map in metres: ground classes, objects by kind, the route, the driven
+    ``trajectory`` and the held-out ``views`` (default: the world's), with a legend of each."""
+    half = world.size / 2
+    fig = Figure(figsize=(8.2, 6.0), dpi=100, layout="constrained")
+    ax = fig.subplots()
+    ax.imshow(_ground(world, 512), extent=(-half, half, -half, half), interpolation="nearest")
+    _objects(ax, world)
+    route = np.vstack([world.route, world.route[:1]])
+    ax.plot(route[:, 0], route[:, 1], color="white", lw=1.5, label="operator route (planned)")
+    if trajectory is not None and len(trajectory) > 1:
+        tr = np.asarray(trajectory)
+        ax.plot(tr[:, 0], tr[:, 1], color="red", lw=1.2, label="driven trajectory")
+    poses = np.asarray(world.layout.held_out if views is None else views).reshape(-1, 4, 4)
+    if len(poses):
+        yaw = np.array([yaw_of(T) for T in poses])
+        ax.quiver(poses[:, 0, 3], poses[:, 1, 3], np.cos(yaw), np.sin(yaw), color="gold",
+                  edgecolor="black", linewidth=0.4, scale=25, width=0.006,
+                  label="held-out camera views (position, heading)")  # fmt: skip
+    s = world.start
+    ax.plot(s[0, 3], s[1, 3], "o", color="white", mec="black", ms=7, label="start")
+    ax.set_xlim(-half, half)
+    ax.set_ylim(-half, half)
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    handles, _ = ax.get_legend_handles_labels()
+    fig.legend(handles=handles + _ground_key(world), loc="outside right upper", fontsize=8,
+               facecolor="0.8", framealpha=1.0)  # fmt: skip
+    ax.set_title(title or f"{world.preset} world, {world.size:g} m x {world.size:g} m, north up")
+    return fig
+
+
+def write_world_map(
+    path: str | Path,
+    world: World,
+    trajectory: NDArray[np.float64] | None = None,
+    views: Sequence[NDArray[np.float64]] | None = None,
+    title: str = "",
+) -> None:
+    """Write :func:`world_map_figure` as a PNG (parent folders created)."""
+    from wvn.eval.visualize import save_figure
+
+    save_figure(world_map_figure(world, trajectory, views, title), path)
