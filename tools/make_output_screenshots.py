@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from wvn.config import load_config_dict
+from wvn.errors import InputError
 from wvn.eval.offline import load_frames, run_fold
 from wvn.replay import replay
 from wvn.sim import build_world
@@ -30,7 +31,7 @@ SHORT = {
     "segmentation": {"n_segments": 80},
     "replay": {"overlay_every": 10, "max_overlays": 2},
 }
-MAX_WIDTH = 760
+MAX_WIDTH = 900
 """Width the screenshots are downscaled to, px (keeps docs/images small)."""
 
 
@@ -48,7 +49,8 @@ def shrink(src: Path, dst: Path) -> None:
 
 
 def demo_shots(work: Path, out: Path) -> None:
-    m = run_demo(load_config_dict(SHORT), world="hilly", seed=0, out_dir=work / "demo")
+    cfg = load_config_dict(SHORT)
+    m = run_demo(cfg, world="hilly", seed=0, out_dir=work / "demo", progress=False)
     shrink(work / "demo" / "learning_curve.png", out / "demo_learning_curve.png")
     shrink(work / "demo" / "world_map.png", out / "demo_world_map.png")
     shrink(work / "demo" / m["overlays"][-1], out / "demo_overlay.png")
@@ -65,7 +67,7 @@ def run_shots(work: Path, out: Path) -> None:
 def offline_shots(work: Path, out: Path) -> None:
     try:
         frames = load_frames("rugd")
-    except Exception as exc:  # noqa: BLE001 - the sample is optional
+    except (InputError, OSError) as exc:  # the sample is optional
         print(f"offline screenshot skipped: {exc}")
         return
     groups = sorted({f.group for f in frames})

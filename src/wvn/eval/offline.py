@@ -279,7 +279,7 @@ def write_overlays(
     out_dir: Path, tag: str, frames: Sequence[LabelledFrame], preds: Sequence[Prediction]
 ) -> None:
     """One PNG per frame: image | traversability (threshold contour) | confidence | ground truth,
-    with colour bars and the ground-truth key, panels at most 400 px wide."""
+    with colour bars and the ground-truth key, panels at most 320 px wide."""
     from wvn.eval.visualize import overlay_panel, write_png
 
     for f, p in zip(frames, preds, strict=True):

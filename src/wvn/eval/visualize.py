@@ -144,7 +144,7 @@ def overlay_figure(views: Sequence[OverlayView], title: str = "") -> Figure:
         raise ValueError("overlay_figure needs at least one view")
     cols = 4 if any(v.ground_truth is not None for v in views) else 3
     h, w = views[0].image.shape[:2]
-    pw = float(np.clip(w / 100.0, 2.2, 4.0))
+    pw = float(np.clip(w / 100.0, 2.2, 3.2))
     ph, key = pw * h / w, 1.0
     size = (cols * pw, len(views) * ph + key + (0.3 if title else 0.0))
     fig = Figure(figsize=size, dpi=100, layout="constrained")
