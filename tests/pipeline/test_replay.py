@@ -58,3 +58,27 @@ def test_wvn_run_replays_a_bag(tmp_path: Path, capsys) -> None:
 def test_wvn_run_reports_a_missing_log(tmp_path: Path, capsys) -> None:
     assert main(["run", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_run_overlay_gets_the_ground_truth_that_follows_its_image(tmp_path: Path) -> None:
+    import cv2
+
+    from wvn.replay import _PendingOverlay
+
+    class Pred:
+        traversability = np.linspace(0, 1, 48 * 64, dtype=np.float32).reshape(48, 64)
+        confidence = np.full((48, 64), 0.5, np.float32)
+        threshold = 0.0017
+
+    image = np.full((48, 64, 3), 100, np.uint8)
+    overlay = _PendingOverlay(tmp_path)
+    overlay.hold(1.0, "with_gt.png", image, Pred(), None)
+    overlay.add_ground_truth(2.0, np.zeros((48, 64), np.uint8))  # another image's: kept waiting
+    assert not (tmp_path / "with_gt.png").exists()
+    overlay.add_ground_truth(1.0, np.full((48, 64), 255, np.uint8))  # written on its arrival
+    overlay.hold(3.0, "without.png", image, Pred(), None)
+    overlay.flush()
+    with_gt, without = (cv2.imread(str(tmp_path / n)) for n in ("with_gt.png", "without.png"))
+    assert with_gt is not None and without is not None
+    assert with_gt.shape[0] == without.shape[0]
+    assert with_gt.shape[1] == round(without.shape[1] * 4 / 3)  # the ground-truth column
