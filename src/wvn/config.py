@@ -32,6 +32,8 @@ __all__ = [
     "GraphConfig",
     "LearningConfig",
     "LimitsConfig",
+    "MapConfig",
+    "PlannerConfig",
     "ReplayConfig",
     "RobotConfig",
     "RuntimeConfig",
@@ -671,6 +673,164 @@ class LimitsConfig:
 
 
 @dataclass
+class MapConfig:
+    """Robot-centric 2.5-D terrain map and its geometric baselines (paper IV-A, V-B).
+
+    The paper uses elevation_mapping_cupy (Miki et al. 2022) with WVN's traversability raycast
+    into it (Erni et al. 2023); it gives no numbers. Size and resolution are the issue's
+    (8 x 8 m at 0.1 m); the baselines' thresholds follow Wermelinger et al. 2016 (slope 30 deg,
+    step 0.2 m for ANYmal's predecessor StarlETH, scaled to the simulated robot).
+    """
+
+    size: float = 8.0
+    """Side of the square map centred on the robot, m."""
+    resolution: float = 0.1
+    """Side of one grid cell, m."""
+    update_rate: float = 5.0
+    """Rate at which a loop fuses new depth and traversability into the map, Hz."""
+    elevation_fusion: Literal["kalman", "max"] = "kalman"
+    """``kalman``: each scan's highest point per cell fused over time with its variance (a much
+    higher scan replaces the estimate, see ``mahalanobis_threshold``); ``max``: running maximum."""
+    point_variance: float = 1.0e-4
+    """Variance of a depth point's height at zero range, m^2."""
+    range_variance: float = 1.0e-4
+    """Added variance of a point's height per m^2 of squared range from the camera, 1."""
+    mahalanobis_threshold: float = 3.0
+    """A scan's height this many standard deviations above the estimate replaces it (a new
+    obstacle, or the ground was seen through an occluder before)."""
+    min_range: float = 0.2
+    """Depth points nearer than this to the camera are ignored, m."""
+    max_range: float = 6.0
+    """Depth points, and rays cast without depth, farther than this from the camera are ignored,
+    m."""
+    traversability_alpha: float = 0.5
+    """Weight of a new measurement in the exponential average of the traversability layer
+    (1: the latest scan only); a cell's first measurement is taken as is."""
+    ray_stride: int = 4
+    """Pixel step of the pixels fused from an image: depth points, and the rays cast through the
+    elevation when no depth image is given (the grid starts at ``ray_stride // 2``)."""
+    max_slope: float = 0.52
+    """Geometric slope baseline: slope that makes a cell untraversable, rad (30 deg)."""
+    max_height: float = 0.2
+    """Geometric slope baseline: height above the lowest cell within ``window`` that makes a
+    cell untraversable, m."""
+    max_step: float = 0.2
+    """Geometric step baseline: height span within ``window`` that makes a cell untraversable, m."""
+    max_roughness: float = 0.05
+    """Geometric step baseline: standard deviation of the heights within ``window`` that makes a
+    cell untraversable, m."""
+    window: float = 0.3
+    """Side of the square neighbourhood of the height, step and roughness filters, m."""
+
+    def __post_init__(self) -> None:
+        for name in ("size", "resolution", "update_rate", "point_variance", "max_range",
+                     "max_slope", "max_height", "max_step", "max_roughness", "window"):  # fmt: skip
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"map.{name} must be > 0, got {getattr(self, name)}")
+        if not self.size >= 3 * self.resolution:
+            raise ConfigError(
+                f"map.size must be >= 3 * map.resolution, got {self.size} and {self.resolution}"
+            )
+        if not 0.0 < self.traversability_alpha <= 1.0:
+            raise ConfigError(
+                f"map.traversability_alpha must lie in (0, 1], got {self.traversability_alpha}"
+            )
+        if not 0.0 <= self.min_range < self.max_range:
+            raise ConfigError(
+                f"map.min_range must lie in [0, map.max_range), got {self.min_range}"
+            )
+        if not self.range_variance >= 0.0 or not self.mahalanobis_threshold > 0.0:
+            raise ConfigError(
+                "map.range_variance must be >= 0 and map.mahalanobis_threshold > 0, got "
+                f"{self.range_variance} and {self.mahalanobis_threshold}"
+            )
+        if self.ray_stride < 1:
+            raise ConfigError(f"map.ray_stride must be >= 1, got {self.ray_stride}")
+
+
+@dataclass
+class PlannerConfig:
+    """Local planner on the signed distance field, and the smart carrot (paper IV-B, IV-C).
+
+    The paper's planner (Mattamala et al. 2022) gives no numbers here; the limits are a walking
+    robot's (ANYmal's ~1 m/s), the clearance its half-width plus a margin.
+    """
+
+    layer: Literal["traversability", "geometric_slope", "geometric_step"] = "traversability"
+    """Map layer the costmap is made from: ``traversability`` (WVN), ``geometric_slope`` or
+    ``geometric_step``."""
+    threshold: float = 0.5
+    """Cells of the layer below this traversability are obstacles."""
+    unknown_is_obstacle: bool = True
+    """Treat never-seen (NaN) cells as obstacles; the cells under the robot are always free."""
+    median_size: int = 3
+    """Side of the median filter applied to the costmap, cells (1: none)."""
+    robot_radius: float = 0.4
+    """Radius of the disc the robot occupies, m: a pose nearer an obstacle collides, and the cells
+    within it around the robot are free."""
+    clearance: float = 0.8
+    """Distance to obstacles below which a trajectory is penalised, m."""
+    horizon: float = 1.5
+    """Duration of the constant-twist rollouts the twist is chosen from, s."""
+    rollout_steps: int = 10
+    """Integration steps of each rollout."""
+    n_vx: int = 5
+    """Candidate forward speeds in [0, max_vx]."""
+    n_vy: int = 3
+    """Candidate lateral speeds in [-max_vy, max_vy]."""
+    n_wz: int = 11
+    """Candidate yaw rates in [-max_wz, max_wz]."""
+    w_goal: float = 1.0
+    """Weight of the remaining distance to the goal at a rollout's end, 1/m."""
+    w_clearance: float = 1.0
+    """Weight of the missing clearance along a rollout, 1/m."""
+    max_vx: float = 1.0
+    """Largest forward speed, m/s."""
+    max_vy: float = 0.3
+    """Largest lateral speed, m/s."""
+    max_wz: float = 1.0
+    """Largest yaw rate, rad/s."""
+    max_ax: float = 1.0
+    """Largest forward acceleration, m/s^2."""
+    max_ay: float = 1.0
+    """Largest lateral acceleration, m/s^2."""
+    max_alpha: float = 2.0
+    """Largest yaw acceleration, rad/s^2."""
+    goal_tolerance: float = 0.3
+    """Distance at which a goal counts as reached (the twist is then zero), m."""
+    carrot_min_distance: float = 1.0
+    """Smart carrot: nearest candidate goal ahead of the robot, m."""
+    carrot_max_distance: float = 3.0
+    """Smart carrot: farthest candidate goal ahead of the robot, m."""
+    carrot_half_angle: float = 0.6
+    """Smart carrot: half-angle of the forward arc of candidate goals, rad."""
+
+    def __post_init__(self) -> None:
+        for name in ("robot_radius", "clearance", "horizon", "max_vx", "max_wz", "max_ax",
+                     "max_ay", "max_alpha", "goal_tolerance", "carrot_half_angle"):  # fmt: skip
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"planner.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("median_size", "rollout_steps", "n_vx", "n_wz", "n_vy"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"planner.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.max_vy >= 0.0 or not 0.0 <= self.threshold <= 1.0:
+            raise ConfigError(
+                "planner.max_vy must be >= 0 and planner.threshold lie in [0, 1], got "
+                f"{self.max_vy} and {self.threshold}"
+            )
+        if not 0.0 < self.carrot_min_distance < self.carrot_max_distance:
+            raise ConfigError(
+                "planner.carrot_min_distance must lie in (0, planner.carrot_max_distance), got "
+                f"{self.carrot_min_distance}"
+            )
+        if self.layer not in ("traversability", "geometric_slope", "geometric_step"):
+            raise ConfigError(
+                "planner.layer must be one of ['traversability', 'geometric_slope', "
+                f"'geometric_step'], got {self.layer!r}"
+            )
+
+
+@dataclass
 class WVNConfig:
     """Everything wvn needs, with the paper's defaults."""
 
@@ -688,6 +848,8 @@ class WVNConfig:
     demo: DemoConfig = field(default_factory=DemoConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self) -> None:
         validate(self)
