@@ -55,7 +55,9 @@ class LocalMap:
     @property
     def center(self) -> FloatArray:
         """World ``(x, y)`` of the centre of the map's middle cell, m."""
-        return (self.origin_index + self.n // 2 + 0.5) * self.resolution
+        return np.asarray(
+            (self.origin_index + self.n // 2 + 0.5) * self.resolution, dtype=np.float64
+        )
 
     def cell_centers(self) -> tuple[FloatArray, FloatArray]:
         """World x of the cell centres along axis 0 and world y along axis 1, ``(n,)`` each."""

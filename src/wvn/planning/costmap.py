@@ -1,0 +1,107 @@
+"""Costmap and signed distance field from a traversability layer (paper IV-B).
+
+The chosen layer of a :class:`~wvn.mapping.LocalMap` becomes a cost ``1 - traversability`` (unknown
+cells cost 1 when ``planner.unknown_is_obstacle``, else 0), smoothed by a median filter
+(``scipy.ndimage.median_filter``); cells costing more than ``1 - planner.threshold`` are obstacles,
+except the disc the robot stands on. The signed distance field is the Euclidean distance transform
+(``scipy.ndimage.distance_transform_edt``) of the free cells minus that of the obstacle cells, in
+metres between cell centres: positive in free space (distance to the nearest obstacle cell),
+negative inside obstacles (distance to the nearest free cell).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+
+from wvn.config import PlannerConfig
+from wvn.errors import InputError
+from wvn.geometry import FloatArray
+from wvn.mapping.local_map import LocalMap
+
+__all__ = ["SignedDistanceField", "obstacle_mask", "signed_distance"]
+
+
+def obstacle_mask(
+    local_map: LocalMap, cfg: PlannerConfig, robot_xy: ArrayLike | None = None
+) -> NDArray[np.bool_]:
+    """Obstacle cells ``(n, n)`` of ``local_map``'s layer ``cfg.layer`` after the median filter;
+    the cells within ``robot_radius`` of ``robot_xy`` (world, m) are free."""
+    if cfg.layer not in local_map.layers:
+        raise InputError(
+            f"planner.layer {cfg.layer!r} is not a layer of the map (has "
+            f"{sorted(local_map.layers)}); compute the geometric layers with "
+            "wvn.mapping.add_geometric_layers"
+        )
+    trav = local_map.layers[cfg.layer]
+    cost = np.where(np.isnan(trav), 1.0 if cfg.unknown_is_obstacle else 0.0, 1.0 - trav)
+    if cfg.median_size > 1:
+        cost = ndimage.median_filter(cost, size=cfg.median_size, mode="nearest")
+    obstacles = cost > 1.0 - cfg.threshold
+    if robot_xy is not None:
+        xs, ys = local_map.cell_centers()
+        xy = np.asarray(robot_xy, dtype=np.float64).reshape(-1)[:2]
+        near = np.hypot(xs[:, None] - xy[0], ys[None, :] - xy[1]) <= cfg.robot_radius
+        obstacles &= ~near
+    return obstacles
+
+
+def signed_distance(obstacles: NDArray[np.bool_], resolution: float) -> FloatArray:
+    """Signed distance field, m, of an obstacle mask: cell centre to the nearest obstacle cell's
+    centre in free space, minus the distance to the nearest free cell inside obstacles. Without any
+    obstacle every cell gets ``inf``; without free cells, ``-inf``."""
+    if not obstacles.any():
+        return np.full(obstacles.shape, np.inf)
+    if obstacles.all():
+        return np.full(obstacles.shape, -np.inf)
+    outside = np.asarray(ndimage.distance_transform_edt(~obstacles), dtype=np.float64)
+    inside = np.asarray(ndimage.distance_transform_edt(obstacles), dtype=np.float64)
+    return (outside - inside) * resolution
+
+
+@dataclass
+class SignedDistanceField:
+    """A signed distance field on a map's grid, looked up in world coordinates.
+
+    Attributes:
+        values: ``(n, n)`` signed distances, m (axis 0 world x, axis 1 world y).
+        origin_index: world cell index of array cell ``(0, 0)``.
+        resolution: cell side, m.
+        outside: value returned for points beyond the grid, m.
+    """
+
+    values: FloatArray
+    origin_index: NDArray[np.int64]
+    resolution: float
+    outside: float
+
+    @classmethod
+    def from_map(
+        cls, local_map: LocalMap, cfg: PlannerConfig, robot_xy: ArrayLike | None = None
+    ) -> SignedDistanceField:
+        """The SDF of ``local_map``'s costmap (see :func:`obstacle_mask`); beyond the map is
+        an obstacle when unknown cells are, else free."""
+        values = signed_distance(obstacle_mask(local_map, cfg, robot_xy), local_map.resolution)
+        outside = -local_map.resolution if cfg.unknown_is_obstacle else np.inf
+        return cls(values, local_map.origin_index.copy(), local_map.resolution, outside)
+
+    def at(self, xy: ArrayLike) -> FloatArray:
+        """Signed distance at world points ``(..., 2)`` (the value of the cell they lie in)."""
+        pts = np.asarray(xy, dtype=np.float64)
+        idx = np.floor(pts / self.resolution).astype(np.int64) - self.origin_index
+        n0, n1 = self.values.shape
+        inside = (idx[..., 0] >= 0) & (idx[..., 0] < n0) & (idx[..., 1] >= 0) & (idx[..., 1] < n1)
+        out = np.full(pts.shape[:-1], self.outside)
+        out[inside] = self.values[idx[inside][:, 0], idx[inside][:, 1]]
+        return out
+
+    def cell_centers(self) -> tuple[FloatArray, FloatArray]:
+        """World x of the cell centres along axis 0 and world y along axis 1."""
+        n0, n1 = self.values.shape
+        x0, y0 = self.origin_index * self.resolution
+        return (np.arange(n0) + 0.5) * self.resolution + x0, (
+            np.arange(n1) + 0.5
+        ) * self.resolution + y0
