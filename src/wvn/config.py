@@ -712,19 +712,24 @@ class MapConfig:
     max_slope: float = 0.52
     """Geometric slope baseline: slope that makes a cell untraversable, rad (30 deg)."""
     max_height: float = 0.2
-    """Geometric slope baseline: height above the lowest cell within ``window`` that makes a
-    cell untraversable, m."""
+    """Geometric slope baseline: height above the local ground (the lowest cell within
+    ``ground_window``) that makes a cell untraversable, m."""
+    ground_window: float = 1.2
+    """Geometric slope baseline: side of the square neighbourhood whose lowest cell is the local
+    ground, m (about the robot's length plus a margin: wider blocks whole hills)."""
     max_step: float = 0.2
     """Geometric step baseline: height span within ``window`` that makes a cell untraversable, m."""
     max_roughness: float = 0.05
     """Geometric step baseline: standard deviation of the heights within ``window`` that makes a
     cell untraversable, m."""
     window: float = 0.3
-    """Side of the square neighbourhood of the height, step and roughness filters, m."""
+    """Geometric step baseline: side of the square neighbourhood of the step and roughness
+    filters, m."""
 
     def __post_init__(self) -> None:
         for name in ("size", "resolution", "update_rate", "point_variance", "max_range",
-                     "max_slope", "max_height", "max_step", "max_roughness", "window"):  # fmt: skip
+                     "max_slope", "max_height", "ground_window", "max_step", "max_roughness",
+                     "window"):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ConfigError(f"map.{name} must be > 0, got {getattr(self, name)}")
         if not self.size >= 3 * self.resolution:
@@ -781,9 +786,14 @@ class PlannerConfig:
     n_wz: int = 11
     """Candidate yaw rates in [-max_wz, max_wz]."""
     w_goal: float = 1.0
-    """Weight of the remaining distance to the goal at a rollout's end, 1/m."""
+    """Weight of a rollout's least cost-to-go (path length to the goal around obstacles), 1/m."""
+    w_time: float = 0.1
+    """Weight of the time a rollout takes to come closest to the goal, 1/s."""
     w_clearance: float = 1.0
     """Weight of the missing clearance along a rollout, 1/m."""
+    w_heading: float = 0.3
+    """Weight of the angle between a rollout's end heading and the goal, 1/rad, fading within
+    1 m of the goal (faces the goal rather than crabbing toward it)."""
     max_vx: float = 1.0
     """Largest forward speed, m/s."""
     max_vy: float = 0.3

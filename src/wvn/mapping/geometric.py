@@ -20,8 +20,9 @@ from wvn.mapping.local_map import LocalMap
 __all__ = ["add_geometric_layers", "slope_traversability", "step_traversability"]
 
 
-def _window_cells(cfg: MapConfig) -> int:
-    return max(3, 2 * round(cfg.window / cfg.resolution / 2) + 1)
+def _window_cells(side: float, resolution: float) -> int:
+    """Odd number of cells, at least 3, spanning about ``side`` m."""
+    return max(3, 2 * round(side / resolution / 2) + 1)
 
 
 def _hazard_traversability(*ratios: FloatArray) -> FloatArray:
@@ -55,9 +56,10 @@ def _filter(elevation: FloatArray, size: int, fn: str) -> FloatArray:
 
 
 def slope_traversability(elevation: FloatArray, cfg: MapConfig) -> FloatArray:
-    """Baseline (a): slope against ``max_slope`` and the height above the lowest cell of the
-    window against ``max_height``."""
-    height = elevation - _filter(elevation, _window_cells(cfg), "min")
+    """Baseline (a): slope against ``max_slope`` and the height above the local ground (the
+    lowest cell within ``ground_window``) against ``max_height``."""
+    ground = _filter(elevation, _window_cells(cfg.ground_window, cfg.resolution), "min")
+    height = elevation - ground
     return _hazard_traversability(
         slope(elevation, cfg.resolution) / cfg.max_slope, height / cfg.max_height
     )
@@ -66,7 +68,7 @@ def slope_traversability(elevation: FloatArray, cfg: MapConfig) -> FloatArray:
 def step_traversability(elevation: FloatArray, cfg: MapConfig) -> FloatArray:
     """Baseline (b): the window's height span against ``max_step`` and its standard deviation
     against ``max_roughness``."""
-    size = _window_cells(cfg)
+    size = _window_cells(cfg.window, cfg.resolution)
     step = _filter(elevation, size, "max") - _filter(elevation, size, "min")
     rough = _filter(elevation, size, "std")
     return _hazard_traversability(step / cfg.max_step, rough / cfg.max_roughness)

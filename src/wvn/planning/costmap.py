@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
 
 from wvn.config import PlannerConfig
 from wvn.errors import InputError
@@ -23,6 +24,34 @@ from wvn.geometry import FloatArray
 from wvn.mapping.local_map import LocalMap
 
 __all__ = ["SignedDistanceField", "obstacle_mask", "signed_distance"]
+
+
+def _dijkstra(
+    free: NDArray[np.bool_], sources: NDArray[np.bool_], start: FloatArray, resolution: float
+) -> FloatArray:
+    """Cost to a virtual goal node joined to each ``sources`` cell at cost ``start``."""
+    n0, n1 = free.shape
+    ids = np.arange(n0 * n1).reshape(n0, n1)
+    rows, cols, weights = [], [], []
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = ids[max(-di, 0) : n0 - max(di, 0), max(-dj, 0) : n1 - max(dj, 0)]
+        b = ids[max(di, 0) : n0 + min(di, 0) or None, max(dj, 0) : n1 + min(dj, 0) or None]
+        ok = free.reshape(-1)[a.ravel()] & free.reshape(-1)[b.ravel()]
+        w = resolution * np.hypot(di, dj)
+        for u, v in ((a.ravel()[ok], b.ravel()[ok]), (b.ravel()[ok], a.ravel()[ok])):
+            rows.append(u)
+            cols.append(v)
+            weights.append(np.full(u.size, w))
+    src = np.flatnonzero(sources)
+    rows.append(np.full(src.size, n0 * n1))
+    cols.append(src)
+    weights.append(start.reshape(-1)[src] + 1e-9)  # 0 would be no edge
+    graph = sparse.csr_matrix(
+        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(n0 * n1 + 1, n0 * n1 + 1),
+    )
+    dist = csgraph.dijkstra(graph, directed=True, indices=n0 * n1)
+    return np.asarray(dist[:-1].reshape(n0, n1), dtype=np.float64)
 
 
 def obstacle_mask(
@@ -88,15 +117,47 @@ class SignedDistanceField:
         outside = -local_map.resolution if cfg.unknown_is_obstacle else np.inf
         return cls(values, local_map.origin_index.copy(), local_map.resolution, outside)
 
-    def at(self, xy: ArrayLike) -> FloatArray:
-        """Signed distance at world points ``(..., 2)`` (the value of the cell they lie in)."""
+    def index(self, xy: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """Array indices ``(..., 2)`` of world points ``(..., 2)`` and whether each is inside."""
         pts = np.asarray(xy, dtype=np.float64)
         idx = np.floor(pts / self.resolution).astype(np.int64) - self.origin_index
         n0, n1 = self.values.shape
         inside = (idx[..., 0] >= 0) & (idx[..., 0] < n0) & (idx[..., 1] >= 0) & (idx[..., 1] < n1)
-        out = np.full(pts.shape[:-1], self.outside)
-        out[inside] = self.values[idx[inside][:, 0], idx[inside][:, 1]]
+        return idx, inside
+
+    def lookup(self, grid: FloatArray, xy: ArrayLike, outside: float | FloatArray) -> FloatArray:
+        """Values of an ``(n, n)`` ``grid`` on this field's cells at world points ``(..., 2)``;
+        ``outside`` (a scalar or one value per point) beyond the grid."""
+        idx, inside = self.index(xy)
+        out = np.array(np.broadcast_to(outside, inside.shape), dtype=np.float64)
+        out[inside] = grid[idx[inside][:, 0], idx[inside][:, 1]]
         return out
+
+    def at(self, xy: ArrayLike) -> FloatArray:
+        """Signed distance at world points ``(..., 2)`` (the value of the cell they lie in)."""
+        return self.lookup(self.values, xy, self.outside)
+
+    def cost_to_go(self, goal: ArrayLike, radius: float) -> FloatArray:
+        """Shortest path length, m, from each cell to the world ``goal`` ``(x, y)`` through cells
+        more than ``radius`` from obstacles (8-connected, Dijkstra); inf where none exists.
+
+        A goal beyond the map, or in an obstacle, is reached through the free border cells, or
+        the free cells within ``radius`` plus two cells of it, each at its straight-line distance.
+        """
+        g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
+        free = self.values > radius
+        xs, ys = self.cell_centers()
+        straight = np.hypot(xs[:, None] - g[0], ys[None, :] - g[1])
+        gi, inside = self.index(g)
+        if inside and free[gi[0], gi[1]]:
+            sources = np.zeros_like(free)
+            sources[gi[0], gi[1]] = True
+            straight = np.zeros_like(straight)
+        else:
+            border = np.zeros_like(free)
+            border[[0, -1], :] = border[:, [0, -1]] = True
+            sources = free & (border | (straight <= radius + 2 * self.resolution))
+        return _dijkstra(free, sources, straight, self.resolution)
 
     def cell_centers(self) -> tuple[FloatArray, FloatArray]:
         """World x of the cell centres along axis 0 and world y along axis 1."""

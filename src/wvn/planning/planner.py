@@ -1,11 +1,15 @@
 """SE(2) local planner on the signed distance field, and the smart carrot (paper IV-B, IV-C).
 
-The planner (after Mattamala et al. 2022, which also plans on an SDF) scores constant body twists
-``(vx, vy, wz)``, each rolled out for ``planner.horizon`` s: a rollout that passes nearer than
-``robot_radius`` to an obstacle is refused; the others cost ``w_goal`` times their end's distance to
-the goal plus ``w_clearance`` times their mean missing clearance (``clearance - sdf`` where
-positive). The best twist is commanded within the velocity and acceleration limits. When every
-rollout collides the robot turns in place toward the goal.
+The planner (after Mattamala et al. 2022, which also plans on an SDF) scores candidate body twists
+``(vx, vy, wz)``, each rolled out for ``planner.horizon`` s from the last commanded twist, reaching
+its candidate at the largest accelerations as the commanded twist will. A rollout that passes
+nearer than ``robot_radius`` to an obstacle is refused. The others cost ``w_goal`` times the least
+cost-to-go along them (shortest path length to the goal through the cells ``robot_radius`` from
+obstacles, so convex obstacles make no local minimum), plus ``w_time`` times the time to that
+point, plus ``w_clearance`` times their mean missing clearance (``clearance - sdf`` where
+positive), plus ``w_heading`` times the angle between their end heading and the goal. The best
+twist is commanded within the velocity and acceleration limits, slowed to stop at the goal. When
+every rollout collides the robot turns in place toward the goal.
 
 The smart carrot picks, in an arc ahead of the robot (``carrot_*``), the free cell farthest from
 all obstacles (the nearer of equals to the arc's axis, then the farther ahead), so the robot keeps
@@ -41,17 +45,32 @@ def _pose(pose: ArrayLike) -> FloatArray:
     return arr
 
 
-def rollout(pose: ArrayLike, twists: FloatArray, dt: float, steps: int) -> FloatArray:
-    """Poses ``(C, steps, 3)`` reached from SE(2) ``pose`` by constant body twists ``(C, 3)``,
-    integrated with ``steps`` Euler steps of ``dt`` s (the first entry is after one step)."""
+def rollout(
+    pose: ArrayLike,
+    twists: FloatArray,
+    dt: float,
+    steps: int,
+    start: FloatArray | None = None,
+    accel: FloatArray | None = None,
+) -> FloatArray:
+    """Poses ``(C, steps, 3)`` reached from SE(2) ``pose`` by body twists ``(C, 3)``, integrated
+    with ``steps`` Euler steps of ``dt`` s (the first entry is after one step). With ``start`` and
+    ``accel`` ``(3,)``, each twist is reached from ``start`` at the largest accelerations."""
     x, y, yaw = _pose(pose)
-    vx, vy, wz = twists[:, 0:1], twists[:, 1:2], twists[:, 2:3]
-    headings = yaw + wz * dt * np.arange(steps)[None, :]  # heading at the start of each step
-    dx = (vx * np.cos(headings) - vy * np.sin(headings)) * dt
-    dy = (vx * np.sin(headings) + vy * np.cos(headings)) * dt
-    return np.stack(
-        [x + np.cumsum(dx, axis=1), y + np.cumsum(dy, axis=1), headings + wz * dt], axis=-1
-    )
+    k = np.arange(1, steps + 1)[None, :]
+    if start is not None and accel is not None:
+        change = np.clip(
+            (twists - start)[:, None, :], -accel * dt * k[..., None], accel * dt * k[..., None]
+        )
+        v = start + change  # (C, steps, 3)
+    else:
+        v = np.broadcast_to(twists[:, None, :], (len(twists), steps, 3))
+    vx, vy, wz = v[..., 0], v[..., 1], v[..., 2]
+    headings = yaw + np.cumsum(wz * dt, axis=1)
+    before = headings - wz * dt  # heading at the start of each step
+    dx = (vx * np.cos(before) - vy * np.sin(before)) * dt
+    dy = (vx * np.sin(before) + vy * np.cos(before)) * dt
+    return np.stack([x + np.cumsum(dx, axis=1), y + np.cumsum(dy, axis=1), headings], axis=-1)
 
 
 def carrot_goal(sdf: SignedDistanceField, pose: ArrayLike, cfg: PlannerConfig) -> FloatArray | None:
@@ -126,8 +145,14 @@ class LocalPlanner:
         desired = np.zeros(3)
         if goal is not None:
             g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
-            if np.hypot(*(g - p[:2])) > self.cfg.goal_tolerance:
+            distance = float(np.hypot(*(g - p[:2])))
+            if distance > self.cfg.goal_tolerance:
                 desired = self._best_twist(sdf, p, g)
+                # slow down so as to stop at the goal
+                speed = float(np.hypot(*desired[:2]))
+                stop = np.sqrt(2.0 * min(self.cfg.max_ax, self.cfg.max_ay) * distance)
+                if speed > stop:
+                    desired[:2] *= stop / speed
         self.twist = self._limit(desired, dt)
         return self.twist.copy()
 
@@ -135,15 +160,34 @@ class LocalPlanner:
         self, sdf: SignedDistanceField, pose: FloatArray, goal: FloatArray
     ) -> FloatArray:
         c = self.cfg
-        poses = rollout(pose, self.candidates, c.horizon / c.rollout_steps, c.rollout_steps)
+        accel = np.array([c.max_ax, c.max_ay, c.max_alpha])
+        dt = c.horizon / c.rollout_steps
+        poses = rollout(pose, self.candidates, dt, c.rollout_steps, self.twist, accel)
         d = sdf.at(poses[..., :2])
-        safe = d.min(axis=1) > c.robot_radius
+        safe = d.min(axis=1) >= c.robot_radius
+        ctg = sdf.lookup(
+            sdf.cost_to_go(goal, c.robot_radius),
+            poses[..., :2],
+            np.hypot(poses[..., 0] - goal[0], poses[..., 1] - goal[1]),
+        )
+        safe &= np.isfinite(ctg).all(axis=1)
         if not safe.any():
             bearing = float(wrap_angle(np.arctan2(*(goal - pose[:2])[::-1]) - pose[2]))
             return np.array([0.0, 0.0, np.copysign(c.max_wz, bearing)])
-        to_goal = np.hypot(*(poses[:, -1, :2] - goal).T)
+        ctg = np.where(np.isfinite(ctg), ctg, 1e9)
+        closest = ctg.argmin(axis=1)
+        to_goal = ctg.min(axis=1)
         missing = np.clip(c.clearance - d, 0.0, None).mean(axis=1)
-        cost = np.where(safe, c.w_goal * to_goal + c.w_clearance * missing, np.inf)
+        end = poses[:, -1]
+        bearing = np.arctan2(goal[1] - end[:, 1], goal[0] - end[:, 0])
+        heading = np.abs(wrap_angle(bearing - end[:, 2])) * np.minimum(1.0, to_goal)
+        cost = (
+            c.w_goal * to_goal
+            + c.w_time * (closest + 1) * dt
+            + c.w_clearance * missing
+            + c.w_heading * heading
+        )
+        cost = np.where(safe, cost, np.inf)
         return np.asarray(self.candidates[int(np.argmin(cost))], dtype=np.float64)
 
     def _limit(self, desired: FloatArray, dt: float) -> FloatArray:

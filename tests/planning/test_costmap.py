@@ -1,0 +1,70 @@
+"""Costmap (median filter, unknown cells, robot disc) and the signed distance field."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wvn.config import MapConfig, PlannerConfig, load_config_dict
+from wvn.errors import ConfigError, InputError
+from wvn.mapping import LocalMap
+from wvn.planning import SignedDistanceField, obstacle_mask, signed_distance
+
+
+def test_sdf_of_a_known_layout_is_exact_to_the_cell() -> None:
+    obst = np.zeros((21, 21), dtype=bool)
+    obst[10, 10] = True
+    sdf = signed_distance(obst, 0.1)
+    assert sdf[10, 15] == pytest.approx(0.5)
+    assert sdf[13, 14] == pytest.approx(0.5)  # 3-4-5
+    assert sdf[0, 0] == pytest.approx(0.1 * np.hypot(10, 10))
+    assert sdf[10, 10] == pytest.approx(-0.1)
+    block = np.zeros((21, 21), dtype=bool)
+    block[5:10, 5:10] = True  # 5 x 5 cells
+    sdf = signed_distance(block, 0.1)
+    assert sdf[7, 7] == pytest.approx(-0.3)  # 3 cells to the nearest free cell
+    assert sdf[7, 12] == pytest.approx(0.3) and sdf[12, 12] == pytest.approx(0.1 * np.hypot(3, 3))
+    assert np.isinf(signed_distance(np.zeros((5, 5), dtype=bool), 0.1)).all()
+
+
+def field(trav: float = 1.0) -> LocalMap:
+    m = LocalMap(MapConfig(size=4.0, resolution=0.1), center=(0.0, 0.0))
+    m.layers["traversability"][:] = trav
+    return m
+
+
+def test_median_filter_unknown_cells_and_the_robot_disc() -> None:
+    m = field()
+    m.layers["traversability"][5, 5] = 0.0  # a lone artefact
+    m.layers["traversability"][20:30, 20:30] = 0.1  # a real obstacle
+    cfg = PlannerConfig(median_size=3)
+    obst = obstacle_mask(m, cfg)
+    assert not obst[5, 5] and obst[21:29, 21:29].all()
+    assert obstacle_mask(m, PlannerConfig(median_size=1))[5, 5]
+    m.layers["traversability"][:, :8] = np.nan  # never seen
+    assert obstacle_mask(m, cfg)[:, :7].all()
+    assert not obstacle_mask(m, PlannerConfig(unknown_is_obstacle=False))[:, :7].any()
+    # the robot stands on the obstacle's corner: the cells under it are free
+    xy = m.index_to_world([[24, 24]])[0]
+    obst = obstacle_mask(m, cfg, xy)
+    assert not obst[24, 24] and obst[21, 21]
+
+
+def test_sdf_lookup_in_world_coordinates() -> None:
+    m = field()
+    m.layers["traversability"][30, 20] = 0.0
+    cfg = PlannerConfig(median_size=1)
+    sdf = SignedDistanceField.from_map(m, cfg)
+    at = m.index_to_world([[30, 25], [30, 20]])
+    assert sdf.at(at) == pytest.approx([0.5, -0.1])
+    assert sdf.at(np.array([[50.0, 0.0]]))[0] < 0  # beyond the map: unknown, an obstacle
+    assert np.isinf(SignedDistanceField.from_map(field(), cfg).values).all()
+
+
+def test_errors_name_what_was_expected() -> None:
+    with pytest.raises(InputError, match="add_geometric_layers"):
+        obstacle_mask(field(), PlannerConfig(layer="geometric_slope"))
+    with pytest.raises(ConfigError, match=r"planner\.layer"):
+        load_config_dict({"planner": {"layer": "lidar"}})
+    with pytest.raises(ConfigError, match=r"planner\.carrot_min_distance"):
+        PlannerConfig(carrot_min_distance=5.0, carrot_max_distance=3.0)

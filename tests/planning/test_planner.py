@@ -1,0 +1,140 @@
+"""SE(2) planner and smart carrot in small kinematic rollouts (the twist integrated)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wvn.config import MapConfig, PlannerConfig
+from wvn.errors import InputError
+from wvn.mapping import LocalMap, add_geometric_layers
+from wvn.planning import LocalPlanner, SignedDistanceField, carrot_goal, rollout
+
+DT = 0.1
+
+
+def open_field(center: tuple[float, float] = (2.0, 0.0)) -> LocalMap:
+    m = LocalMap(MapConfig(size=8.0, resolution=0.1), center=center)
+    m.layers["traversability"][:] = 1.0
+    m.layers["elevation"][:] = 0.0
+    return m
+
+
+def block(m: LocalMap, x: tuple[float, float], y: tuple[float, float], value: float = 0.0) -> None:
+    xs, ys = m.cell_centers()
+    sel = (xs[:, None] > x[0]) & (xs[:, None] < x[1]) & (ys[None, :] > y[0]) & (ys[None, :] < y[1])
+    m.layers["traversability"][sel] = value
+
+
+def drive(
+    planner: LocalPlanner, m: LocalMap, goal: tuple[float, float] | None, steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate the planner's twist from (0, 0, 0); returns the poses and the twists."""
+    pose = np.zeros(3)
+    poses, twists = [pose], []
+    for _ in range(steps):
+        twist = planner.step(m, pose, DT, goal)
+        pose = rollout(pose, twist[None, :], DT, 1)[0, -1]
+        poses.append(pose)
+        twists.append(twist)
+    return np.array(poses), np.array(twists)
+
+
+def test_rollout_integrates_body_twists() -> None:
+    poses = rollout((1.0, 2.0, np.pi / 2), np.array([[1.0, 0.0, 0.0], [0.0, 0.5, 0.0]]), 0.1, 10)
+    assert poses[0, -1] == pytest.approx([1.0, 3.0, np.pi / 2])  # forward is world +y
+    assert poses[1, -1] == pytest.approx([0.5, 2.0, np.pi / 2])  # left is world -x
+    turn = rollout((0.0, 0.0, 0.0), np.array([[0.0, 0.0, 1.0]]), 0.1, 10)
+    assert turn[0, -1] == pytest.approx([0.0, 0.0, 1.0])
+
+
+def test_turns_away_from_an_obstacle_and_reaches_the_goal() -> None:
+    m = open_field()
+    block(m, (1.5, 2.1), (-0.6, 0.6))  # a tree on the straight line to the goal
+    cfg = PlannerConfig()
+    planner = LocalPlanner(cfg)
+    poses, twists = drive(planner, m, (4.0, 0.0), 150)
+    reached = np.flatnonzero(np.hypot(poses[:, 0] - 4.0, poses[:, 1]) <= cfg.goal_tolerance)
+    assert reached.size, f"goal not reached, ended at {poses[-1]}"
+    sdf = SignedDistanceField.from_map(m, cfg)
+    assert sdf.at(poses[:, :2]).min() >= cfg.robot_radius  # never collided
+    assert np.abs(poses[:, 1]).max() > 0.6 + cfg.robot_radius  # went around the tree
+    assert np.abs(twists[:20, 2]).max() > 0.1  # by turning
+    assert np.allclose(twists[-5:], 0.0, atol=0.2)  # and stops at the goal
+
+
+def test_straight_to_a_free_goal() -> None:
+    planner = LocalPlanner(PlannerConfig())
+    poses, _ = drive(planner, open_field(), (3.0, 0.0), 60)
+    assert np.hypot(*(poses[-1, :2] - (3.0, 0.0))) <= 0.3
+    assert np.abs(poses[:, 1]).max() < 0.1
+
+
+def test_velocity_and_acceleration_limits() -> None:
+    cfg = PlannerConfig(max_vx=0.8, max_vy=0.2, max_wz=0.7, max_ax=0.5, max_ay=0.4, max_alpha=1.0)
+    m = open_field()
+    block(m, (1.0, 1.6), (-0.5, 0.5))
+    _, twists = drive(LocalPlanner(cfg), m, (3.5, 1.0), 120)
+    vmax = np.array([cfg.max_vx, cfg.max_vy, cfg.max_wz])
+    amax = np.array([cfg.max_ax, cfg.max_ay, cfg.max_alpha]) * DT
+    assert (np.abs(twists) <= vmax + 1e-12).all()
+    steps = np.diff(np.vstack([np.zeros(3), twists]), axis=0)
+    assert (np.abs(steps) <= amax + 1e-12).all()
+    assert twists[0, 0] == pytest.approx(0.05)  # 0.5 m/s^2 for 0.1 s from standstill
+    assert np.abs(twists[:, 0]).max() == pytest.approx(cfg.max_vx)  # the limit is reached
+
+
+def test_carrot_picks_the_centre_of_a_corridor() -> None:
+    m = open_field()
+    m.layers["traversability"][:] = 0.0
+    block(m, (-2.0, 6.0), (-0.7, 1.3), 1.0)  # corridor along x, centre line y = 0.3
+    cfg = PlannerConfig()
+    sdf = SignedDistanceField.from_map(m, cfg, (0.0, 0.0))
+    goal = carrot_goal(sdf, (0.0, 0.0, 0.0), cfg)
+    assert goal is not None
+    assert abs(goal[1] - 0.3) <= 0.1
+    assert cfg.carrot_min_distance <= goal[0] <= cfg.carrot_max_distance
+    # the SDF changes (a bush in the middle ahead): the carrot moves off it
+    block(m, (1.0, 3.2), (0.1, 0.5))
+    sdf = SignedDistanceField.from_map(m, cfg, (0.0, 0.0))
+    moved = carrot_goal(sdf, (0.0, 0.0, 0.0), cfg)
+    assert moved is not None and sdf.at(moved[None, :])[0] > cfg.robot_radius
+    assert abs(moved[1] - 0.3) > 0.3
+    # looking at the wall: nothing free in the arc
+    assert carrot_goal(sdf, (0.0, 0.0, -np.pi / 2), cfg) is None
+
+
+def test_carrot_mode_drives_along_the_corridor_centre() -> None:
+    m = open_field()
+    m.layers["traversability"][:] = 0.0
+    block(m, (-2.0, 6.0), (-0.7, 1.3), 1.0)
+    cfg = PlannerConfig()
+    poses, _ = drive(LocalPlanner(cfg), m, None, 40)
+    assert poses[-1, 0] > 2.0  # made progress
+    assert abs(poses[-1, 1] - 0.3) < 0.15  # moved to the centre line
+    sdf = SignedDistanceField.from_map(m, cfg)
+    assert sdf.at(poses[:, :2]).min() >= cfg.robot_radius
+
+
+def test_tall_grass_blocks_the_slope_baseline_not_wvn() -> None:
+    m = open_field()
+    xs, _ = m.cell_centers()
+    grass = (xs > 1.2) & (xs < 2.0)
+    rng = np.random.default_rng(3)
+    m.layers["elevation"][grass, :] = rng.uniform(0.45, 0.75, (grass.sum(), m.n))
+    m.layers["traversability"][grass, :] = 0.85  # WVN learned grass is walkable
+    add_geometric_layers(m)
+    wvn, _ = drive(LocalPlanner(PlannerConfig(layer="traversability")), m, (3.5, 0.0), 80)
+    assert np.hypot(*(wvn[-1, :2] - (3.5, 0.0))) <= 0.3
+    geo_cfg = PlannerConfig(layer="geometric_slope")
+    geo, _ = drive(LocalPlanner(geo_cfg), m, (3.5, 0.0), 80)
+    assert geo[:, 0].max() < 1.2 - geo_cfg.robot_radius + 0.1  # stopped before the grass
+
+
+def test_bad_inputs() -> None:
+    planner = LocalPlanner()
+    sdf = SignedDistanceField.from_map(open_field(), planner.cfg)
+    with pytest.raises(InputError, match=r"\(x, y, yaw\)"):
+        planner.command(sdf, (0.0, 0.0), DT, (1.0, 0.0))
+    with pytest.raises(InputError, match="dt"):
+        planner.command(sdf, (0.0, 0.0, 0.0), 0.0, (1.0, 0.0))
