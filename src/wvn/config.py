@@ -741,9 +741,7 @@ class MapConfig:
                 f"map.traversability_alpha must lie in (0, 1], got {self.traversability_alpha}"
             )
         if not 0.0 <= self.min_range < self.max_range:
-            raise ConfigError(
-                f"map.min_range must lie in [0, map.max_range), got {self.min_range}"
-            )
+            raise ConfigError(f"map.min_range must lie in [0, map.max_range), got {self.min_range}")
         if not self.range_variance >= 0.0 or not self.mahalanobis_threshold > 0.0:
             raise ConfigError(
                 "map.range_variance must be >= 0 and map.mahalanobis_threshold > 0, got "
@@ -768,6 +766,9 @@ class PlannerConfig:
     """Cells of the layer below this traversability are obstacles."""
     unknown_is_obstacle: bool = True
     """Treat never-seen (NaN) cells as obstacles; the cells under the robot are always free."""
+    blind_radius: float = 1.0
+    """Unknown cells within this distance of the robot are free, m: the ground at its feet that a
+    forward camera cannot see (known obstacles there still count)."""
     median_size: int = 3
     """Side of the median filter applied to the costmap, cells (1: none)."""
     robot_radius: float = 0.4
@@ -823,6 +824,8 @@ class PlannerConfig:
         for name in ("median_size", "rollout_steps", "n_vx", "n_wz", "n_vy"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"planner.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.blind_radius >= 0.0:
+            raise ConfigError(f"planner.blind_radius must be >= 0, got {self.blind_radius}")
         if not self.max_vy >= 0.0 or not 0.0 <= self.threshold <= 1.0:
             raise ConfigError(
                 "planner.max_vy must be >= 0 and planner.threshold lie in [0, 1], got "

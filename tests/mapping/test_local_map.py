@@ -87,6 +87,15 @@ def test_box_elevation_traversability_and_its_shadow() -> None:
         assert np.isnan(cells(m, layer, (2.5, 3.9), (-0.15, 0.15))).all()
 
 
+def test_a_coarser_traversability_image_is_resampled_to_the_depth_pixels() -> None:
+    T = camera_pose()
+    depth, trav = render(T, box=True)
+    m = LocalMap(MapConfig(ray_stride=2))
+    m.fuse_depth(depth, K, T, trav[::2, ::2])  # the prediction at half the depth's resolution
+    assert np.allclose(cells(m, "traversability", (2.1, 2.4), (-0.2, 0.2)), BOX_TRAV)
+    assert np.allclose(cells(m, "traversability", (1.0, 1.9), (-0.2, 0.2)), GROUND_TRAV)
+
+
 def test_raycast_through_the_elevation_without_depth_matches_the_depth_points() -> None:
     T = camera_pose()
     depth, trav = render(T, box=True)

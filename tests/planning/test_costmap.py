@@ -44,6 +44,13 @@ def test_median_filter_unknown_cells_and_the_robot_disc() -> None:
     m.layers["traversability"][:, :8] = np.nan  # never seen
     assert obstacle_mask(m, cfg)[:, :7].all()
     assert not obstacle_mask(m, PlannerConfig(unknown_is_obstacle=False))[:, :7].any()
+    # unknown at the robot's feet (the camera's blind spot) is free, a known obstacle is not
+    blind = PlannerConfig(median_size=1, blind_radius=1.0)
+    xy = m.index_to_world([[10, 3]])[0]
+    obst = obstacle_mask(m, blind, xy)
+    assert not obst[8:13, 0:8].any() and obst[25:, 0:8].all()
+    m.layers["traversability"][10, 9] = 0.0  # 0.6 m from the robot
+    assert obstacle_mask(m, blind, xy)[10, 9]
     # the robot stands on the obstacle's corner: the cells under it are free
     xy = m.index_to_world([[24, 24]])[0]
     obst = obstacle_mask(m, cfg, xy)

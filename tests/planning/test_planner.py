@@ -70,6 +70,16 @@ def test_straight_to_a_free_goal() -> None:
     assert np.abs(poses[:, 1]).max() < 0.1
 
 
+def test_a_goal_in_unknown_terrain_is_approached_through_the_known_cells() -> None:
+    m = open_field()
+    xs, _ = m.cell_centers()
+    m.layers["traversability"][xs > 2.5, :] = np.nan  # never seen beyond 2.5 m
+    cfg = PlannerConfig()
+    poses, _ = drive(LocalPlanner(cfg), m, (5.0, 0.0), 40)
+    assert poses[-1, 0] > 1.2 and abs(poses[-1, 1]) < 0.2
+    assert SignedDistanceField.from_map(m, cfg).at(poses[:, :2]).min() >= cfg.robot_radius
+
+
 def test_velocity_and_acceleration_limits() -> None:
     cfg = PlannerConfig(max_vx=0.8, max_vy=0.2, max_wz=0.7, max_ax=0.5, max_ay=0.4, max_alpha=1.0)
     m = open_field()

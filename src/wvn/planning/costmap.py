@@ -1,7 +1,8 @@
 """Costmap and signed distance field from a traversability layer (paper IV-B).
 
 The chosen layer of a :class:`~wvn.mapping.LocalMap` becomes a cost ``1 - traversability`` (unknown
-cells cost 1 when ``planner.unknown_is_obstacle``, else 0), smoothed by a median filter
+cells cost 1 when ``planner.unknown_is_obstacle``, except within ``planner.blind_radius`` of the
+robot, else 0), smoothed by a median filter
 (``scipy.ndimage.median_filter``); cells costing more than ``1 - planner.threshold`` are obstacles,
 except the disc the robot stands on. The signed distance field is the Euclidean distance transform
 (``scipy.ndimage.distance_transform_edt``) of the free cells minus that of the obstacle cells, in
@@ -58,7 +59,8 @@ def obstacle_mask(
     local_map: LocalMap, cfg: PlannerConfig, robot_xy: ArrayLike | None = None
 ) -> NDArray[np.bool_]:
     """Obstacle cells ``(n, n)`` of ``local_map``'s layer ``cfg.layer`` after the median filter;
-    the cells within ``robot_radius`` of ``robot_xy`` (world, m) are free."""
+    the cells within ``robot_radius`` of ``robot_xy`` (world, m) are free, and so are unknown
+    cells within ``blind_radius`` of it."""
     if cfg.layer not in local_map.layers:
         raise InputError(
             f"planner.layer {cfg.layer!r} is not a layer of the map (has "
@@ -66,16 +68,17 @@ def obstacle_mask(
             "wvn.mapping.add_geometric_layers"
         )
     trav = local_map.layers[cfg.layer]
-    cost = np.where(np.isnan(trav), 1.0 if cfg.unknown_is_obstacle else 0.0, 1.0 - trav)
-    if cfg.median_size > 1:
-        cost = ndimage.median_filter(cost, size=cfg.median_size, mode="nearest")
-    obstacles = cost > 1.0 - cfg.threshold
+    unknown = np.isnan(trav)
+    distance = np.full(trav.shape, np.inf)
     if robot_xy is not None:
         xs, ys = local_map.cell_centers()
         xy = np.asarray(robot_xy, dtype=np.float64).reshape(-1)[:2]
-        near = np.hypot(xs[:, None] - xy[0], ys[None, :] - xy[1]) <= cfg.robot_radius
-        obstacles &= ~near
-    return obstacles
+        distance = np.hypot(xs[:, None] - xy[0], ys[None, :] - xy[1])
+    blocked = unknown & cfg.unknown_is_obstacle & (distance > cfg.blind_radius)
+    cost = np.where(unknown, np.where(blocked, 1.0, 0.0), 1.0 - trav)
+    if cfg.median_size > 1:
+        cost = ndimage.median_filter(cost, size=cfg.median_size, mode="nearest")
+    return (cost > 1.0 - cfg.threshold) & (distance > cfg.robot_radius)
 
 
 def signed_distance(obstacles: NDArray[np.bool_], resolution: float) -> FloatArray:
@@ -100,12 +103,15 @@ class SignedDistanceField:
         origin_index: world cell index of array cell ``(0, 0)``.
         resolution: cell side, m.
         outside: value returned for points beyond the grid, m.
+        unknown: cells never seen (``None``: not tracked).
     """
 
     values: FloatArray
     origin_index: NDArray[np.int64]
     resolution: float
     outside: float
+    unknown: NDArray[np.bool_] | None = None
+    """``(n, n)`` cells never seen, if known: the frontier a goal beyond them is reached through."""
 
     @classmethod
     def from_map(
@@ -115,7 +121,8 @@ class SignedDistanceField:
         an obstacle when unknown cells are, else free."""
         values = signed_distance(obstacle_mask(local_map, cfg, robot_xy), local_map.resolution)
         outside = -local_map.resolution if cfg.unknown_is_obstacle else np.inf
-        return cls(values, local_map.origin_index.copy(), local_map.resolution, outside)
+        unknown = np.isnan(local_map.layers[cfg.layer])
+        return cls(values, local_map.origin_index.copy(), local_map.resolution, outside, unknown)
 
     def index(self, xy: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
         """Array indices ``(..., 2)`` of world points ``(..., 2)`` and whether each is inside."""
@@ -137,12 +144,18 @@ class SignedDistanceField:
         """Signed distance at world points ``(..., 2)`` (the value of the cell they lie in)."""
         return self.lookup(self.values, xy, self.outside)
 
-    def cost_to_go(self, goal: ArrayLike, radius: float) -> FloatArray:
+    def cost_to_go(
+        self, goal: ArrayLike, radius: float, start: ArrayLike | None = None
+    ) -> FloatArray:
         """Shortest path length, m, from each cell to the world ``goal`` ``(x, y)`` through cells
         more than ``radius`` from obstacles (8-connected, Dijkstra); inf where none exists.
 
-        A goal beyond the map, or in an obstacle, is reached through the free border cells, or
-        the free cells within ``radius`` plus two cells of it, each at its straight-line distance.
+        A goal beyond the map, in an obstacle or in unknown cells is reached through the free
+        cells of the border, of the frontier (within ``radius`` plus two cells of an unknown
+        cell) or within that distance of the goal, each at its straight-line distance.
+        If that leaves the cell of ``start`` (world ``(x, y)``) without a path, any free cell
+        is a way out at its straight-line distance to the goal (head for the known cell nearest
+        to it: what lies beyond may open up).
         """
         g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
         free = self.values > radius
@@ -156,8 +169,18 @@ class SignedDistanceField:
         else:
             border = np.zeros_like(free)
             border[[0, -1], :] = border[:, [0, -1]] = True
-            sources = free & (border | (straight <= radius + 2 * self.resolution))
-        return _dijkstra(free, sources, straight, self.resolution)
+            reach = radius + 2 * self.resolution
+            if self.unknown is not None and self.unknown.any():
+                near = ndimage.distance_transform_edt(~self.unknown) * self.resolution <= reach
+                border |= near
+            sources = free & (border | (straight <= reach))
+        dist = _dijkstra(free, sources, straight, self.resolution)
+        if start is not None:
+            si, s_inside = self.index(np.asarray(start, dtype=np.float64).reshape(-1)[:2])
+            if s_inside and not np.isfinite(dist[si[0], si[1]]):
+                dist = _dijkstra(free, free, np.hypot(xs[:, None] - g[0], ys[None, :] - g[1]),
+                                 self.resolution)  # fmt: skip
+        return dist
 
     def cell_centers(self) -> tuple[FloatArray, FloatArray]:
         """World x of the cell centres along axis 0 and world y along axis 1."""

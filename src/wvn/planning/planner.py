@@ -166,7 +166,7 @@ class LocalPlanner:
         d = sdf.at(poses[..., :2])
         safe = d.min(axis=1) >= c.robot_radius
         ctg = sdf.lookup(
-            sdf.cost_to_go(goal, c.robot_radius),
+            sdf.cost_to_go(goal, c.robot_radius, pose[:2]),
             poses[..., :2],
             np.hypot(poses[..., 0] - goal[0], poses[..., 1] - goal[1]),
         )
