@@ -255,11 +255,12 @@ class GraphConfig:
     reproject_range: float | None = None
     """Mission nodes within this distance of the robot get re-labelled when a node is added, m.
     ``None`` uses ``n_sup * d_sup``, the supervision graph's length, as in the paper."""
-    swept_volume: bool = True
+    swept_volume: bool = False
     """Where an image comes with a depth image, label its pixels whose 3-D point lies in the
     volume the robot's body later swept (:mod:`wvn.supervision.volume`: occlusion-aware, and it
     labels tall grass walked through above the footprint) instead of reprojecting the footprint;
-    images without depth always use the footprint."""
+    images without depth always use the footprint. Off by default: in the worlds it ranked better
+    on hilly 0 and worse on hilly 1 (AUROC 0.924 / 0.840 against 0.914 / 0.936, docs/QUALITY.md)."""
     volume_stride: int = 4
     """Pixel step, at the model input size, of the grid of depth points labelled by the swept
     volume (4: ~12.5k points at 448 x 448)."""

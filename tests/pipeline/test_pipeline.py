@@ -242,7 +242,7 @@ def ground_depth(T_world_base: np.ndarray) -> np.ndarray:
 
 
 def test_depth_images_label_by_the_swept_volume() -> None:
-    pipe = WVNPipeline(small_config())
+    pipe = WVNPipeline(small_config(graph={"swept_volume": True}))
     speed, rate = 0.5, 20.0
     for i in range(int(4.0 / speed * rate)):
         t = i / rate
