@@ -259,3 +259,15 @@ def test_learning_curve_shows_total_apart_and_names_the_baseline() -> None:
         assert ax.get_xlabel() and ax.get_ylabel() and ax.get_title()
     assert "(" in ax_total.get_xlabel()  # units
     assert len(learning_curve_figure([1, 2], {"total": [1.0, 0.5]}, evals).axes) == 2
+
+
+def test_demo_progress_names_its_units_and_the_evaluation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = load_config_dict(small(sim={"demo_duration": 2.0, "n_held_out": 2}))
+    run_demo(cfg, world="forest", seed=3, out_dir=tmp_path / "loud", progress=True)
+    err = capsys.readouterr().err
+    assert "sim s" in err and "held-out pixel acc=" in err
+    assert "evaluating on 2 held-out views" in err
+    run_demo(cfg, world="forest", seed=3, out_dir=tmp_path / "quiet", progress=False)
+    assert capsys.readouterr().err == ""

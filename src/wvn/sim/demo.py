@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -617,11 +618,12 @@ def _demonstrate(
     operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
     rec = _Record()
     command = np.zeros(3)  # the command in force while the measured velocity was reached
-    bar = tqdm(
+    bar = tqdm(  # counts control ticks, shown as simulated seconds
         total=round(sc.demo_duration * sc.control_rate),
         disable=not progress,
         desc=f"wvn demo {sc.world}/{sc.seed}",
-        unit="tick",
+        unit=" sim s",
+        unit_scale=1.0 / sc.control_rate,
         dynamic_ncols=True,
     )
     if dc.learning == "thread":
@@ -642,9 +644,9 @@ def _demonstrate(
         if sample.frame is not None:
             _on_frame(pipe, dc, rec, evaluate, sample.frame, sample.T_world_base)
             if evaluate.last is not None:
-                bar.set_postfix(
-                    step=pipe.learner.steps,
-                    acc=f"{evaluate.last.pixel_accuracy:.3f}",
+                bar.set_postfix_str(
+                    f"learning steps={pipe.learner.steps}, held-out pixel acc="
+                    f"{evaluate.last.pixel_accuracy:.3f}",
                     refresh=False,
                 )
         bar.update(1)
@@ -793,10 +795,10 @@ def run_demo(
     wall0 = time.perf_counter()
     cfg = demo_config(cfg or WVNConfig(), world, seed)
     sc = cfg.sim
-    wld = build_world(sc.world, sc.seed, sc)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"the output folder {out} exists and is not a folder")
+    wld = build_world(sc.world, sc.seed, sc)
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulator(wld, cfg)
     pipe = WVNPipeline(cfg)
@@ -804,6 +806,12 @@ def run_demo(
         evaluate = _Evaluator(pipe, _held_out(sim, wld, pipe), cfg.demo.overlay_views)
         route = demonstration_route(wld, cfg.demo)
         rec = _demonstrate(sim, pipe, route, evaluate, progress)
+        if progress:
+            print(
+                f"wvn demo: evaluating on {len(evaluate.views)} held-out views, writing {out}",
+                file=sys.stderr,
+                flush=True,
+            )
         final = evaluate(rec.t + 1.0 / sc.control_rate)
         if len(evaluate.points) > 1 and evaluate.points[-2].step == final.step:
             evaluate.points.pop(-2)
