@@ -132,7 +132,10 @@ def test_runtime_features_equal_torch_on_real_frames(
         torch_err = float((ref.double() - exact).abs().max())
         runtime_err = float((out.double() - exact).abs().max())
         assert runtime_err <= torch_err + TOL, (diff, runtime_err, torch_err)
-        assert diff <= 2 * TOL
+        # float32 rounding is relative: 2e-4 at the RUGD frames' feature magnitude (~20), scaled
+        # for frames whose features reach further (the scikit-image photos used without ../shared)
+        scale = max(1.0, float(ref.abs().max()) / 20.0)
+        assert diff <= 2 * TOL * scale, (diff, float(ref.abs().max()))
 
 
 @pytest.mark.parametrize("runtime", CPU_RUNTIMES)

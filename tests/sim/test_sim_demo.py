@@ -60,6 +60,9 @@ def small(**extra: dict) -> dict:
             "eval_every": 10,
             "n_overlays": 2,
             "overlay_views": 2,
+            # the 10 s route would spend its seconds detouring into hilly 0's first mud patch
+            # (mud entry is covered by test_mud_entry_* and by the 2-minute demo)
+            "mud_entry": None,
         },
         "segmentation": {"n_segments": 60},
     }
