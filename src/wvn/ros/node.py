@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from geometry_msgs.msg import TwistStamped
@@ -218,31 +219,26 @@ class WVNNode(Node):
         return Path(value) if value else None
 
     def _srv_save(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
-        path = self._checkpoint_path()
-        if path is None:
-            res.success, res.message = False, "parameter checkpoint_path is empty"
-            return res
-        try:
-            with self._pipe_lock:
-                self.pipeline.save(path)
-        except (OSError, CheckpointError) as exc:
-            res.success, res.message = False, f"cannot save {path}: {exc}"
-            return res
-        res.success, res.message = True, f"saved {path}"
-        return res
+        return self._checkpoint_service(res, "save")
 
     def _srv_load(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        return self._checkpoint_service(res, "load")
+
+    def _checkpoint_service(
+        self, res: Trigger.Response, action: Literal["save", "load"]
+    ) -> Trigger.Response:
+        """Save or load the pipeline at the ``checkpoint_path`` parameter, answering in ``res``."""
         path = self._checkpoint_path()
         if path is None:
             res.success, res.message = False, "parameter checkpoint_path is empty"
             return res
         try:
             with self._pipe_lock:
-                self.pipeline.load(path)
+                getattr(self.pipeline, action)(path)
         except (OSError, CheckpointError) as exc:
-            res.success, res.message = False, str(exc)
+            res.success, res.message = False, f"cannot {action} {path}: {exc}"
             return res
-        res.success, res.message = True, f"loaded {path}"
+        res.success, res.message = True, f"{'saved' if action == 'save' else 'loaded'} {path}"
         return res
 
     def _srv_set_learning(self, req: SetBool.Request, res: SetBool.Response) -> SetBool.Response:
