@@ -32,9 +32,9 @@ def pose(x: float, y: float = 0.0) -> np.ndarray:
     return T
 
 
-def render(T_world_base: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """RGB image and ground truth (1 path, 0 grass/wall) seen from ``T_world_base``."""
-    rng = np.random.default_rng(seed)
+def ground_rays(T_world_base: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera centre, world rays ``(H, W, 3)`` with camera z = 1, and each ray's parameter (the
+    z-depth) at the ground plane z = 0, seen from ``T_world_base``."""
     T_wc = T_world_base @ T_BASE_CAM
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     K = CAMERA.K
@@ -45,6 +45,13 @@ def render(T_world_base: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndar
     origin = T_wc[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
         s = -origin[2] / rays_w[..., 2]
+    return origin, rays_w, s
+
+
+def render(T_world_base: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """RGB image and ground truth (1 path, 0 grass/wall) seen from ``T_world_base``."""
+    rng = np.random.default_rng(seed)
+    origin, rays_w, s = ground_rays(T_world_base)
     ground = (s > 0) & (s < 12.0)
     hit = origin + s[..., None] * rays_w
     on_path = ground & (np.abs(hit[..., 1]) < PATH_HALF_WIDTH)
@@ -229,15 +236,7 @@ def test_background_learning_while_inferring() -> None:
 def ground_depth(T_world_base: np.ndarray) -> np.ndarray:
     """z-depth of the analytic world's ground plane seen from ``T_world_base`` (inf above it and
     beyond the wall at 12 m, like :func:`render`)."""
-    T_wc = T_world_base @ T_BASE_CAM
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
-    K = CAMERA.K
-    rays_c = np.stack(
-        [(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(u)], -1
-    )
-    rays_w = rays_c @ T_wc[:3, :3].T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = -T_wc[2, 3] / rays_w[..., 2]
+    s = ground_rays(T_world_base)[2]
     return np.where((s > 0) & (s < 12.0), s, np.inf)
 
 
