@@ -7,8 +7,9 @@ step on ``w_trav L_trav + w_reco L_reco``. With ``learning.dropout`` the step's 
 inputs and hidden units (a generator of the learner's own, kept in checkpoints), and one more
 forward pass without dropout gives the confidence statistics and the threshold, so both describe
 the network inference runs. Every ``threshold_update_every`` steps a threshold is read off the
-batch (``learning.threshold``: the log-odds midpoint, or the paper's ROC at ``fpr``) and blended
-in log-odds with the last one (``learning.threshold_momentum``).
+batch (``learning.threshold``: the log-odds midpoint, the paper's ROC at ``fpr``, Youden's J on
+that ROC, or Elkan-Noto's half mean positive score) and blended in log-odds with the last one
+(``learning.threshold_momentum``).
 
 Objectives (``LearningConfig.objective``, the paper's Study 2):
 
