@@ -132,7 +132,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument(
-        "--save", help="also write the scores to this .npz (mission s, lab, c; views vs, vy)"
+        "--save", help="also write the scores to this .npz (mission s, lab, c; views vs, vc, vy)"
     )
     args = ap.parse_args()
     cfg = load_config(None, parse_overrides(args.set)) if args.set else WVNConfig()
@@ -144,23 +144,25 @@ def main() -> None:
     _demonstrate(sim, pipe, demonstration_route(wld, cfg.demo), evaluate, progress=False)
     sim.close()
     s, lab, c = mission_scores(pipe)
+    preds = [
+        pipe.learner.predict(pipe.extractor.normalize(v.extracted.features)) for v in evaluate.views
+    ]
     travs = [
-        to_pixels(
-            pipe.learner.predict(pipe.extractor.normalize(v.extracted.features))
-            .traversability.float()
-            .numpy(),
-            v.extracted.segments,
-            v.gt.shape,
-        )
-        for v in evaluate.views
+        to_pixels(p.traversability.float().numpy(), v.extracted.segments, v.gt.shape)
+        for p, v in zip(preds, evaluate.views, strict=True)
+    ]
+    confs = [
+        to_pixels(p.confidence.float().numpy(), v.extracted.segments, v.gt.shape)
+        for p, v in zip(preds, evaluate.views, strict=True)
     ]
     known = [v.gt != GT_UNKNOWN for v in evaluate.views]
     vs = np.concatenate([t[k] for t, k in zip(travs, known, strict=True)])
+    vc = np.concatenate([c[k] for c, k in zip(confs, known, strict=True)])
     vy = np.concatenate(
         [v.gt[k] == GT_TRAVERSABLE for v, k in zip(evaluate.views, known, strict=True)]
     )
     if args.save:
-        np.savez_compressed(args.save, s=s, lab=lab, c=c, vs=vs, vy=vy)
+        np.savez_compressed(args.save, s=s, lab=lab, c=c, vs=vs, vc=vc, vy=vy)
     best, best_thr = best_threshold_accuracy(vs, vy)
     result: dict[str, object] = {
         "world": args.world,

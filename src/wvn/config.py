@@ -369,6 +369,11 @@ class LearningConfig:
     """For the threshold rules, a supervised segment counts as traversable (a positive) when its
     label is at least this, and as untraversable otherwise (the robot was slowed there: mud, deep
     water); 0: every supervised segment is a positive, as in the paper."""
+    calibration_fraction: float = 0.0
+    """Fraction of the mission's segments (a fixed pseudo-random subset per node) held out of
+    every learning step and used only to read the threshold off, so the rule sees the scores of
+    terrain the network was never fitted to; 0: the threshold is read off the training batch, as
+    in the paper. Measured in docs/QUALITY.md."""
     seed: int = 0
     """Seed of the network initialisation and batch sampling."""
     max_steps_per_second: float | None = None
@@ -377,6 +382,13 @@ class LearningConfig:
     """Seconds the background learner waits before asking again when no valid batch exists yet."""
     num_threads: int = 1
     """Torch intra-op threads of the background learner thread (set in that thread only)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.calibration_fraction <= 0.5:
+            raise ConfigError(
+                "learning.calibration_fraction must lie in [0, 0.5], got "
+                f"{self.calibration_fraction}"
+            )
 
 
 @dataclass

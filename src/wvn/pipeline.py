@@ -37,6 +37,7 @@ from wvn.geometry import CameraInfo, check_image, check_pose, check_vector
 from wvn.graphs import MissionGraph, MissionNode, SupervisionGraph
 from wvn.learning import Batch, Learner, StepResult
 from wvn.learning.checkpoint import load_checkpoint, save_checkpoint
+from wvn.learning.threshold import calibration_mask
 from wvn.supervision import TraversabilityScorer, footprint_track, segment_labels
 from wvn.supervision.reprojection import AuxiliaryImage, update_auxiliary_images
 from wvn.supervision.volume import VolumeLabels, depth_points
@@ -400,7 +401,12 @@ class WVNPipeline:
             return None
         feats = torch.cat([n.features.float() for n in nodes])
         labels = torch.cat([torch.as_tensor(n.labels, dtype=torch.float32) for n in nodes])
-        return Batch(features=self.extractor.normalize(feats), labels=labels)
+        fraction = self.cfg.learning.calibration_fraction
+        held_out = None
+        if fraction > 0:
+            masks = [calibration_mask(n.id, len(n.labels), fraction) for n in nodes]
+            held_out = np.concatenate(masks)
+        return Batch(features=self.extractor.normalize(feats), labels=labels, held_out=held_out)
 
     # ------------------------------------------------------------------ graphs
     def _make_node(

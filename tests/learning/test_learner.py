@@ -350,3 +350,58 @@ def test_dropout_and_weight_decay_still_learn_the_traversed_cluster(
     assert near.traversable.float().mean() > 0.9 and far.traversable.float().mean() < 0.3
     # the confidence statistics are those of clean reconstructions: near segments are confident
     assert near.confidence.mean() > 0.7
+
+
+def _with_held_out(batch: Batch, held_out: np.ndarray) -> Batch:
+    return Batch(batch.features, batch.labels, held_out=held_out)
+
+
+def test_held_out_segments_never_train_and_set_the_threshold() -> None:
+    """``calibration_fraction``: what the held-out segments contain changes the threshold only,
+    never the weights; the threshold is the rule read off them under the inference weights."""
+    n = 100 * 8
+    held_out = np.zeros(n, dtype=bool)
+    held_out[::5] = True
+
+    def source(scramble: bool) -> Callable[[int, np.random.Generator], Batch]:
+        def draw(k: int, rng: np.random.Generator) -> Batch:
+            batch = two_clusters(k, rng)
+            feats = np.array(batch.features)
+            if scramble:  # what is held out is replaced by noise of another scale
+                feats[held_out] = 5.0 * np.random.default_rng(1).normal(size=(held_out.sum(), E))
+            return _with_held_out(Batch(feats, batch.labels), held_out)
+
+        return draw
+
+    cfg = cfg_with(dropout=0.0, calibration_fraction=0.2, threshold_momentum=0.0)
+    plain, scrambled = Learner(cfg, E, source(False)), Learner(cfg, E, source(True))
+    for _ in range(30):
+        plain.step()
+        scrambled.step()
+    for a, b in zip(plain.model.parameters(), scrambled.model.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert plain.threshold != pytest.approx(scrambled.threshold, abs=1e-3)
+    # the last update (step 30) read the midpoint off step 30's held-out segments
+    batch = source(False)(8, _replayed_rng(plain, 30))
+    h = torch.as_tensor(held_out)
+    pred = plain.predict(torch.as_tensor(batch.features)[h])
+    z = torch.logit(pred.traversability.double().clamp(1e-6, 1 - 1e-6)).numpy()
+    positive = np.asarray(batch.labels)[held_out] != 0
+    mid = 1.0 / (1.0 + np.exp(-0.5 * (np.median(z[positive]) + np.median(z[~positive]))))
+    assert plain.threshold == pytest.approx(float(mid), rel=1e-5)
+
+
+def _replayed_rng(learner: Learner, step: int) -> np.random.Generator:
+    """The batch rng as it was before step ``step`` (the learner draws one batch per step)."""
+    rng = np.random.default_rng(learner.cfg.learning.seed)
+    for _ in range(step - 1):
+        two_clusters(learner.cfg.learning.batch_size, rng)
+    return rng
+
+
+def test_held_out_mask_is_checked() -> None:
+    def bad(k: int, rng: np.random.Generator) -> Batch:
+        return _with_held_out(two_clusters(k, rng), np.zeros(3, dtype=bool))
+
+    with pytest.raises(InputError, match="held_out"):
+        Learner(cfg_with(), E, bad).step()

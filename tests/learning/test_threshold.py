@@ -9,6 +9,7 @@ import torch
 from wvn.errors import InputError
 from wvn.learning.threshold import (
     adaptive_threshold,
+    calibration_mask,
     log_odds_midpoint,
     midpoint_threshold,
     pu_threshold,
@@ -139,3 +140,17 @@ def test_youden_threshold_maximises_tpr_minus_fpr() -> None:
     conf = torch.tensor([1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.9])
     assert youden_threshold(trav, labels, conf) == pytest.approx(0.7)
     assert youden_threshold(trav, labels, torch.ones(7)) is None
+
+
+def test_calibration_mask_is_fixed_per_segment_and_holds_the_fraction() -> None:
+    a = calibration_mask(7, 5000, 0.2)
+    assert a.dtype == bool and a.shape == (5000,)
+    assert np.array_equal(a, calibration_mask(7, 5000, 0.2))  # the same segments every call
+    assert abs(a.mean() - 0.2) < 0.02
+    assert not np.array_equal(a, calibration_mask(8, 5000, 0.2))  # other nodes, other segments
+    # a node's first segments are held out whatever its length (a relabelled node keeps them)
+    assert np.array_equal(calibration_mask(7, 100, 0.2), a[:100])
+    assert not calibration_mask(7, 100, 0.0).any()
+    assert calibration_mask(7, 100, 1.0).all()
+    with pytest.raises(InputError, match="fraction"):
+        calibration_mask(7, 10, 1.5)

@@ -101,6 +101,9 @@ class Batch:
     """``(N, E)`` float32 segment features."""
     labels: np.ndarray | Tensor
     """``(N,)`` float32 supervision ``y_n``; 0 = unsupervised."""
+    held_out: np.ndarray | Tensor | None = None
+    """``(N,)`` bool: segments kept out of the update and used only to read the threshold off
+    (``learning.calibration_fraction``); ``None``: every segment trains."""
 
 
 BatchSource = Callable[[int, np.random.Generator], Batch | None]
@@ -157,6 +160,18 @@ class _Snapshot:
     stats: ConfidenceStats | None
     threshold: float
     step: int
+
+
+def _held_out_mask(mask: np.ndarray | Tensor | None, n: int, device: torch.device) -> Tensor | None:
+    """``Batch.held_out`` as an ``(n,)`` bool tensor, ``None`` when absent or empty."""
+    if mask is None:
+        return None
+    m = torch.as_tensor(mask).to(device)
+    if m.shape != (n,) or m.dtype != torch.bool:
+        raise InputError(
+            f"Batch.held_out must be a ({n},) bool array, got {tuple(m.shape)} {m.dtype}"
+        )
+    return m if bool(m.any()) else None
 
 
 def _as_float_tensor(x: np.ndarray | Tensor, name: str) -> Tensor:
@@ -306,6 +321,10 @@ class Learner:
         # One reduction instead of an elementwise test: any NaN or inf makes the sum non-finite.
         if not bool(torch.isfinite(x.sum() + y.sum())):
             raise InputError("Batch.features and Batch.labels must be finite, got NaN or inf")
+        held_out = _held_out_mask(batch.held_out, y.shape[0], self.device)
+        calibration = (x[held_out], y[held_out]) if held_out is not None else None
+        if held_out is not None:
+            x, y = x[~held_out], y[~held_out]
         positive = y != 0
         n_pos = int(positive.sum())
         if n_pos == 0:
@@ -334,10 +353,13 @@ class Learner:
 
         self._steps += 1
         if self._adaptive and self._steps % lc.threshold_update_every == 0:
-            if self._ema is not None:  # the threshold belongs to the weights inference uses
-                with torch.no_grad():
-                    clean_trav = self._ema(x)[0]
-            self._update_threshold(clean_trav, y, conf)
+            if calibration is not None:
+                self._update_threshold(*self._score_calibration(*calibration))
+            else:
+                if self._ema is not None:  # the threshold belongs to the weights inference uses
+                    with torch.no_grad():
+                        clean_trav = self._ema(x)[0]
+                self._update_threshold(clean_trav, y, conf)
         loss = float(terms.total.detach())
         self._history.append(loss)
         self._publish()
@@ -355,6 +377,14 @@ class Learner:
             batch_s=t1 - t0,
             step_s=time.perf_counter() - t1,
         )
+
+    @torch.no_grad()
+    def _score_calibration(self, x: Tensor, y: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(traversability, labels, confidence)`` of the held-out segments under the weights
+        inference uses, without touching the confidence statistics."""
+        trav, reco = (self._ema if self._ema is not None else self.model)(x)
+        conf = self.confidence(reconstruction_loss(reco, x))
+        return trav, y, conf
 
     def _update_threshold(self, trav: Tensor, labels: Tensor, conf: Tensor) -> None:
         """Read a new threshold off the batch (``learning.threshold``) and blend it in log-odds

@@ -32,6 +32,7 @@ from wvn.errors import InputError
 __all__ = [
     "NEGATIVE_CONFIDENCE",
     "adaptive_threshold",
+    "calibration_mask",
     "log_odds",
     "log_odds_midpoint",
     "midpoint_threshold",
@@ -264,3 +265,26 @@ def pu_threshold(
     if not bool(positive.any()):
         return None
     return 0.5 * float(traversability.detach()[positive].double().mean())
+
+
+def calibration_mask(node_id: int, n_segments: int, fraction: float) -> np.ndarray:
+    """``(n_segments,)`` bool: the segments of mission node ``node_id`` held out of learning to
+    calibrate the threshold (``learning.calibration_fraction``).
+
+    A segment is held out when a hash of ``(node_id, index)`` falls below ``fraction``: the same
+    segments on every call, about ``fraction`` of each node, independent of the batch it is in.
+
+    Example:
+        >>> calibration_mask(3, 1000, 0.2).mean().round(1)
+        np.float64(0.2)
+    """
+    if not 0.0 <= fraction <= 1.0:
+        raise InputError(f"fraction must lie in [0, 1], got {fraction}")
+    key = (np.uint64(node_id) << np.uint64(32)) + np.arange(n_segments, dtype=np.uint64)
+    # splitmix64 finaliser: consecutive keys spread over the whole range
+    with np.errstate(over="ignore"):
+        z = key + np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) / float(1 << 53) < fraction
