@@ -132,7 +132,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument(
-        "--save", help="also write the scores to this .npz (mission s, lab, c; views vs, vc, vy)"
+        "--save",
+        help="also write the scores to this .npz (mission s, lab, c; views vs, vc, vy, vk)",
     )
     args = ap.parse_args()
     cfg = load_config(None, parse_overrides(args.set)) if args.set else WVNConfig()
@@ -158,11 +159,12 @@ def main() -> None:
     known = [v.gt != GT_UNKNOWN for v in evaluate.views]
     vs = np.concatenate([t[k] for t, k in zip(travs, known, strict=True)])
     vc = np.concatenate([c[k] for c, k in zip(confs, known, strict=True)])
+    vk = np.concatenate([v.classes[k] for v, k in zip(evaluate.views, known, strict=True)])
     vy = np.concatenate(
         [v.gt[k] == GT_TRAVERSABLE for v, k in zip(evaluate.views, known, strict=True)]
     )
     if args.save:
-        np.savez_compressed(args.save, s=s, lab=lab, c=c, vs=vs, vc=vc, vy=vy)
+        np.savez_compressed(args.save, s=s, lab=lab, c=c, vs=vs, vc=vc, vy=vy, vk=vk)
     best, best_thr = best_threshold_accuracy(vs, vy)
     result: dict[str, object] = {
         "world": args.world,

@@ -14,6 +14,7 @@ from wvn.errors import ConfigError
 from wvn.eval import worlds
 from wvn.eval.worlds import (
     REPORT_SEEDS,
+    SPENT_SEEDS,
     TUNING_SEEDS,
     aggregate,
     format_table,
@@ -37,10 +38,11 @@ def fake(acc: float, tall: float | None = 0.9, mud: float = 0.2) -> dict[str, An
 
 
 def test_report_and_tuning_seeds_are_disjoint() -> None:
-    assert REPORT_SEEDS == (10, 11, 12, 13, 14)
+    assert REPORT_SEEDS == (20, 21, 22, 23, 24)  # fixed in docs/QUALITY.md before any was run
     assert set(TUNING_SEEDS) == {"hilly", "forest", "grass-lake"}
     for seeds in TUNING_SEEDS.values():
-        assert not set(seeds) & set(REPORT_SEEDS)
+        assert not set(seeds) & (set(REPORT_SEEDS) | set(SPENT_SEEDS))
+    assert not set(SPENT_SEEDS) & set(REPORT_SEEDS)
 
 
 def test_rows_and_aggregates() -> None:

@@ -32,6 +32,7 @@ from typing import Any
 __all__ = [
     "COLUMNS",
     "REPORT_SEEDS",
+    "SPENT_SEEDS",
     "TUNING_SEEDS",
     "aggregate",
     "format_table",
@@ -41,9 +42,12 @@ __all__ = [
     "run_worlds",
 ]
 
-REPORT_SEEDS: tuple[int, ...] = (10, 11, 12, 13, 14)
-"""Seeds the project's numbers are reported on, for every world; fixed before any was run, never
-used for a choice."""
+REPORT_SEEDS: tuple[int, ...] = (20, 21, 22, 23, 24)
+"""Seeds the project's numbers are reported on, for every world; fixed (docs/QUALITY.md) before
+any was run, never used for a choice. The first list, 10-14, was spent on 2026-12-15."""
+
+SPENT_SEEDS: tuple[int, ...] = (10, 11, 12, 13, 14)
+"""Report seeds already run once: looked at, so no longer held out (neither tuning nor report)."""
 
 TUNING_SEEDS: dict[str, tuple[int, ...]] = {
     "hilly": (0, 1, 2),

@@ -39,6 +39,12 @@ BLOCKING_KINDS = frozenset({"tree", "fir", "bush", "rock"})
 PRESETS = ("hilly", "forest", "grass-lake", "flat")
 """World presets understood by :func:`generate_layout`."""
 
+MUD_CLEARING = 2.0
+"""Distance, m, between the two route-side mud patches and any tree, bush or rock: room for the
+demonstration to lead the robot into them."""
+MUD_START_DISTANCE = 10.0
+"""Route-side mud lies at least this far, m, from the start of the route, which the
+demonstration does not leave."""
 ELEVATION_CELL = 0.25
 """Spacing of the elevation grid, m."""
 
@@ -332,6 +338,8 @@ class _Placer:
         height: tuple[float, float] = (0.0, 0.0),
         avoid: Sequence[int] = (),
         tries: int = 300,
+        clearing: float | None = None,
+        apart: Sequence[tuple[float, float, float]] = (),
     ) -> WorldObject | None:
         margin = 1.5
         for _ in range(tries):
@@ -343,6 +351,10 @@ class _Placer:
             if not route_gap[0] <= self.route_distance(x, y) - r <= route_gap[1]:
                 continue
             if not self.free(x, y, r, gap, kind in BLOCKING_KINDS):
+                continue
+            if clearing is not None and not self.free(x, y, r, clearing, True):
+                continue
+            if any(np.hypot(ax - x, ay - y) < r + d for ax, ay, d in apart):
                 continue
             if self.class_at(x, y) in avoid:
                 continue
@@ -452,10 +464,20 @@ def generate_layout(
         placer.place(
             "tall_grass", style.grass_radius, (-np.inf, np.inf), 0.0, height=(1.0, 1.5), avoid=dirt
         )
+    beside: list[WorldObject] = []
     for k in range(round(style.n_mud * area)):
-        # some mud lies right beside the route, where the demonstration's camera sees it
-        gap = (1.0, 2.0) if k < 2 else (1.0, np.inf)
-        placer.place("mud", (0.9, 1.8), gap, 0.0)
+        # some mud lies right beside the route, where the demonstration's camera sees it, in a
+        # clearing the operator can lead the robot into
+        if k < 2 and len(route):
+            # apart from each other and from the start, where the route cannot detour
+            apart = [(float(route[0, 0]), float(route[0, 1]), MUD_START_DISTANCE)]
+            apart += [(m.x, m.y, m.radius + MUD_CLEARING) for m in beside]
+            mud = placer.place(
+                "mud", (0.9, 1.8), (1.0, 2.0), 0.0, tries=2000, clearing=MUD_CLEARING, apart=apart
+            )
+            beside += [mud] if mud is not None else []
+        else:
+            placer.place("mud", (0.9, 1.8), (1.0, np.inf), 0.0)
     objects = [*placer.objects, *extra_objects]
 
     for o in objects:
