@@ -28,6 +28,8 @@ from wvn.sim.demo import (
     score_views,
 )
 from wvn.sim.diagnostics import CLASS_NAMES, per_class_scores
+from wvn.sim.layout import generate_layout
+from wvn.sim.worlds import World
 
 pytestmark = pytest.mark.sim
 
@@ -127,6 +129,21 @@ def check_per_class(m: dict) -> None:
     assert sum(c["pixels"] for c in sup.values()) == pytest.approx(1.0)
     assert sum(c["labelled_pixels"] for c in sup.values()) == pytest.approx(1.0)
     assert sup["path"]["labelled_share"] > 0.0
+
+
+@pytest.mark.parametrize("world_name", ["hilly", "forest", "grass-lake"])
+def test_every_demonstration_steps_into_mud(world_name: str) -> None:
+    """The two route-side mud patches lie in a clearing away from the start, so the operator's
+    route can lead the robot into one in every world (where the robot learns mud by being
+    slowed), and stays out of the rest of the mud."""
+    for seed in (0, 1, 2):
+        cfg = demo_config(load_config_dict({}), world_name, seed)  # the demo's own world
+        sc = cfg.sim
+        layout = generate_layout(world_name, seed, sc.world_size, sc.texture_size, sc.n_held_out)
+        world = World(layout=layout, mjcf="", assets={}, geom_classes={})  # no MuJoCo model
+        route = demonstration_route(world, cfg.demo)
+        in_mud = 0.1 * (world.class_at(route[:, 0], route[:, 1]) == TerrainClass.MUD).sum()
+        assert 0.5 < in_mud < 10.0, (world_name, seed, in_mud)
 
 
 def test_mud_entry_steps_the_route_into_mud_or_up_to_it() -> None:
