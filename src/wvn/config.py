@@ -234,6 +234,9 @@ class CameraConfig:
         1.0,
     )
     """Row-major ``(4, 4)`` pose of the optical frame in the base frame (forward-looking camera)."""
+    T_base_cams: tuple[float, ...] = ()
+    """ROS node with several cameras (``topics.cameras``): their row-major ``(4, 4)`` extrinsics
+    one after the other, 16 values each (empty: every camera at ``T_base_cam``)."""
 
 
 @dataclass
@@ -409,6 +412,30 @@ class TopicsConfig:
     """ROS node output: sensor_msgs/Image (mono8) thresholded mask, 255 traversable, 0 not."""
     score: str = "/wvn/score"
     """ROS node output: std_msgs/Float32, the instantaneous traversability score of the robot."""
+    compressed_image: str = "/wvn/camera/image/compressed"
+    """ROS node input: sensor_msgs/CompressedImage (jpeg, png) of the camera, beside ``image``
+    (empty: not subscribed)."""
+    overlay: str = "/wvn/overlay"
+    """ROS node output: sensor_msgs/Image (rgb8), traversability blended over the input image."""
+    cameras: tuple[str, ...] = ()
+    """ROS node: namespaces of several cameras (empty: the one camera of ``image``,
+    ``camera_info`` and the outputs above). Camera ``NS`` reads ``NS/image``,
+    ``NS/image/compressed``, ``NS/camera_info`` and writes ``NS/traversability``,
+    ``NS/confidence``, ``NS/traversable``, ``NS/overlay``."""
+    supervision_path: str = "/wvn/supervision_graph"
+    """ROS node output: nav_msgs/Path of the supervision graph's nodes (``world_frame``)."""
+    mission_path: str = "/wvn/mission_graph"
+    """ROS node output: nav_msgs/Path of the mission graph's nodes (``world_frame``)."""
+    footprints: str = "/wvn/footprints"
+    """ROS node output: visualization_msgs/MarkerArray, the supervision footprints coloured by
+    score (red 0 to green 1)."""
+    local_map: str = "/wvn/local_map"
+    """ROS node output: nav_msgs/OccupancyGrid, the local traversability map (occupancy
+    ``100 * (1 - traversability)``, -1 unknown; empty: no map)."""
+    diagnostics: str = "/diagnostics"
+    """ROS node output: diagnostic_msgs/DiagnosticArray with rates, drops, steps, threshold."""
+    publish_period: float = 1.0
+    """ROS node: period of the diagnostics, graph, footprint and map messages, s."""
     reorder_window: float = 0.5
     """Log reading yields events by header stamp, holding each up to this long (s of log time)
     to undo transport latency; 0 keeps the log's own (receive-time) order."""
@@ -922,6 +949,17 @@ def validate(cfg: WVNConfig) -> None:
         raise ConfigError(
             f"camera.T_base_cam must have 16 values, got {len(cfg.camera.T_base_cam)}"
         )
+    n_cams = len(cfg.topics.cameras)
+    if cfg.camera.T_base_cams and len(cfg.camera.T_base_cams) != 16 * n_cams:
+        raise ConfigError(
+            f"camera.T_base_cams must have 16 values per camera of topics.cameras "
+            f"({16 * n_cams}), got {len(cfg.camera.T_base_cams)}"
+        )
+    if len(set(cfg.topics.cameras)) != n_cams or any(not c for c in cfg.topics.cameras):
+        raise ConfigError(
+            f"topics.cameras must be distinct, non-empty names, got {list(cfg.topics.cameras)}"
+        )
+    _positive("topics.publish_period", cfg.topics.publish_period)
     if cfg.backbone.name.startswith("dino") and cfg.backbone.weights is None:
         raise ConfigError(
             "backbone.weights must name a local checkpoint file for "

@@ -156,7 +156,7 @@ class Robot:
         info = CameraInfoMsg(header=msg.header, height=H, width=W)
         info.k = CAMERA.K.reshape(-1).tolist()
         self.pub_info.publish(info)
-        self.spin_until(lambda: self.wvn._camera is not None, "the camera info")
+        self.spin_until(lambda: self.wvn.cameras[0].info is not None, "the camera info")
         n = len(self.out["trav"]) + self.wvn.stats.dropped.get("image", 0)
         self.pub_image.publish(msg)
         self.spin_until(

@@ -6,14 +6,36 @@ names); this module adds the encoders of the node's outputs.
 
 from __future__ import annotations
 
+import array
+
+import cv2
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from nav_msgs.msg import OccupancyGrid, Path
 from numpy.typing import NDArray
 from sensor_msgs.msg import Image
-from std_msgs.msg import Header
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
 
 from wvn.errors import InputError
+from wvn.io.messages import pose_to_ros
 
-__all__ = ["float_image", "image_array", "mono8_image", "stamp_seconds"]
+__all__ = [
+    "diagnostic_array",
+    "float_image",
+    "footprint_markers",
+    "image_array",
+    "mono8_image",
+    "occupancy_grid",
+    "overlay_rgb",
+    "path_msg",
+    "rgb8_image",
+    "stamp_seconds",
+]
+
+OVERLAY_ALPHA = 0.5
+"""Weight of the traversability colours in the overlay image."""
 
 
 def stamp_seconds(header: Header) -> float:
@@ -66,3 +88,105 @@ def image_array(msg: Image) -> NDArray[np.float32] | NDArray[np.uint8]:
         rows = np.frombuffer(raw, np.uint8).reshape(msg.height, msg.step)
         return rows[:, : msg.width].copy()
     raise InputError(f"unsupported encoding {msg.encoding!r}; expected 32FC1 or mono8")
+
+
+def rgb8_image(header: Header, rgb: NDArray[np.uint8]) -> Image:
+    """An ``rgb8`` image with ``header`` from an ``(H, W, 3)`` uint8 array."""
+    arr = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise InputError(f"an rgb8 image needs an (H, W, 3) array, got shape {arr.shape}")
+    h, w = arr.shape[:2]
+    return Image(
+        header=header, height=h, width=w, encoding="rgb8", is_bigendian=0, step=3 * w,
+        data=arr.tobytes(),
+    )  # fmt: skip
+
+
+def overlay_rgb(
+    rgb: NDArray[np.uint8], traversability: NDArray[np.float32], traversable: NDArray[np.bool_]
+) -> NDArray[np.uint8]:
+    """The image with its traversability blended in (turbo: blue 0 to red 1), and the boundary
+    of the thresholded mask drawn in white."""
+    v = np.clip(np.nan_to_num(traversability, nan=0.0), 0.0, 1.0)
+    colours = cv2.applyColorMap((v * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+    out = cv2.addWeighted(rgb, 1.0 - OVERLAY_ALPHA, colours, OVERLAY_ALPHA, 0.0)
+    mask = traversable.astype(np.uint8)
+    edge = cv2.morphologyEx(mask, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    out[edge] = 255
+    return out
+
+
+def pose_stamped(header: Header, T: NDArray[np.float64]) -> PoseStamped:
+    """A ``(4, 4)`` pose as ``geometry_msgs/PoseStamped``."""
+    p, q = pose_to_ros(T)
+    pose = Pose(
+        position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+    )
+    return PoseStamped(header=header, pose=pose)
+
+
+def path_msg(header: Header, poses: NDArray[np.float64], stamps: NDArray[np.float64]) -> Path:
+    """``nav_msgs/Path`` of ``(N, 4, 4)`` poses, each stamped with its time (s)."""
+    out = Path(header=header)
+    for T, t in zip(poses, stamps, strict=True):
+        h = Header(frame_id=header.frame_id)
+        h.stamp.sec, h.stamp.nanosec = _split_seconds(float(t))
+        out.poses.append(pose_stamped(h, T))
+    return out
+
+
+def _split_seconds(t: float) -> tuple[int, int]:
+    sec = int(np.floor(t))
+    return sec, min(round((t - sec) * 1e9), 999_999_999)
+
+
+def footprint_markers(
+    header: Header, polygons: NDArray[np.float64], scores: NDArray[np.float64]
+) -> MarkerArray:
+    """The footprint polygons ``(M, 4, 3)`` as one ``TRIANGLE_LIST`` marker (two triangles per
+    polygon), each coloured by its score: red 0 to green 1."""
+    marker = Marker(header=header, ns="wvn_footprints", id=0, type=Marker.TRIANGLE_LIST)
+    marker.action = Marker.ADD if len(polygons) else Marker.DELETE
+    marker.pose.orientation.w = 1.0
+    marker.scale.x = marker.scale.y = marker.scale.z = 1.0
+    for quad, score in zip(polygons, scores, strict=True):
+        colour = ColorRGBA(r=float(1.0 - score), g=float(score), b=0.0, a=0.8)
+        for k in (0, 1, 2, 0, 2, 3):
+            x, y, z = (float(c) for c in quad[k])
+            marker.points.append(Point(x=x, y=y, z=z))
+            marker.colors.append(colour)
+    return MarkerArray(markers=[marker])
+
+
+def occupancy_grid(
+    header: Header, traversability: NDArray[np.float64], origin_xy: NDArray[np.float64],
+    resolution: float,
+) -> OccupancyGrid:  # fmt: skip
+    """A local map's traversability layer ``(n, n)`` (axis 0 along world x, NaN unknown) as
+    ``nav_msgs/OccupancyGrid``: occupancy ``round(100 (1 - traversability))``, -1 unknown."""
+    trav = np.asarray(traversability, dtype=np.float64)
+    occ = np.where(np.isnan(trav), -1, np.rint(100.0 * (1.0 - np.clip(trav, 0.0, 1.0))))
+    grid = OccupancyGrid(header=header)
+    grid.info.resolution = float(resolution)
+    grid.info.width, grid.info.height = int(trav.shape[0]), int(trav.shape[1])
+    grid.info.origin.position.x, grid.info.origin.position.y = (float(v) for v in origin_xy)
+    grid.info.origin.orientation.w = 1.0
+    # OccupancyGrid is row-major with x fastest: row = y index, column = x index
+    grid.data = array.array("b", occ.T.astype(np.int8).tobytes())
+    return grid
+
+
+def diagnostic_array(
+    header: Header, name: str, level: int, message: str, values: dict[str, object]
+) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` (``level`` OK 0, WARN 1, ERROR 2) with ``values`` as strings."""
+    status = DiagnosticStatus(
+        level=bytes([level]), name=name, message=message, hardware_id="wvn",
+        values=[KeyValue(key=k, value=_text(v)) for k, v in values.items()],
+    )  # fmt: skip
+    return DiagnosticArray(header=header, status=[status])
+
+
+def _text(v: object) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)

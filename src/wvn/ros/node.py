@@ -1,41 +1,65 @@
 """The ``wvn-ros2`` node: :class:`wvn.WVNPipeline` on a ROS 2 robot (docs/ROS2.md).
 
 Thread model: the executor's callbacks only decode and queue messages; one worker thread feeds
-the pipeline (odometry samples in order, then the newest image: older images still waiting are
-dropped and counted), and the pipeline's learner trains in its own thread.
+the pipeline (odometry samples in order, then the newest image of the next camera in turn:
+older images still waiting are dropped and counted), and the pipeline's learner trains in its
+own thread, so inference never waits for a learning step.
 """
 
 from __future__ import annotations
 
 import threading
+import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
+from nav_msgs.msg import Path as PathMsg
 from numpy.typing import NDArray
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo as CameraInfoMsg
-from sensor_msgs.msg import Image
-from std_msgs.msg import Float32
+from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Float32, Header
 from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import MarkerArray
 
-from wvn.config import WVNConfig, load_config
+from wvn.config import TopicsConfig, WVNConfig
 from wvn.errors import CheckpointError, InputError
 from wvn.geometry import CameraInfo
 from wvn.io.messages import camera_info_from_msg, image_from_msg, odometry_from_msg, twist_from_msg
-from wvn.pipeline import WVNPipeline
-from wvn.ros.convert import float_image, mono8_image, stamp_seconds
+from wvn.mapping.ground import fuse_on_ground_plane
+from wvn.mapping.local_map import LocalMap
+from wvn.pipeline import Prediction, WVNPipeline
+from wvn.ros.convert import (
+    diagnostic_array,
+    float_image,
+    footprint_markers,
+    mono8_image,
+    occupancy_grid,
+    overlay_rgb,
+    path_msg,
+    rgb8_image,
+    stamp_seconds,
+)
+from wvn.ros.params import declare_config
+from wvn.supervision.footprint import footprint_track
 
-__all__ = ["NodeStats", "WVNNode"]
+__all__ = ["CameraTopics", "NodeStats", "WVNNode", "camera_extrinsics", "camera_topics"]
 
 THROTTLE_S = 5.0
 """Seconds between two warnings about dropped messages of one kind."""
+
+LATENCY_WINDOW = 200
+"""Processed images whose latencies the diagnostics summarise."""
 
 IMAGE_QOS = QoSProfile(
     depth=1,
@@ -45,6 +69,8 @@ IMAGE_QOS = QoSProfile(
 )
 """Sensor data (best effort, volatile), keeping only the newest image."""
 
+_MSGTYPES = {Image: "sensor_msgs/msg/Image", CompressedImage: "sensor_msgs/msg/CompressedImage"}
+
 
 @dataclass
 class NodeStats:
@@ -53,10 +79,65 @@ class NodeStats:
     images_received: int = 0
     images_processed: int = 0
     images_dropped_stale: int = 0
-    """Images replaced by a newer one before inference took them."""
+    """Images replaced by a newer one of the same camera before inference took them."""
     dropped: dict[str, int] = field(default_factory=dict)
     """Messages dropped as malformed or unusable, by reason (``image``, ``odometry``, ...)."""
     odometry_processed: int = 0
+    latencies: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
+    """Seconds from receiving an image to publishing its prediction, the newest last."""
+
+
+@dataclass(frozen=True)
+class CameraTopics:
+    """Topics of one camera."""
+
+    image: str
+    compressed_image: str
+    camera_info: str
+    traversability: str
+    confidence: str
+    mask: str
+    overlay: str
+
+
+def camera_topics(topics: TopicsConfig) -> list[CameraTopics]:
+    """One entry per camera: ``topics.cameras`` namespaces, or the single camera's topics."""
+    if not topics.cameras:
+        return [
+            CameraTopics(topics.image, topics.compressed_image, topics.camera_info,
+                         topics.traversability, topics.confidence, topics.mask, topics.overlay)
+        ]  # fmt: skip
+    return [
+        CameraTopics(f"{ns}/image", f"{ns}/image/compressed", f"{ns}/camera_info",
+                     f"{ns}/traversability", f"{ns}/confidence", f"{ns}/traversable",
+                     f"{ns}/overlay")
+        for ns in (c.rstrip("/") for c in topics.cameras)
+    ]  # fmt: skip
+
+
+def camera_extrinsics(cfg: WVNConfig) -> list[NDArray[np.float64]]:
+    """``(4, 4)`` base-to-optical-frame pose of each camera of :func:`camera_topics`."""
+    n = max(1, len(cfg.topics.cameras))
+    flat = cfg.camera.T_base_cams or cfg.camera.T_base_cam * n
+    return [np.asarray(flat[16 * i : 16 * i + 16], np.float64).reshape(4, 4) for i in range(n)]
+
+
+@dataclass
+class _Frame:
+    msg: Image | CompressedImage
+    received: float
+    """``time.monotonic()`` at arrival."""
+
+
+@dataclass
+class _Camera:
+    index: int
+    topics: CameraTopics
+    T_base_cam: NDArray[np.float64]
+    publishers: dict[str, Publisher]
+    info: CameraInfo | None = None
+    pending: _Frame | None = None
+    processed: int = 0
 
 
 @dataclass
@@ -71,7 +152,8 @@ class WVNNode(Node):
     """Online traversability learning and inference on ROS topics.
 
     Parameters: ``config`` (YAML path, empty: defaults), ``checkpoint_path`` (save/load services),
-    ``learn`` (start the learning thread, default true).
+    ``learn`` (start the learning thread, default true), and every configuration key
+    (:mod:`wvn.ros.params`).
     """
 
     def __init__(
@@ -85,19 +167,26 @@ class WVNNode(Node):
         config_path = str(self.declare_parameter("config", "").value)
         self.declare_parameter("checkpoint_path", "")
         learn = bool(self.declare_parameter("learn", True).value)
-        self.cfg: WVNConfig = load_config(config_path or None)
+        self.cfg: WVNConfig = declare_config(self, config_path)
         self.pipeline = WVNPipeline(self.cfg)
         self.stats = NodeStats()
-        self._T_base_cam = np.asarray(self.cfg.camera.T_base_cam, np.float64).reshape(4, 4)
-        self._camera: CameraInfo | None = None
+        self.local_map = LocalMap(self.cfg.map) if self.cfg.topics.local_map else None
         self._command: NDArray[np.float64] | None = None
         self._pose: NDArray[np.float64] | None = None
         self._cv = threading.Condition()
+        self._drop_lock = threading.Lock()
         self._odometry: list[_OdometrySample] = []
-        self._image: Image | None = None
         self._stop = False
         self._busy = False
+        self._last_camera = -1
         self._pipe_lock = threading.Lock()
+        self._last_status = (time.monotonic(), 0, 0, 0, 0)
+        self.cameras = [
+            self._make_camera(i, t, T)
+            for i, (t, T) in enumerate(
+                zip(camera_topics(self.cfg.topics), camera_extrinsics(self.cfg), strict=True)
+            )
+        ]
         self._make_interfaces()
         if learn:
             self.pipeline.start_learning()
@@ -105,34 +194,55 @@ class WVNNode(Node):
         self._worker.start()
 
     # ------------------------------------------------------------------ wiring
+    def _make_camera(self, index: int, topics: CameraTopics, T: NDArray[np.float64]) -> _Camera:
+        pubs = {
+            key: self.create_publisher(Image, getattr(topics, key), 1)
+            for key in ("traversability", "confidence", "mask", "overlay")
+        }
+        cam = _Camera(index, topics, T, pubs)
+        self.create_subscription(Image, topics.image, lambda m: self._on_image(cam, m), IMAGE_QOS)
+        if topics.compressed_image:
+            self.create_subscription(
+                CompressedImage, topics.compressed_image, lambda m: self._on_image(cam, m),
+                IMAGE_QOS,
+            )  # fmt: skip
+        self.create_subscription(
+            CameraInfoMsg, topics.camera_info, lambda m: self._on_camera_info(cam, m),
+            qos_profile_sensor_data,
+        )  # fmt: skip
+        return cam
+
     def _make_interfaces(self) -> None:
         topics = self.cfg.topics
         sensor = qos_profile_sensor_data
-        self.create_subscription(Image, topics.image, self._on_image, IMAGE_QOS)
-        self.create_subscription(CameraInfoMsg, topics.camera_info, self._on_camera_info, sensor)
         self.create_subscription(Odometry, topics.odometry, self._on_odometry, sensor)
         self.create_subscription(TwistStamped, topics.command, self._on_command, sensor)
-        self.pub_traversability = self.create_publisher(Image, topics.traversability, 1)
-        self.pub_confidence = self.create_publisher(Image, topics.confidence, 1)
-        self.pub_mask = self.create_publisher(Image, topics.mask, 1)
         self.pub_score = self.create_publisher(Float32, topics.score, 10)
+        self.pub_supervision = self.create_publisher(PathMsg, topics.supervision_path, 1)
+        self.pub_mission = self.create_publisher(PathMsg, topics.mission_path, 1)
+        self.pub_footprints = self.create_publisher(MarkerArray, topics.footprints, 1)
+        self.pub_diagnostics = self.create_publisher(DiagnosticArray, topics.diagnostics, 10)
+        self.pub_map = (
+            self.create_publisher(OccupancyGrid, topics.local_map, 1) if topics.local_map else None
+        )
         self.create_service(Trigger, "~/save_checkpoint", self._srv_save)
         self.create_service(Trigger, "~/load_checkpoint", self._srv_load)
         self.create_service(SetBool, "~/set_learning", self._srv_set_learning)
         self.create_service(Trigger, "~/reset", self._srv_reset)
+        self.create_timer(topics.publish_period, self._publish_status)
 
     def _drop(self, kind: str, reason: str) -> None:
-        self.stats.dropped[kind] = self.stats.dropped.get(kind, 0) + 1
+        with self._drop_lock:
+            n = self.stats.dropped[kind] = self.stats.dropped.get(kind, 0) + 1
         self.get_logger().warning(
-            f"dropped {kind} message ({self.stats.dropped[kind]} so far): {reason}",
-            throttle_duration_sec=THROTTLE_S,
+            f"dropped {kind} message ({n} so far): {reason}", throttle_duration_sec=THROTTLE_S
         )
 
     # ------------------------------------------------------------------ callbacks
-    def _on_camera_info(self, msg: CameraInfoMsg) -> None:
+    def _on_camera_info(self, cam: _Camera, msg: CameraInfoMsg) -> None:
         try:
             K, h, w = camera_info_from_msg(msg)
-            self._camera = CameraInfo(K=K, height=h, width=w, T_base_cam=self._T_base_cam)
+            cam.info = CameraInfo(K=K, height=h, width=w, T_base_cam=cam.T_base_cam)
         except InputError as exc:
             self._drop("camera_info", str(exc))
 
@@ -156,30 +266,44 @@ class WVNNode(Node):
             self._odometry.append(sample)
             self._cv.notify()
 
-    def _on_image(self, msg: Image) -> None:
+    def _on_image(self, cam: _Camera, msg: Image | CompressedImage) -> None:
         with self._cv:
             self.stats.images_received += 1
-            if self._image is not None:
+            if cam.pending is not None:
                 self.stats.images_dropped_stale += 1
-            self._image = msg
+            cam.pending = _Frame(msg, time.monotonic())
             self._cv.notify()
 
     # ------------------------------------------------------------------ worker
+    def _has_work(self) -> bool:
+        return self._stop or bool(self._odometry) or any(c.pending for c in self.cameras)
+
+    def _take_frame(self) -> tuple[_Camera, _Frame] | None:
+        """The waiting image of the next camera after the last served (round robin)."""
+        n = len(self.cameras)
+        for k in range(1, n + 1):
+            cam = self.cameras[(self._last_camera + k) % n]
+            if cam.pending is not None:
+                frame, cam.pending = cam.pending, None
+                self._last_camera = cam.index
+                return cam, frame
+        return None
+
     def _run(self) -> None:
         while True:
             with self._cv:
-                self._cv.wait_for(lambda: self._stop or bool(self._odometry) or self._image)
+                self._cv.wait_for(self._has_work)
                 if self._stop:
                     return
                 samples, self._odometry = self._odometry, []
-                image, self._image = self._image, None
+                taken = self._take_frame()
                 self._busy = True
             try:
                 with self._pipe_lock:
                     for sample in samples:
                         self._feed(sample)
-                    if image is not None:
-                        self._infer(image)
+                    if taken is not None:
+                        self._infer(*taken)
             finally:
                 with self._cv:
                     self._busy = False
@@ -195,23 +319,124 @@ class WVNNode(Node):
         self.stats.odometry_processed += 1
         self.pub_score.publish(Float32(data=float(score)))
 
-    def _infer(self, msg: Image) -> None:
+    def _decode(self, cam: _Camera, msg: Image | CompressedImage) -> NDArray[np.uint8]:
+        """The RGB image of ``msg``, checked against the stamp and the camera info."""
         if self._pose is None:
-            self._drop("image", f"no odometry on {self.cfg.topics.odometry} yet")
-            return
+            raise InputError(f"no odometry on {self.cfg.topics.odometry} yet")
+        stamp = msg.header.stamp
+        if stamp.sec < 0 or stamp.nanosec >= 1_000_000_000:
+            raise InputError(f"image stamp {stamp.sec} s {stamp.nanosec} ns is not a valid time")
+        rgb = image_from_msg(msg, _MSGTYPES[type(msg)], self.cfg.limits.max_image_pixels)
+        if cam.info is None:
+            raise InputError(f"no camera info on {cam.topics.camera_info} yet")
+        return rgb
+
+    def _infer(self, cam: _Camera, frame: _Frame) -> None:
+        msg = frame.msg
         try:
-            rgb = image_from_msg(msg, "sensor_msgs/msg/Image", self.cfg.limits.max_image_pixels)
-            result = self.pipeline.add_image(
-                stamp_seconds(msg.header), rgb, self._camera, self._pose
-            )
+            rgb = self._decode(cam, msg)
+            pose = self._pose
+            result = self.pipeline.add_image(stamp_seconds(msg.header), rgb, cam.info, pose)
         except InputError as exc:
             self._drop("image", str(exc))
             return
         pred = result.prediction
-        self.pub_traversability.publish(float_image(msg.header, pred.traversability))
-        self.pub_confidence.publish(float_image(msg.header, pred.confidence))
-        self.pub_mask.publish(mono8_image(msg.header, pred.traversable))
+        self._publish_prediction(cam, msg.header, rgb, pred)
+        self.stats.latencies.append(time.monotonic() - frame.received)
         self.stats.images_processed += 1
+        cam.processed += 1
+        if self.local_map is not None and pose is not None:
+            self._update_map(cam, msg.header, pred, pose)
+
+    def _publish_prediction(
+        self, cam: _Camera, header: Header, rgb: NDArray[np.uint8], pred: Prediction
+    ) -> None:
+        pubs = cam.publishers
+        pubs["traversability"].publish(float_image(header, pred.traversability))
+        pubs["confidence"].publish(float_image(header, pred.confidence))
+        pubs["mask"].publish(mono8_image(header, pred.traversable))
+        if pubs["overlay"].get_subscription_count() > 0:
+            overlay = overlay_rgb(rgb, pred.traversability, pred.traversable)
+            pubs["overlay"].publish(rgb8_image(header, overlay))
+
+    def _update_map(
+        self, cam: _Camera, header: Header, pred: Prediction, pose: NDArray[np.float64]
+    ) -> None:
+        assert self.local_map is not None and self.pub_map is not None and cam.info is not None
+        if not self.local_map.due(stamp_seconds(header)):
+            return
+        fuse_on_ground_plane(
+            self.local_map, pred.traversability, cam.info.K, pose @ cam.T_base_cam, pose,
+            self.cfg.robot.base_to_ground,
+        )  # fmt: skip
+        m = self.local_map
+        grid_header = Header(stamp=header.stamp, frame_id=self.cfg.topics.world_frame)
+        origin = m.origin_index.astype(np.float64) * m.resolution
+        self.pub_map.publish(
+            occupancy_grid(grid_header, m.layers["traversability"], origin, m.resolution)
+        )
+
+    # ------------------------------------------------------------------ status
+    def _publish_status(self) -> None:
+        header = Header(frame_id=self.cfg.topics.world_frame)
+        header.stamp = self.get_clock().now().to_msg()
+        self._publish_graphs(header)
+        self.pub_diagnostics.publish(self._diagnostics(header))
+
+    def _publish_graphs(self, header: Header) -> None:
+        sup_nodes = self.pipeline.supervision_graph.nodes()
+        poses, scores = self.pipeline.supervision_graph.track()
+        sup_t = np.array([n.t for n in sup_nodes])
+        if len(sup_t) == len(poses):
+            self.pub_supervision.publish(path_msg(header, poses, sup_t))
+        mission = self.pipeline.mission_graph.nodes()
+        m_poses = np.array([n.T_world_base for n in mission]).reshape(-1, 4, 4)
+        self.pub_mission.publish(path_msg(header, m_poses, np.array([n.t for n in mission])))
+        polygons, poly_scores = footprint_track(poses, scores, self.cfg.robot)
+        self.pub_footprints.publish(footprint_markers(header, polygons, poly_scores))
+
+    def status(self) -> dict[str, Any]:
+        """Counters, rates since the previous call, latencies and learning state."""
+        now = time.monotonic()
+        t0, received0, processed0, steps0, dropped0 = self._last_status
+        dt = max(now - t0, 1e-9)
+        s = self.stats
+        dropped = sum(s.dropped.values()) + s.images_dropped_stale
+        self._last_status = (now, s.images_received, s.images_processed, self.steps, dropped)
+        lat = np.array(s.latencies, dtype=np.float64) * 1e3
+        values: dict[str, Any] = {
+            "image_rate_hz": (s.images_received - received0) / dt,
+            "prediction_rate_hz": (s.images_processed - processed0) / dt,
+            "learning_steps": self.steps,
+            "learning_steps_per_s": (self.steps - steps0) / dt,
+            "learning": self._learning_state(),
+            "threshold": float(self.pipeline.learner.threshold),
+            "images_received": s.images_received,
+            "images_processed": s.images_processed,
+            "images_dropped_stale": s.images_dropped_stale,
+            "odometry_processed": s.odometry_processed,
+            "mission_nodes": len(self.pipeline.mission_graph),
+            "supervision_nodes": len(self.pipeline.supervision_graph),
+            "latency_ms_median": float(np.median(lat)) if lat.size else float("nan"),
+            "latency_ms_p95": float(np.percentile(lat, 95)) if lat.size else float("nan"),
+            "new_drops": dropped - dropped0,
+        }
+        values.update({f"dropped.{k}": v for k, v in sorted(s.dropped.items())})
+        values.update({f"camera{c.index}.images_processed": c.processed for c in self.cameras})
+        return values
+
+    def _learning_state(self) -> str:
+        learner = self.pipeline.learner
+        if not learner.running:
+            return "stopped"
+        return "paused" if learner.paused else "running"
+
+    def _diagnostics(self, header: Header) -> DiagnosticArray:
+        values = self.status()
+        new = int(values["new_drops"])
+        level = 1 if new else 0
+        message = f"{new} messages dropped since the last status" if new else "ok"
+        return diagnostic_array(header, f"{self.get_name()}: pipeline", level, message, values)
 
     # ------------------------------------------------------------------ services
     def _checkpoint_path(self) -> Path | None:
@@ -254,6 +479,8 @@ class WVNNode(Node):
         with self._pipe_lock:
             self.pipeline.reset()
             self._pose = None
+            if self.local_map is not None:
+                self.local_map = LocalMap(self.cfg.map)
         res.success, res.message = True, "mission and model reset"
         return res
 
@@ -267,7 +494,8 @@ class WVNNode(Node):
         """Wait until no queued input is left unprocessed; ``True`` if so within ``timeout`` s."""
         with self._cv:
             return self._cv.wait_for(
-                lambda: not (self._odometry or self._image or self._busy), timeout
+                lambda: not (self._odometry or self._busy or any(c.pending for c in self.cameras)),
+                timeout,
             )
 
     def destroy_node(self) -> None:
