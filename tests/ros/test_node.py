@@ -20,22 +20,28 @@ import yaml
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 wheels absent: pip install -e '.[ros]'")
 pytest.importorskip("sensor_msgs.msg", reason="ROS 2 wheels absent: pip install -e '.[ros]'")
 pytest.importorskip("std_srvs.srv", reason="ROS 2 wheels absent: pip install -e '.[ros]'")
+pytest.importorskip("visualization_msgs.msg", reason="ROS 2 wheels absent: pip install -e '.[ros]'")
+pytest.importorskip("diagnostic_msgs.msg", reason="ROS 2 wheels absent: pip install -e '.[ros]'")
 
+import cv2  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import TwistStamped  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import OccupancyGrid, Odometry  # noqa: E402
+from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import CameraInfo as CameraInfoMsg  # noqa: E402
-from sensor_msgs.msg import Image  # noqa: E402
+from sensor_msgs.msg import CompressedImage, Image  # noqa: E402
 from std_msgs.msg import Float32, Header  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
+from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from wvn import CameraInfo  # noqa: E402
 from wvn.errors import ConfigError  # noqa: E402
 from wvn.ros.convert import image_array  # noqa: E402
-from wvn.ros.node import WVNNode  # noqa: E402
+from wvn.ros.node import WVNNode, camera_topics  # noqa: E402
 
 H, W = 48, 64
 T_BASE_CAM = np.array(
@@ -47,10 +53,10 @@ WAIT_S = 20.0
 DOMAIN_ID = int(os.environ.get("WVN_TEST_ROS_DOMAIN_ID", 60 + os.getpid() % 40))
 
 
-def render(x: float, seed: int) -> np.ndarray:
+def render(x: float, seed: int, T_base_cam: np.ndarray = T_BASE_CAM) -> np.ndarray:
     """RGB view from the base at ``(x, 0)``: a brown path |y| < 0.6 m in grass, red trees."""
     rng = np.random.default_rng(seed)
-    T_wc = T_BASE_CAM.copy()
+    T_wc = T_base_cam.copy()
     T_wc[0, 3] += x
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     K = CAMERA.K
@@ -68,18 +74,34 @@ def render(x: float, seed: int) -> np.ndarray:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def write_config(path: Path) -> Path:
-    cfg = {
+def write_config(path: Path, **sections: dict[str, Any]) -> Path:
+    cfg: dict[str, Any] = {
         "backbone": {"name": "classical", "input_size": [H, W]},
         "segmentation": {"n_segments": 40},
         "graph": {"n_sup": 40, "d_sup": 0.1, "d_mis": 0.3},
         "robot": {"length": 0.8, "width": 0.5},
         "learning": {"hidden": [64, 16], "dropout": 0.0},
         "camera": {"T_base_cam": T_BASE_CAM.reshape(-1).tolist()},
-        "topics": {"image": "/test/image", "traversability": "/test/traversability"},
+        "topics": {
+            "image": "/test/image",
+            "traversability": "/test/traversability",
+            "publish_period": 0.2,
+        },
+        "map": {"size": 4.0, "resolution": 0.2, "update_rate": 100.0},
     }
+    for name, values in sections.items():
+        cfg[name] = {**cfg.get(name, {}), **values}
     path.write_text(yaml.safe_dump(cfg))
     return path
+
+
+def private_topics(prefix: str) -> dict[str, Any]:
+    """Every topic under ``prefix``: a node alive beside the module's robot must not hear the
+    robot's messages nor speak on its topics (an idle node's queues fill up and are read later)."""
+    names = ("image", "compressed_image", "camera_info", "odometry", "command", "traversability",
+             "confidence", "mask", "overlay", "score", "supervision_path", "mission_path",
+             "footprints", "local_map", "diagnostics")  # fmt: skip
+    return {name: f"{prefix}/{name}" for name in names}
 
 
 def header(t: float, frame: str) -> Header:
@@ -108,25 +130,46 @@ class Robot:
         self.executor.add_node(node)
         topics = node.cfg.topics
         qos = qos_profile_sensor_data
-        self.pub_image = self.node.create_publisher(Image, topics.image, qos)
-        self.pub_info = self.node.create_publisher(CameraInfoMsg, topics.camera_info, qos)
-        self.pub_odom = self.node.create_publisher(Odometry, topics.odometry, qos)
-        self.pub_cmd = self.node.create_publisher(TwistStamped, topics.command, qos)
-        self.out: dict[str, list[Any]] = {"trav": [], "conf": [], "mask": [], "score": []}
+        create = self.node.create_publisher
+        cams = camera_topics(topics)
+        self.pub_images = [create(Image, c.image, qos) for c in cams]
+        self.pub_compressed = [create(CompressedImage, c.compressed_image, qos) for c in cams]
+        self.pub_infos = [create(CameraInfoMsg, c.camera_info, qos) for c in cams]
+        self.pub_image, self.pub_info = self.pub_images[0], self.pub_infos[0]
+        self.pub_odom = create(Odometry, topics.odometry, qos)
+        self.pub_cmd = create(TwistStamped, topics.command, qos)
+        self.cam_out: list[dict[str, list[Any]]] = []
+        for c in cams:
+            out: dict[str, list[Any]] = {"trav": [], "conf": [], "mask": [], "overlay": []}
+            for key, topic in (("trav", c.traversability), ("conf", c.confidence),
+                               ("mask", c.mask), ("overlay", c.overlay)):  # fmt: skip
+                self.node.create_subscription(Image, topic, out[key].append, 100)
+            self.cam_out.append(out)
+        self.out: dict[str, list[Any]] = dict(self.cam_out[0])
         for key, typ, topic in (
-            ("trav", Image, topics.traversability),
-            ("conf", Image, topics.confidence),
-            ("mask", Image, topics.mask),
             ("score", Float32, topics.score),
+            ("supervision", PathMsg, topics.supervision_path),
+            ("mission", PathMsg, topics.mission_path),
+            ("footprints", MarkerArray, topics.footprints),
+            ("map", OccupancyGrid, topics.local_map),
+            ("diagnostics", DiagnosticArray, topics.diagnostics),
         ):
+            self.out[key] = []
             self.node.create_subscription(typ, topic, self.out[key].append, 100)
         self.spin_until(lambda: self._matched(), "discovery")
 
     def _matched(self) -> bool:
-        pubs = (self.pub_image, self.pub_info, self.pub_odom, self.pub_cmd)
+        pubs = (
+            *self.pub_images,
+            *self.pub_compressed,
+            *self.pub_infos,
+            self.pub_odom,
+            self.pub_cmd,
+        )
+        outputs = [p for c in self.wvn.cameras for p in c.publishers.values()]
+        outputs += [self.wvn.pub_score, self.wvn.pub_diagnostics, self.wvn.pub_map]
         return all(p.get_subscription_count() > 0 for p in pubs) and all(
-            self.node.count_publishers(t) > 0
-            for t in (self.wvn.cfg.topics.traversability, self.wvn.cfg.topics.score)
+            p is not None and p.get_subscription_count() > 0 for p in outputs
         )
 
     def spin_until(self, cond: Callable[[], bool], what: str, timeout: float = WAIT_S) -> None:
@@ -152,17 +195,19 @@ class Robot:
             f"odometry at t={t}",
         )
 
-    def publish_image(self, msg: Image) -> None:
+    def publish_image(self, msg: Image | CompressedImage, cam: int = 0) -> None:
         info = CameraInfoMsg(header=msg.header, height=H, width=W)
         info.k = CAMERA.K.reshape(-1).tolist()
-        self.pub_info.publish(info)
-        self.spin_until(lambda: self.wvn.cameras[0].info is not None, "the camera info")
-        n = len(self.out["trav"]) + self.wvn.stats.dropped.get("image", 0)
-        self.pub_image.publish(msg)
+        self.pub_infos[cam].publish(info)
+        self.spin_until(lambda: self.wvn.cameras[cam].info is not None, "the camera info")
+        out = self.cam_out[cam]
+        n = len(out["trav"]) + self.wvn.stats.dropped.get("image", 0)
+        pub = self.pub_compressed[cam] if isinstance(msg, CompressedImage) else self.pub_images[cam]
+        pub.publish(msg)
         self.spin_until(
             lambda: (
-                len(self.out["trav"]) + self.wvn.stats.dropped.get("image", 0) > n
-                and len(self.out["mask"]) >= len(self.out["trav"])
+                len(out["trav"]) + self.wvn.stats.dropped.get("image", 0) > n
+                and all(len(out[k]) >= len(out["trav"]) for k in ("conf", "mask", "overlay"))
             ),
             "the prediction",
         )
@@ -201,13 +246,17 @@ def context() -> Iterator[Any]:
     rclpy.shutdown(context=ctx)
 
 
-def make_node(context: Any, config: Path, ckpt: Path, learn: bool = True) -> WVNNode:
+def make_node(
+    context: Any, config: Path, ckpt: Path, learn: bool = True, name: str = "wvn"
+) -> WVNNode:
+    """A node under test; every live node needs its own ``name``: a service request reaches
+    every server of that name (a reset meant for one node would reset them all)."""
     params = [
         Parameter("config", value=str(config)),
         Parameter("checkpoint_path", value=str(ckpt)),
         Parameter("learn", value=learn),
     ]
-    return WVNNode("wvn", context=context, parameter_overrides=params)
+    return WVNNode(name, context=context, parameter_overrides=params)
 
 
 @pytest.fixture(scope="module")
@@ -242,7 +291,9 @@ def test_outputs_carry_the_input_stamps_and_sizes(robot: Robot) -> None:
     assert conf.header == robot.out["trav"][-1].header == mask.header
     assert (mask.encoding, mask.height, mask.width) == ("mono8", H, W)
     assert set(np.unique(image_array(mask))) <= {0, 255}
-    assert len(robot.out["score"]) == robot.wvn.stats.odometry_processed
+    processed = robot.wvn.stats.odometry_processed
+    robot.spin_until(lambda: len(robot.out["score"]) >= processed, "every score")
+    assert len(robot.out["score"]) == processed
     assert all(0.0 <= s.data <= 1.0 for s in robot.out["score"])
     assert robot.wvn.stats.dropped == {}
     assert len(robot.wvn.pipeline.mission_graph) >= 5
@@ -304,43 +355,124 @@ def test_pause_and_resume_learning(robot: Robot) -> None:
     robot.spin_until(lambda: robot.wvn.steps > steps, "learning to resume")
 
 
-def test_save_then_load_into_a_fresh_node_predicts_the_same(
-    robot: Robot, context: Any, files: tuple[Path, Path]
-) -> None:
-    assert robot.call(SetBool, "set_learning", SetBool.Request(data=False)).success
-    t = 110 / RATE
-    probe = image_msg(t, render(1.0, seed=5))
-    robot.publish_odometry(t, SPEED * t)
-    robot.publish_image(probe)
-    before = image_array(robot.out["trav"][-1])
-    res = robot.call(Trigger, "save_checkpoint", Trigger.Request())
-    assert res.success, res.message
-    assert files[1].is_file()
-    robot.close()
+def compressed_msg(t: float, rgb: np.ndarray, fmt: str) -> CompressedImage:
+    ok, buf = cv2.imencode(f".{fmt}", rgb[..., ::-1])
+    assert ok
+    return CompressedImage(header=header(t, "camera"), format=fmt, data=buf.tobytes())
 
-    fresh = Robot(context, make_node(context, files[0], files[1], learn=False), "robot2")
+
+def test_compressed_images_are_decoded_and_an_overlay_is_published(robot: Robot) -> None:
+    assert robot.call(SetBool, "set_learning", SetBool.Request(data=False)).success
     try:
-        fresh.publish_odometry(t, SPEED * t)
-        fresh.publish_image(probe)
-        untrained = image_array(fresh.out["trav"][-1])
-        assert not np.array_equal(untrained, before)
-        res = fresh.call(Trigger, "load_checkpoint", Trigger.Request())
-        assert res.success, res.message
-        fresh.publish_image(probe)
-        np.testing.assert_array_equal(image_array(fresh.out["trav"][-1]), before)
+        t = 106 / RATE
+        robot.publish_odometry(t, SPEED * t)
+        rgb = render(SPEED * t, seed=6)
+        robot.publish_image(image_msg(t, rgb))  # may become a mission node: updates statistics
+        robot.publish_image(image_msg(t, rgb))
+        raw = image_array(robot.out["trav"][-1])
+        robot.publish_image(compressed_msg(t, rgb, "png"))  # lossless: the same prediction
+        np.testing.assert_array_equal(image_array(robot.out["trav"][-1]), raw)
+        robot.publish_image(compressed_msg(t, rgb, "jpeg"))
+        jpeg = robot.out["trav"][-1]
+        assert (jpeg.height, jpeg.width, jpeg.header.stamp.sec) == (H, W, int(t))
+        dropped = robot.wvn.stats.dropped.get("image", 0)
+        robot.publish_image(CompressedImage(header=header(t, "camera"), format="jpeg", data=b"xx"))
+        assert robot.wvn.stats.dropped["image"] == dropped + 1
     finally:
-        fresh.close()
+        assert robot.call(SetBool, "set_learning", SetBool.Request(data=True)).success
+    overlay = robot.out["overlay"][-1]
+    assert (overlay.encoding, overlay.height, overlay.width) == ("rgb8", H, W)
+    assert overlay.header == robot.out["trav"][-1].header
+    pixels = np.frombuffer(bytes(overlay.data), np.uint8).reshape(H, W, 3)
+    assert not np.array_equal(pixels, rgb)  # the colours are blended in
+
+
+def latest(robot: Robot, key: str, after: float) -> Any:
+    """The first message on ``key`` stamped after ``after`` (the node's clock, s)."""
+
+    def fresh() -> bool:
+        if not robot.out[key]:
+            return False
+        msg = robot.out[key][-1]
+        return convert_stamp((msg.markers[0] if key == "footprints" else msg).header) > after
+
+    robot.spin_until(fresh, f"a {key} message")
+    return robot.out[key][-1]
+
+
+def convert_stamp(h: Header) -> float:
+    return h.stamp.sec + h.stamp.nanosec * 1e-9
+
+
+def now(robot: Robot) -> float:
+    return robot.wvn.get_clock().now().nanoseconds * 1e-9
+
+
+def test_graphs_footprints_and_the_local_map_are_published(robot: Robot) -> None:
+    t0 = now(robot)
+    sup = latest(robot, "supervision", t0)
+    pipeline = robot.wvn.pipeline
+    assert sup.header.frame_id == "world"
+    assert len(sup.poses) == len(pipeline.supervision_graph) >= 10
+    xs = [p.pose.position.x for p in sup.poses]
+    assert xs == sorted(xs) and xs[-1] > xs[0] + 1.0
+    mission = latest(robot, "mission", t0)
+    assert len(mission.poses) == len(pipeline.mission_graph) >= 5
+    (marker,) = latest(robot, "footprints", t0).markers
+    n_polygons = 2 * len(sup.poses) - 1
+    assert marker.type == Marker.TRIANGLE_LIST and len(marker.points) == 6 * n_polygons
+    assert all(abs(c.r + c.g - 1.0) < 1e-6 for c in marker.colors)
+    grid = robot.out["map"][-1]
+    assert (grid.info.width, grid.info.height) == (20, 20)
+    assert grid.info.resolution == pytest.approx(0.2)
+    occ = np.array(grid.data, dtype=np.int16).reshape(20, 20)  # rows: y, columns: x
+    assert set(np.unique(occ)) - {-1} <= set(range(101)) and np.sum(occ >= 0) > 10
+    xs_cells = grid.info.origin.position.x + (np.nonzero(occ >= 0)[1] + 0.5) * 0.2
+    # the walk started at x = 0; the camera (0.3 m ahead, 0.6 m up, 36.9 deg half vertical
+    # field of view) first sees the ground 0.3 + 0.6 / tan(36.9 deg) = 1.1 m ahead
+    assert grid.info.origin.position.x < 1.0 and xs_cells.min() > 1.1 - 0.2
+
+
+def test_diagnostics_report_rates_drops_steps_and_threshold(robot: Robot) -> None:
+    robot.walk(8, start=200)
+    t0 = now(robot)
+    diag = latest(robot, "diagnostics", t0)
+    (status,) = diag.status
+    values = {kv.key: kv.value for kv in status.values}
+    stats = robot.wvn.stats
+    assert status.name == "wvn: pipeline"
+    assert int(values["images_processed"]) == stats.images_processed
+    assert int(values["dropped.image"]) == stats.dropped["image"]
+    assert int(values["learning_steps"]) > 0 and values["learning"] == "running"
+    assert 0.0 <= float(values["threshold"]) <= 1.0
+    assert float(values["latency_ms_median"]) > 0.0
+    for key in ("image_rate_hz", "prediction_rate_hz", "learning_steps_per_s"):
+        assert float(values[key]) >= 0.0
+
+
+def test_every_config_key_is_a_parameter(robot: Robot) -> None:
+    node = robot.wvn
+    assert node.get_parameter("graph.d_mis").value == 0.3  # from the YAML file
+    assert list(node.get_parameter("backbone.input_size").value) == [H, W]
+    assert node.get_parameter("learning.lr").value == 1e-3  # a default
+    assert node.get_parameter("backbone.weights").value is None
+    assert node.has_parameter("planner.carrot_half_angle")
+    res = node.set_parameters([Parameter("graph.d_mis", value=1.0)])
+    assert not res[0].successful  # read at start only
+    assert node.cfg.graph.d_mis == 0.3
 
 
 def test_an_unknown_config_key_is_rejected_with_its_name(context: Any, tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("graph:\n  d_miss: 0.3\n")
     with pytest.raises(ConfigError, match="d_miss"):
-        make_node(context, bad, tmp_path / "x.pt")
+        make_node(context, bad, tmp_path / "x.pt", name="wvn_bad")
 
 
-def test_reset_forgets_the_mission(context: Any, files: tuple[Path, Path]) -> None:
-    r = Robot(context, make_node(context, files[0], files[1], learn=False), "robot3")
+def test_reset_forgets_the_mission(context: Any, tmp_path: Path) -> None:
+    config = write_config(tmp_path / "reset.yaml", topics=private_topics("/reset"))
+    node = make_node(context, config, tmp_path / "reset.pt", learn=False, name="wvn_reset")
+    r = Robot(context, node, "robot3")
     try:
         r.walk(12)
         assert len(r.wvn.pipeline.mission_graph) > 0
@@ -360,3 +492,142 @@ def test_main_exits_2_on_a_bad_config(tmp_path: Path, monkeypatch: pytest.Monkey
     bad = tmp_path / "bad.yaml"
     bad.write_text("topics:\n  imagee: /x\n")
     assert main(["wvn-ros2", "--ros-args", "-p", f"config:={bad}"]) == 2
+
+
+def test_parameters_override_the_file_and_unknown_ones_are_rejected(
+    context: Any, files: tuple[Path, Path]
+) -> None:
+    def node(*params: Parameter) -> WVNNode:
+        base = [Parameter("config", value=str(files[0])), Parameter("learn", value=False)]
+        return WVNNode("wvn_params", context=context, parameter_overrides=[*base, *params])
+
+    n = node(Parameter("graph.d_mis", value=0.5), Parameter("learning.lr", value=1))
+    try:
+        assert (n.cfg.graph.d_mis, n.cfg.learning.lr) == (0.5, 1.0)
+        assert n.cfg.backbone.name == "classical"  # the file still counts
+    finally:
+        n.destroy_node()
+    with pytest.raises(ConfigError, match=r"graph\.d_miss"):
+        node(Parameter("graph.d_miss", value=0.5))
+    with pytest.raises(ConfigError, match=r"graph\.d_mis"):
+        node(Parameter("graph.d_mis", value="far"))
+
+
+def test_a_params_file_with_the_config_sections_configures_the_node(tmp_path: Path) -> None:
+    cfg = yaml.safe_load(write_config(tmp_path / "c.yaml").read_text())
+    cfg["graph"]["d_sup"] = 0.25
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"wvn_file": {"ros__parameters": cfg}}))
+    ctx = rclpy.context.Context()
+    args = ["wvn-ros2", "--ros-args", "--params-file", str(params)]
+    rclpy.init(context=ctx, args=args, domain_id=DOMAIN_ID)
+    try:
+        n = WVNNode("wvn_file", context=ctx, parameter_overrides=[Parameter("learn", value=False)])
+        try:
+            assert n.cfg.graph.d_sup == 0.25 and n.cfg.backbone.input_size == (H, W)
+            assert n.cfg.topics.image == "/test/image"
+        finally:
+            n.destroy_node()
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(
+            yaml.safe_dump({"wvn_file": {"ros__parameters": {"robot": {"lenght": 1.0}}}})
+        )
+        ctx2 = rclpy.context.Context()
+        rclpy.init(context=ctx2, args=["x", "--ros-args", "--params-file", str(bad)],
+                   domain_id=DOMAIN_ID)  # fmt: skip
+        try:
+            with pytest.raises(ConfigError, match=r"robot\.lenght"):
+                WVNNode("wvn_file", context=ctx2)
+        finally:
+            rclpy.shutdown(context=ctx2)
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+T_BACK_CAM = np.array(  # looking left, mounted on the side
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.2], [0.0, -1.0, 0.0, 0.6], [0.0, 0.0, 0.0, 1.0]]
+)
+
+
+def test_two_cameras_feed_one_learner_and_share_inference(context: Any, tmp_path: Path) -> None:
+    extrinsics = np.concatenate([T_BASE_CAM.reshape(-1), T_BACK_CAM.reshape(-1)]).tolist()
+    config = write_config(
+        tmp_path / "two.yaml",
+        topics={**private_topics("/two"), "cameras": ["/front", "/left"]},
+        camera={"T_base_cams": extrinsics},
+    )
+    r = Robot(context, make_node(context, config, tmp_path / "two.pt", name="wvn_two"), "robot_two")
+    try:
+        for i in range(0, 40):
+            t = i / RATE
+            r.publish_odometry(t, SPEED * t)
+            if i % IMAGE_EVERY == 0:
+                order = (0, 1) if (i // IMAGE_EVERY) % 2 == 0 else (1, 0)
+                for cam in order:
+                    T = (T_BASE_CAM, T_BACK_CAM)[cam]
+                    r.publish_image(
+                        image_msg(t, render(SPEED * t, seed=i + cam, T_base_cam=T)), cam
+                    )
+        assert [len(o["trav"]) for o in r.cam_out] == [10, 10]
+        assert [c.processed for c in r.wvn.cameras] == [10, 10]
+        assert r.cam_out[1]["trav"][-1].header.stamp.sec == 1
+        mounts = {
+            tuple(np.round(np.linalg.inv(n.T_world_base) @ n.T_world_cam, 6).reshape(-1))
+            for n in r.wvn.pipeline.mission_graph.nodes()
+        }
+        assert len(mounts) == 2  # mission nodes from both cameras
+        stale, received = r.wvn.stats.images_dropped_stale, r.wvn.stats.images_received
+        n0, n1 = (len(o["trav"]) for o in r.cam_out)
+        with r.wvn._pipe_lock:  # inference busy: camera 0 floods, camera 1 sends one image
+            frames = [(0, image_msg(2.0 + k / RATE, render(1.0, seed=k))) for k in range(3)]
+            frames.append((1, image_msg(2.0, render(1.0, seed=9, T_base_cam=T_BACK_CAM))))
+            for k, (cam, msg) in enumerate(frames, start=received + 1):
+                r.pub_images[cam].publish(msg)
+                r.spin_until(lambda k=k: r.wvn.stats.images_received == k, f"image {k}")
+        r.spin_until(lambda: len(r.cam_out[1]["trav"]) > n1, "camera 1's prediction")
+        r.spin_until(lambda: len(r.cam_out[0]["trav"]) > n0, "camera 0's prediction")
+        assert r.wvn.stats.images_dropped_stale - stale >= 1
+    finally:
+        r.close()
+
+
+def test_extrinsics_must_match_the_cameras() -> None:
+    from wvn.config import load_config_dict
+
+    with pytest.raises(ConfigError, match=r"camera\.T_base_cams"):
+        load_config_dict(
+            {"topics": {"cameras": ["/a", "/b"]}, "camera": {"T_base_cams": [0.0] * 16}}
+        )
+    with pytest.raises(ConfigError, match=r"topics\.cameras"):
+        load_config_dict({"topics": {"cameras": ["/a", "/a"]}})
+
+
+def test_save_then_load_into_a_fresh_node_predicts_the_same(
+    robot: Robot, context: Any, files: tuple[Path, Path]
+) -> None:
+    assert robot.call(SetBool, "set_learning", SetBool.Request(data=False)).success
+    t = 110 / RATE
+    probe = image_msg(t, render(1.0, seed=5))
+    robot.publish_odometry(t, SPEED * t)
+    robot.publish_image(probe)  # may become a mission node: updates statistics
+    robot.publish_image(probe)
+    before = image_array(robot.out["trav"][-1])
+    res = robot.call(Trigger, "save_checkpoint", Trigger.Request())
+    assert res.success, res.message
+    assert files[1].is_file()
+    robot.close()
+
+    fresh = Robot(
+        context, make_node(context, files[0], files[1], learn=False, name="wvn_fresh"), "robot2"
+    )
+    try:
+        fresh.publish_odometry(t, SPEED * t)
+        fresh.publish_image(probe)
+        untrained = image_array(fresh.out["trav"][-1])
+        assert not np.array_equal(untrained, before)
+        res = fresh.call(Trigger, "load_checkpoint", Trigger.Request())
+        assert res.success, res.message
+        fresh.publish_image(probe)
+        np.testing.assert_array_equal(image_array(fresh.out["trav"][-1]), before)
+    finally:
+        fresh.close()
