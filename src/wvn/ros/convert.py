@@ -108,8 +108,10 @@ def overlay_rgb(
     """The image with its traversability blended in (turbo: blue 0 to red 1), and the boundary
     of the thresholded mask drawn in white."""
     v = np.clip(np.nan_to_num(traversability, nan=0.0), 0.0, 1.0)
-    colours = cv2.applyColorMap((v * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
-    out = cv2.addWeighted(rgb, 1.0 - OVERLAY_ALPHA, colours, OVERLAY_ALPHA, 0.0)
+    bgr = cv2.applyColorMap((v * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
+    colours = np.ascontiguousarray(bgr[..., ::-1])
+    blend = cv2.addWeighted(rgb, 1.0 - OVERLAY_ALPHA, colours, OVERLAY_ALPHA, 0.0)
+    out: NDArray[np.uint8] = np.asarray(blend, dtype=np.uint8)
     mask = traversable.astype(np.uint8)
     edge = cv2.morphologyEx(mask, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
     out[edge] = 255
