@@ -308,7 +308,10 @@ def test_malformed_images_are_dropped_and_the_node_keeps_publishing(robot: Robot
     bad_encoding.encoding = "yuv422"
     robot.publish_image(bad_encoding)
     robot.publish_image(image_msg(t, rgb[: H // 2]))  # not the camera info's size
-    assert robot.wvn.stats.dropped == {"image": 2}
+    bad_stamp = image_msg(t, rgb)
+    bad_stamp.header.stamp.nanosec = 1_500_000_000
+    robot.publish_image(bad_stamp)
+    assert robot.wvn.stats.dropped == {"image": 3}
     assert len(robot.out["trav"]) == n
     robot.publish_image(image_msg(t, rgb, encoding="bgr8"))
     assert len(robot.out["trav"]) == n + 1

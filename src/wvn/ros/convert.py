@@ -62,7 +62,7 @@ def float_image(header: Header, values: NDArray[np.float32]) -> Image:
 
 def mono8_image(header: Header, mask: NDArray[np.bool_]) -> Image:
     """A ``mono8`` image with ``header``: 255 where ``mask``, else 0."""
-    arr = np.ascontiguousarray(np.where(mask, 255, 0).astype(np.uint8))
+    arr = np.ascontiguousarray(mask, dtype=np.uint8) * np.uint8(255)
     h, w = arr.shape
     return Image(
         header=header,
