@@ -326,6 +326,7 @@ def measure(
         "latency_ms_p95": round(float(np.percentile(keep, 95)) * 1e3, 1) if keep.size else None,
         "latency_ms_max": round(float(keep.max()) * 1e3, 1) if keep.size else None,
         "node_latency_ms_median": _float(diag.get("latency_ms_median")),
+        "node_images_processed": _int(diag.get("images_processed")),
         "node_images_dropped_stale": _int(diag.get("images_dropped_stale")),
         "learning_steps": _int(diag.get("learning_steps")),
         "learning_steps_per_s": round((_int(diag.get("learning_steps")) or 0) / elapsed, 2),
