@@ -487,7 +487,9 @@ def test_reset_forgets_the_mission(context: Any, tmp_path: Path) -> None:
         r.close()
 
 
-def test_main_exits_2_on_a_bad_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_main_exits_2_on_a_bad_config(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     from wvn.ros.main import main
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN_ID))
@@ -495,6 +497,8 @@ def test_main_exits_2_on_a_bad_config(tmp_path: Path, monkeypatch: pytest.Monkey
     bad = tmp_path / "bad.yaml"
     bad.write_text("topics:\n  imagee: /x\n")
     assert main(["wvn-ros2", "--ros-args", "-p", f"config:={bad}"]) == 2
+    assert main(["wvn-ros2", "--ros-args", "-p", "graph.d_miss:=0.3"]) == 2
+    assert "unknown parameter(s): graph.d_miss" in capsys.readouterr().err
 
 
 def test_parameters_override_the_file_and_unknown_ones_are_rejected(

@@ -384,11 +384,10 @@ class WVNNode(Node):
         self.pub_diagnostics.publish(self._diagnostics(header))
 
     def _publish_graphs(self, header: Header) -> None:
-        sup_nodes = self.pipeline.supervision_graph.nodes()
-        poses, scores = self.pipeline.supervision_graph.track()
-        sup_t = np.array([n.t for n in sup_nodes])
-        if len(sup_t) == len(poses):
-            self.pub_supervision.publish(path_msg(header, poses, sup_t))
+        nodes = self.pipeline.supervision_graph.nodes()  # one snapshot for path and footprints
+        poses = np.array([n.T_world_base for n in nodes]).reshape(-1, 4, 4)
+        scores = np.array([n.score for n in nodes], dtype=np.float64)
+        self.pub_supervision.publish(path_msg(header, poses, np.array([n.t for n in nodes])))
         mission = self.pipeline.mission_graph.nodes()
         m_poses = np.array([n.T_world_base for n in mission]).reshape(-1, 4, 4)
         self.pub_mission.publish(path_msg(header, m_poses, np.array([n.t for n in mission])))

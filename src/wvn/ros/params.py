@@ -74,9 +74,11 @@ def _from_ros(value: Any) -> Any:
 
 
 def _unknown_overrides(node: Node, keys: dict[str, Any]) -> list[str]:
+    """Overrides given to ``node`` that name no key (rclpy keeps them in ``_parameter_overrides``:
+    every ``-p``, ``--params-file`` entry for this node and ``parameter_overrides`` argument)."""
     overrides: dict[str, Any] = getattr(node, "_parameter_overrides", {})
     known = set(keys) | set(NODE_PARAMETERS) | set(_ROS_OWN)
-    return sorted(name for name in overrides if name not in known)
+    return sorted(n for n in overrides if n not in known and not n.startswith("qos_overrides."))
 
 
 def declare_config(node: Node, config_path: str) -> WVNConfig:
