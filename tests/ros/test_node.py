@@ -598,6 +598,72 @@ def test_two_cameras_feed_one_learner_and_share_inference(context: Any, tmp_path
         r.close()
 
 
+def write_world_bag(path: Path, topics: Any, seconds: float) -> list[int]:
+    """The analytic walk as a ROS 2 bag (wvn's BagWriter, as ``wvn record`` writes); returns
+    the image stamps in ns."""
+    from wvn.io.bag import BagWriter
+
+    stamps: list[int] = []
+    twist = [SPEED, 0.0, 0.0, 0.0, 0.0, 0.0]
+    with BagWriter(path, topics) as bag:
+        for i in range(int(seconds * RATE)):
+            t = 1.0 + i / RATE
+            T = np.eye(4)
+            T[0, 3] = SPEED * (t - 1.0)
+            bag.write_command(t, twist)
+            bag.write_odometry(t, T, twist)
+            if i % IMAGE_EVERY == 0:
+                bag.write_camera_info(t, CAMERA.K, H, W)
+                bag.write_image(t, render(T[0, 3], seed=i))
+                stamps.append(round(t * 1e9))
+    return stamps
+
+
+def play_bag(robot: Robot, path: Path) -> None:
+    """Publish the bag's serialized messages as they are, at the log's rate (as ros2 bag play)."""
+    from rosbags.highlevel import AnyReader
+
+    topics = robot.wvn.cfg.topics
+    pubs = {topics.image: robot.pub_image, topics.camera_info: robot.pub_info,
+            topics.odometry: robot.pub_odom, topics.command: robot.pub_cmd}  # fmt: skip
+    with AnyReader([path]) as reader:
+        messages = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+    start, t0 = time.monotonic(), messages[0][1]
+    for topic, t_ns, raw in messages:
+        due = start + (t_ns - t0) * 1e-9
+        while time.monotonic() < due:
+            robot.executor.spin_once(timeout_sec=0.002)
+        pubs[topic].publish(raw)
+
+
+def test_a_bag_replayed_at_its_rate_through_real_publishers(context: Any, tmp_path: Path) -> None:
+    config = write_config(tmp_path / "bag.yaml", topics=private_topics("/bag"))
+    r = Robot(context, make_node(context, config, tmp_path / "bag.pt", name="wvn_bag"), "robot_bag")
+    try:
+        stamps = write_world_bag(tmp_path / "walk", r.wvn.cfg.topics, seconds=3.0)
+        t_start = time.monotonic()
+        play_bag(r, tmp_path / "walk")
+        played = time.monotonic() - t_start
+        stats = r.wvn.stats
+        r.spin_until(lambda: r.wvn.wait_idle(0.0), "the node to finish")
+        r.spin_until(lambda: len(r.out["trav"]) >= stats.images_processed, "the outputs")
+        # at the start only: odometry before the first command, an image before the first
+        # odometry or camera info (each topic is its own stream)
+        assert stats.dropped.get("odometry", 0) <= 1 and stats.dropped.get("image", 0) <= 1
+        # best effort: a message may be lost on the way, not more than a few
+        assert stats.odometry_processed >= int(3.0 * RATE) - 3
+        taken = stats.images_processed + stats.dropped.get("image", 0)
+        assert taken + stats.images_dropped_stale == stats.images_received  # each one counted
+        assert stats.images_received <= len(stamps)
+        assert stats.images_processed >= len(stamps) // 2  # keeps up with 5 Hz at 48x64
+        out = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in r.out["trav"]]
+        assert out == sorted(out) and set(out) <= set(stamps)  # stamps kept, order kept
+        assert all((m.height, m.width, m.encoding) == (H, W, "32FC1") for m in r.out["trav"])
+        assert played == pytest.approx(stamps[-1] * 1e-9 - 1.0, abs=0.5)  # real rate
+    finally:
+        r.close()
+
+
 def test_extrinsics_must_match_the_cameras() -> None:
     from wvn.config import load_config_dict
 
