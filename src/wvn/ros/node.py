@@ -1,6 +1,7 @@
 """The ``wvn-ros2`` node: :class:`wvn.WVNPipeline` on a ROS 2 robot (docs/ROS2.md).
 
-Thread model: the executor's callbacks only decode and queue messages; one worker thread feeds
+Thread model: the executor's callbacks only queue messages (decoding odometry, commands and
+camera infos, which are small); one worker thread decodes the images and feeds
 the pipeline (odometry samples in order, then the newest image of the next camera in turn:
 older images still waiting are dropped and counted), and the pipeline's learner trains in its
 own thread, so inference never waits for a learning step.
@@ -384,15 +385,21 @@ class WVNNode(Node):
         self.pub_diagnostics.publish(self._diagnostics(header))
 
     def _publish_graphs(self, header: Header) -> None:
+        """The graphs and footprints, each only while someone subscribes (the mission graph can
+        hold thousands of nodes)."""
         nodes = self.pipeline.supervision_graph.nodes()  # one snapshot for path and footprints
         poses = np.array([n.T_world_base for n in nodes]).reshape(-1, 4, 4)
-        scores = np.array([n.score for n in nodes], dtype=np.float64)
-        self.pub_supervision.publish(path_msg(header, poses, np.array([n.t for n in nodes])))
-        mission = self.pipeline.mission_graph.nodes()
-        m_poses = np.array([n.T_world_base for n in mission]).reshape(-1, 4, 4)
-        self.pub_mission.publish(path_msg(header, m_poses, np.array([n.t for n in mission])))
-        polygons, poly_scores = footprint_track(poses, scores, self.cfg.robot)
-        self.pub_footprints.publish(footprint_markers(header, polygons, poly_scores))
+        if self.pub_supervision.get_subscription_count() > 0:
+            stamps = np.array([n.t for n in nodes])
+            self.pub_supervision.publish(path_msg(header, poses, stamps))
+        if self.pub_footprints.get_subscription_count() > 0:
+            scores = np.array([n.score for n in nodes], dtype=np.float64)
+            polygons, poly_scores = footprint_track(poses, scores, self.cfg.robot)
+            self.pub_footprints.publish(footprint_markers(header, polygons, poly_scores))
+        if self.pub_mission.get_subscription_count() > 0:
+            mission = self.pipeline.mission_graph.nodes()
+            m_poses = np.array([n.T_world_base for n in mission]).reshape(-1, 4, 4)
+            self.pub_mission.publish(path_msg(header, m_poses, np.array([n.t for n in mission])))
 
     def status(self) -> dict[str, Any]:
         """Counters, rates since the previous call, latencies and learning state."""
