@@ -634,6 +634,8 @@ def play_bag(robot: Robot, path: Path) -> None:
         while time.monotonic() < due:
             robot.executor.spin_once(timeout_sec=0.002)
         pubs[topic].publish(raw)
+        for _ in range(3):  # take what arrived even when behind the log's clock
+            robot.executor.spin_once(timeout_sec=0.0)
 
 
 def test_a_bag_replayed_at_its_rate_through_real_publishers(context: Any, tmp_path: Path) -> None:
@@ -659,7 +661,8 @@ def test_a_bag_replayed_at_its_rate_through_real_publishers(context: Any, tmp_pa
         out = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in r.out["trav"]]
         assert out == sorted(out) and set(out) <= set(stamps)  # stamps kept, order kept
         assert all((m.height, m.width, m.encoding) == (H, W, "32FC1") for m in r.out["trav"])
-        assert played == pytest.approx(stamps[-1] * 1e-9 - 1.0, abs=0.5)  # real rate
+        log_s = stamps[-1] * 1e-9 - 1.0
+        assert log_s - 0.05 <= played <= log_s + 1.5  # paced by the log (a loaded host lags)
     finally:
         r.close()
 

@@ -34,7 +34,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from wvn.config import TopicsConfig, WVNConfig
-from wvn.errors import CheckpointError, InputError
+from wvn.errors import CheckpointError, ConfigError, InputError
 from wvn.geometry import CameraInfo
 from wvn.io.messages import camera_info_from_msg, image_from_msg, odometry_from_msg, twist_from_msg
 from wvn.mapping.ground import fuse_on_ground_plane
@@ -168,7 +168,11 @@ class WVNNode(Node):
         config_path = str(self.declare_parameter("config", "").value)
         self.declare_parameter("checkpoint_path", "")
         learn = bool(self.declare_parameter("learn", True).value)
-        self.cfg: WVNConfig = declare_config(self, config_path)
+        try:
+            self.cfg: WVNConfig = declare_config(self, config_path)
+        except ConfigError:
+            super().destroy_node()  # no half-built node left in the graph
+            raise
         self.pipeline = WVNPipeline(self.cfg)
         self.stats = NodeStats()
         self.local_map = LocalMap(self.cfg.map) if self.cfg.topics.local_map else None
