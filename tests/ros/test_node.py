@@ -168,8 +168,12 @@ class Robot:
         )
         outputs = [p for c in self.wvn.cameras for p in c.publishers.values()]
         outputs += [self.wvn.pub_score, self.wvn.pub_diagnostics, self.wvn.pub_map]
-        return all(p.get_subscription_count() > 0 for p in pubs) and all(
-            p is not None and p.get_subscription_count() > 0 for p in outputs
+        # both ends of every connection: a reader not yet matched loses best-effort messages
+        readers = [*self.wvn.subscriptions, *self.node.subscriptions]
+        return (
+            all(p.get_subscription_count() > 0 for p in pubs)
+            and all(p is not None and p.get_subscription_count() > 0 for p in outputs)
+            and all(r.get_publisher_count() > 0 for r in readers)
         )
 
     def spin_until(self, cond: Callable[[], bool], what: str, timeout: float = WAIT_S) -> None:
@@ -647,13 +651,17 @@ def test_a_bag_replayed_at_its_rate_through_real_publishers(context: Any, tmp_pa
         play_bag(r, tmp_path / "walk")
         played = time.monotonic() - t_start
         stats = r.wvn.stats
+        n_odometry = int(3.0 * RATE)
+        r.spin_until(  # the last messages may still be on their way
+            lambda: stats.odometry_processed + stats.dropped.get("odometry", 0) == n_odometry,
+            "every odometry message",
+            timeout=5.0,
+        )
         r.spin_until(lambda: r.wvn.wait_idle(0.0), "the node to finish")
         r.spin_until(lambda: len(r.out["trav"]) >= stats.images_processed, "the outputs")
         # at the start only: odometry before the first command, an image before the first
         # odometry or camera info (each topic is its own stream)
         assert stats.dropped.get("odometry", 0) <= 1 and stats.dropped.get("image", 0) <= 1
-        # best effort: a message may be lost on the way, not more than a few
-        assert stats.odometry_processed >= int(3.0 * RATE) - 3
         taken = stats.images_processed + stats.dropped.get("image", 0)
         assert taken + stats.images_dropped_stale == stats.images_received  # each one counted
         assert stats.images_received <= len(stamps)

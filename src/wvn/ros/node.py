@@ -70,6 +70,15 @@ IMAGE_QOS = QoSProfile(
 )
 """Sensor data (best effort, volatile), keeping only the newest image."""
 
+SAMPLE_QOS = QoSProfile(
+    depth=50,
+    reliability=qos_profile_sensor_data.reliability,
+    history=qos_profile_sensor_data.history,
+    durability=qos_profile_sensor_data.durability,
+)
+"""Sensor data for odometry and commands: every sample counts, so 50 are kept (2.5 s at 20 Hz)
+while the executor is busy."""
+
 _MSGTYPES = {Image: "sensor_msgs/msg/Image", CompressedImage: "sensor_msgs/msg/CompressedImage"}
 
 
@@ -219,9 +228,8 @@ class WVNNode(Node):
 
     def _make_interfaces(self) -> None:
         topics = self.cfg.topics
-        sensor = qos_profile_sensor_data
-        self.create_subscription(Odometry, topics.odometry, self._on_odometry, sensor)
-        self.create_subscription(TwistStamped, topics.command, self._on_command, sensor)
+        self.create_subscription(Odometry, topics.odometry, self._on_odometry, SAMPLE_QOS)
+        self.create_subscription(TwistStamped, topics.command, self._on_command, SAMPLE_QOS)
         self.pub_score = self.create_publisher(Float32, topics.score, 10)
         self.pub_supervision = self.create_publisher(PathMsg, topics.supervision_path, 1)
         self.pub_mission = self.create_publisher(PathMsg, topics.mission_path, 1)
