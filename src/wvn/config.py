@@ -33,6 +33,7 @@ __all__ = [
     "LearningConfig",
     "LimitsConfig",
     "MapConfig",
+    "PersistenceConfig",
     "PlannerConfig",
     "ReplayConfig",
     "RobotConfig",
@@ -267,8 +268,10 @@ class GraphConfig:
     overlap: Literal["min", "max", "last"] = "min"
     """How overlapping footprints combine in the auxiliary image ``S``: ``min`` (pessimistic, as the
     reference's ``fmin`` of footprint masks), ``max``, or ``last`` (newer footprints overwrite)."""
-    max_mission_nodes: int | None = None
-    """Upper bound on stored mission nodes (oldest evicted first); ``None`` keeps them all."""
+    max_mission_nodes: int | None = 36000
+    """Upper bound on stored mission nodes: beyond it the oldest frozen node (one that can no
+    longer be relabelled) is evicted, else the oldest. 36000 is 2 hours at 1 m/s with
+    ``d_mis = 0.2`` m; ``None`` keeps them all (memory then grows with the mission)."""
     keep_images: bool = True
     """Keep a JPEG of each mission image while it can still be relabelled (for overlays)."""
     jpeg_quality: int = 85
@@ -373,6 +376,9 @@ class LearningConfig:
     """Seed of the network initialisation and batch sampling."""
     max_steps_per_second: float | None = None
     """Throttle for the background learner; ``None`` runs as fast as it can."""
+    max_history: int = 10000
+    """Loss values the learner keeps in its history (the newest; checkpoints hold them too), so
+    that hours of learning keep it bounded."""
     idle_wait_s: float = 0.05
     """Seconds the background learner waits before asking again when no valid batch exists yet."""
     num_threads: int = 1
@@ -644,6 +650,26 @@ class RuntimeConfig:
 
 
 @dataclass
+class PersistenceConfig:
+    """Mission persistence (docs/RELIABILITY.md): periodic snapshots of the whole mission in a
+    crash-safe store, so that ``wvn run --resume`` and ``WVNPipeline.resume`` continue it."""
+
+    snapshot_every: float = 5.0
+    """Mission time between two snapshots, s (log time in ``wvn run``, image stamps in the
+    Python API); at most this much mission is lost by a crash. 0: no periodic snapshots
+    (``wvn run`` then writes one at its end only)."""
+    durable: bool = True
+    """Each snapshot is flushed to the disk before the run goes on (SQLite ``synchronous=FULL``),
+    so it also survives a power loss; ``False`` survives a killed process only, and is cheaper."""
+
+    def __post_init__(self) -> None:
+        if not (self.snapshot_every >= 0.0 and self.snapshot_every < float("inf")):
+            raise ConfigError(
+                f"persistence.snapshot_every must be >= 0 s, got {self.snapshot_every}"
+            )
+
+
+@dataclass
 class LimitsConfig:
     """Bounds on inputs (docs/RELIABILITY.md): beyond them an input is refused with
     :class:`~wvn.errors.InputError` (Python API) or dropped and counted (log replay), before it
@@ -862,6 +888,7 @@ class WVNConfig:
     demo: DemoConfig = field(default_factory=DemoConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    persistence: PersistenceConfig = field(default_factory=PersistenceConfig)
     map: MapConfig = field(default_factory=MapConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
@@ -912,6 +939,8 @@ def validate(cfg: WVNConfig) -> None:
         raise ConfigError(f"learning.dropout must lie in [0, 1), got {cfg.learning.dropout}")
     if not cfg.learning.weight_decay >= 0.0:
         raise ConfigError(f"learning.weight_decay must be >= 0, got {cfg.learning.weight_decay}")
+    if cfg.learning.max_history < 1:
+        raise ConfigError(f"learning.max_history must be >= 1, got {cfg.learning.max_history}")
     if cfg.learning.batch_size < 1:
         raise ConfigError(f"learning.batch_size must be >= 1, got {cfg.learning.batch_size}")
     if not cfg.learning.hidden or any(n < 1 for n in cfg.learning.hidden):

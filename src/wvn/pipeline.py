@@ -17,13 +17,12 @@ Example:
 from __future__ import annotations
 
 import atexit
-import itertools
 import logging
 import threading
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -40,6 +39,9 @@ from wvn.learning.checkpoint import load_checkpoint, save_checkpoint
 from wvn.supervision import TraversabilityScorer, footprint_track, segment_labels
 from wvn.supervision.reprojection import AuxiliaryImage, update_auxiliary_images
 from wvn.supervision.volume import VolumeLabels, depth_points
+
+if TYPE_CHECKING:
+    from wvn.mission_store import MissionStore, SnapshotInfo
 
 __all__ = ["ImageResult", "Prediction", "WVNPipeline"]
 
@@ -122,7 +124,7 @@ class WVNPipeline:
         self.supervision_graph = SupervisionGraph(self.cfg.graph)
         self.mission_graph = MissionGraph(self.cfg.graph)
         self.learner = Learner(self.cfg, self.extractor.feature_dim, self._batch_source)
-        self._ids = itertools.count()
+        self._next_id = 0
         self._clock = _Clock(self.cfg.limits.max_time_jump)
         self.track_restarts = 0
         """Footprint tracks restarted by a pose jump beyond ``limits.max_pose_jump``."""
@@ -144,6 +146,14 @@ class WVNPipeline:
         self.graph_interactions = 0
         """Graph interactions run so far (one per mission node inline; fewer in the background
         when requests coalesce)."""
+        self.store: MissionStore | None = None
+        """The mission store snapshots go to (:meth:`persist`, :meth:`resume`), if any."""
+        self._auto_snapshot = False
+        self._last_snapshot_t: float | None = None
+        self.resumed_progress: dict[str, Any] = {}
+        """The caller's progress stored with the snapshot :meth:`resume` continued from."""
+        self.resumed_arrays: dict[str, NDArray[Any]] = {}
+        """The caller's arrays stored with that snapshot."""
 
     # ------------------------------------------------------------------ inputs
     def _check_pose(self, T_world_base: object) -> NDArray[np.float64]:
@@ -279,6 +289,8 @@ class WVNPipeline:
                     relabelled = self._update_labels(pose)
         finally:
             self._end_inference()
+        if self._auto_snapshot and self.snapshot_due(t):
+            self.snapshot(mission_t=t)
         return ImageResult(prediction=prediction, mission_node=node, relabelled=relabelled)
 
     def add_labelled_image(
@@ -415,8 +427,9 @@ class WVNPipeline:
         T_world_cam = pose @ camera.T_base_cam if camera is not None else np.eye(4)
         K = camera.K if camera is not None else np.eye(3)
         keep = self.cfg.graph.keep_images and encode_image
+        self._next_id += 1
         return MissionNode(
-            id=next(self._ids),
+            id=self._next_id - 1,
             t=t,
             T_world_base=pose,
             T_world_cam=T_world_cam,
@@ -701,6 +714,134 @@ class WVNPipeline:
         if std is not None and self.extractor.standardizer is not None:
             self.extractor.standardizer.load_state_dict(std)
 
+    # ------------------------------------------------------------------ mission persistence
+    def persist(self, directory: str | Path, auto: bool = True) -> MissionStore:
+        """Keep this mission in a crash-safe store in ``directory`` (docs/RELIABILITY.md).
+
+        With ``auto``, :meth:`add_image` writes a snapshot every ``persistence.snapshot_every``
+        s of image time (the first image included); otherwise call :meth:`snapshot`.
+
+        Raises:
+            MissionStoreError: ``directory`` already holds a mission (:meth:`resume` it), or
+                the store cannot be created.
+        """
+        from wvn.mission_store import MissionStore
+
+        self.store = MissionStore.create(directory, self.cfg)
+        self._auto_snapshot = auto
+        return self.store
+
+    def snapshot_due(self, t: float) -> bool:
+        """Whether a periodic snapshot is due at mission time ``t`` (``persistence``)."""
+        every = self.cfg.persistence.snapshot_every
+        if self.store is None or every <= 0:
+            return False
+        return self._last_snapshot_t is None or t - self._last_snapshot_t >= every
+
+    def snapshot(
+        self,
+        progress: dict[str, Any] | None = None,
+        arrays: dict[str, NDArray[Any]] | None = None,
+        mission_t: float | None = None,
+    ) -> SnapshotInfo:
+        """Write the whole mission to the store now, atomically (pending background labels are
+        finished first), with the caller's JSON ``progress`` and ``arrays``.
+
+        Raises:
+            InputError: no store (call :meth:`persist` first).
+            MissionStoreError: the store cannot be written; the previous snapshot stays.
+        """
+        if self.store is None:
+            raise InputError("this pipeline has no mission store: call persist(DIR) first")
+        self.flush()
+        info = self.store.save(self, progress, arrays, mission_t)
+        if mission_t is not None:
+            self._last_snapshot_t = mission_t
+        return info
+
+    @classmethod
+    def resume(cls, directory: str | Path, auto: bool = True) -> WVNPipeline:
+        """The pipeline of the mission persisted in ``directory``, as of its last snapshot, with
+        the store attached (snapshots go on; ``auto`` as in :meth:`persist`). What the caller
+        stored with that snapshot is in :attr:`resumed_progress` and :attr:`resumed_arrays`.
+
+        Raises:
+            MissionStoreError: no mission there, no snapshot yet, or a damaged one.
+        """
+        from wvn.mission_store import MissionStore
+
+        store = MissionStore.open(directory)
+        try:
+            pipe = cls(store.config())
+            pipe.resumed_progress, pipe.resumed_arrays = store.load(pipe)
+        except BaseException:
+            store.close()
+            raise
+        pipe.store, pipe._auto_snapshot = store, auto
+        return pipe
+
+    def persistent_state(self) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
+        """What the mission store keeps of this pipeline besides the learner and the mission
+        graph: plain values (JSON) and arrays."""
+        own: dict[str, Any] = {
+            "next_id": self._next_id,
+            "clock": [self._clock.last, self._clock.pending],
+            "track_restarts": self.track_restarts,
+            "relabelled_total": self.relabelled_total,
+            "graph_interactions": self.graph_interactions,
+            "last_snapshot_t": self._last_snapshot_t,
+            "scorer": self.scorer.state(),
+        }
+        arrays = {f"supervision_{k}": v for k, v in self.supervision_graph.to_arrays().items()}
+        std = self.extractor.standardizer
+        if std is not None:
+            st = std.state_dict()
+            own["standardizer"] = {"n": st["n"], "count": st["count"]}
+            for k in ("sum", "sq"):
+                value = st[k]
+                assert isinstance(value, torch.Tensor)
+                arrays[f"standardizer_{k}"] = value.numpy()
+        return own, arrays
+
+    def restore_persistent_state(self, own: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> None:
+        """Take back what :meth:`persistent_state` returned.
+
+        Raises:
+            InputError: missing or malformed entries.
+        """
+        try:
+            last, pending = own["clock"]
+            counters = [int(own[k]) for k in ("next_id", "track_restarts", "relabelled_total",
+                                              "graph_interactions")]  # fmt: skip
+            sup = {k: arrays[f"supervision_{k}"] for k in ("t", "poses", "scores", "t_last")}
+            snap_t = own["last_snapshot_t"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"malformed pipeline state: {exc!r}") from exc
+        std = self.extractor.standardizer
+        std_state: dict[str, torch.Tensor | int] | None = None
+        if std is not None:
+            try:
+                std_state = {
+                    "sum": torch.from_numpy(np.array(arrays["standardizer_sum"], np.float64)),
+                    "sq": torch.from_numpy(np.array(arrays["standardizer_sq"], np.float64)),
+                    "n": int(own["standardizer"]["n"]),
+                    "count": int(own["standardizer"]["count"]),
+                }
+            except (KeyError, TypeError, ValueError) as exc:
+                raise InputError(f"malformed feature statistics: {exc!r}") from exc
+            _check_standardizer(std_state, self.extractor.feature_dim, "the mission store")
+        self.scorer.restore(own["scorer"])
+        self.supervision_graph.restore_arrays(sup)
+        self._clock = _Clock(self.cfg.limits.max_time_jump)
+        self._clock.last = None if last is None else float(last)
+        self._clock.pending = None if pending is None else float(pending)
+        self._next_id, self.track_restarts, self.relabelled_total, self.graph_interactions = (
+            counters
+        )
+        self._last_snapshot_t = None if snap_t is None else float(snap_t)
+        if std is not None and std_state is not None:
+            std.load_state_dict(std_state)
+
     @classmethod
     def from_checkpoint(cls, path: str | Path) -> WVNPipeline:
         """Build a pipeline with the configuration stored in a checkpoint, and load it."""
@@ -825,13 +966,13 @@ class _Clock:
     def __init__(self, max_jump: float) -> None:
         self.max_jump = max_jump
         self.last: float | None = None
-        self._pending: float | None = None
+        self.pending: float | None = None
 
     def check(self, t: object) -> float:
         tf = _check_time(t)
         if self.last is None or tf <= self.last + self.max_jump:
             return tf
-        pending, self._pending = self._pending, tf
+        pending, self.pending = self.pending, tf
         if pending is not None and pending <= tf <= pending + self.max_jump:
             return tf
         raise InputError(
@@ -843,4 +984,4 @@ class _Clock:
     def commit(self, t: float) -> None:
         """Record an accepted sample's time."""
         self.last = t
-        self._pending = None
+        self.pending = None

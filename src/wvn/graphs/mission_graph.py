@@ -205,6 +205,14 @@ class MissionGraph:
         # base positions in insertion order, for vectorised range queries
         self._pos = np.empty((64, 3))
         self._pos_ids: list[int] = []
+        # revision of each node: a counter bumped whenever the node changes (mission persistence
+        # writes only the nodes whose revision moved since its last snapshot)
+        self._rev: dict[int, int] = {}
+        self._counter = 0
+
+    def _touch(self, node_id: int) -> None:
+        self._counter += 1
+        self._rev[node_id] = self._counter
 
     # ------------------------------------------------------------------ adding
     def should_add(self, T_world_base: ArrayLike) -> bool:
@@ -239,7 +247,14 @@ class MissionGraph:
             self._last_position = node.position.copy()
             limit = self.cfg.max_mission_nodes
             while limit is not None and len(self._nodes) > limit:
-                self._remove(next(iter(self._nodes)))
+                self._remove(self._eviction_candidate())
+
+    def _eviction_candidate(self) -> int:
+        """The oldest frozen node (it can never be relabelled), else the oldest node."""
+        for node_id, node in self._nodes.items():
+            if node.frozen:
+                return node_id
+        return next(iter(self._nodes))
 
     def _insert(self, node: MissionNode) -> None:
         self._nodes[node.id] = node
@@ -251,10 +266,12 @@ class MissionGraph:
             self._pos = np.concatenate([self._pos, np.empty_like(self._pos)])
         self._pos[n] = node.position
         self._pos_ids.append(node.id)
+        self._touch(node.id)
 
     def _remove(self, node_id: int) -> None:
-        """Drop a node; only the oldest is ever removed (eviction)."""
+        """Drop a node (eviction)."""
         self._nodes.pop(node_id)
+        self._rev.pop(node_id, None)
         self._active.pop(node_id, None)
         self._relabel.pop(node_id, None)
         self._set_valid(node_id, False)
@@ -330,6 +347,7 @@ class MissionGraph:
             node.labels = new
             node.supervised = bool(np.any(new != 0))
             self._set_valid(node.id, node.supervised)
+            self._touch(node.id)
 
     def relabel_state(self, node: MissionNode) -> RelabelState | None:
         """The state stored by :meth:`set_relabel_state` for a node not yet frozen, or ``None``."""
@@ -352,6 +370,7 @@ class MissionGraph:
                 node.image = jpeg
             elif self.cfg.thumbnail_size > 0:
                 node.image = _thumbnail(jpeg, self.cfg.thumbnail_size, self.cfg.thumbnail_quality)
+            self._touch(node.id)
 
     def freeze(self, node: MissionNode) -> None:
         """Drop what only relabelling needs: the segmentation, the relabel state, and the image
@@ -367,6 +386,8 @@ class MissionGraph:
                     _thumbnail(node.image, size, self.cfg.thumbnail_quality) if size > 0 else None
                 )
             self._active.pop(node.id, None)
+            if node.id in self._nodes:
+                self._touch(node.id)
 
     def freeze_out_of_range(self, position: ArrayLike, radius: float) -> int:
         """Freeze every not-yet-frozen node farther than ``radius`` m from ``position``.
@@ -395,6 +416,81 @@ class MissionGraph:
             return len(self._nodes)
 
     # ------------------------------------------------------------------ persistence
+    @property
+    def lock(self) -> threading.RLock:
+        """The graph's re-entrant lock: hold it to read several things consistently."""
+        return self._lock
+
+    def revisions(self) -> dict[int, int]:
+        """Node id -> revision (it grows whenever the node is added or changed), oldest first."""
+        with self._lock:
+            return dict(self._rev)
+
+    def valid_order(self) -> list[int]:
+        """Ids of the valid nodes in the order :meth:`sample` indexes them."""
+        with self._lock:
+            return list(self._valid)
+
+    def relabel_states(self) -> dict[int, RelabelState]:
+        """Node id -> relabel state of the nodes not yet frozen that have one."""
+        with self._lock:
+            return dict(self._relabel)
+
+    @property
+    def last_position(self) -> NDArray[np.float64] | None:
+        """Base position of the last node added (``should_add`` measures from it)."""
+        with self._lock:
+            return None if self._last_position is None else self._last_position.copy()
+
+    def restore(
+        self,
+        nodes: list[MissionNode],
+        revisions: dict[int, int],
+        valid_order: list[int],
+        relabel: dict[int, RelabelState],
+        last_position: NDArray[np.float64] | None,
+    ) -> None:
+        """Replace the content with a persisted mission (:mod:`wvn.mission_store`): the nodes
+        oldest first, their revisions, the sampling order of the valid nodes and the relabel
+        states, so that the graph samples and relabels exactly as the one persisted.
+
+        Raises:
+            InputError: duplicated ids, a valid order that is not the set of supervised nodes,
+                relabel states of unknown or frozen nodes, a bad last position. The graph is
+                unchanged then.
+        """
+        ids = [n.id for n in nodes]
+        if len(set(ids)) != len(ids):
+            raise InputError("persisted mission graph has duplicated node ids")
+        supervised = {n.id for n in nodes if n.supervised}
+        if len(valid_order) != len(supervised) or set(valid_order) != supervised:
+            raise InputError(
+                f"persisted mission graph: the sampling order lists {len(valid_order)} nodes, "
+                f"{len(supervised)} nodes are supervised"
+            )
+        active = {n.id for n in nodes if not n.frozen}
+        if not set(relabel) <= active:
+            raise InputError(
+                f"persisted mission graph has relabel states of frozen or unknown nodes "
+                f"{sorted(set(relabel) - active)[:5]}"
+            )
+        last = None if last_position is None else _check_position(last_position)
+        with self._lock:
+            self._clear()
+            for node in nodes:
+                if self._shared_K is not None and np.array_equal(node.K, self._shared_K):
+                    node.K = self._shared_K
+                else:
+                    node.K.setflags(write=False)
+                    self._shared_K = node.K
+                self._insert(node)
+            self._valid = list(valid_order)
+            self._valid_pos = {nid: i for i, nid in enumerate(self._valid)}
+            self._relabel = dict(relabel)
+            self._rev = {nid: int(revisions.get(nid, 0)) for nid in ids}
+            self._counter = max(self._rev.values(), default=0)
+            self._last_position = last
+
     def state_dict(self) -> dict[str, Any]:
         """Tensors and plain types only, loadable by ``torch.load(..., weights_only=True)``."""
         with self._lock:

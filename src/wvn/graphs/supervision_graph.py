@@ -134,6 +134,46 @@ class SupervisionGraph:
         with self._lock:
             return len(self._nodes)
 
+    def to_arrays(self) -> dict[str, NDArray[np.float64]]:
+        """The nodes and the last timestamp as arrays (mission persistence): ``t`` ``(N,)``,
+        ``poses`` ``(N, 4, 4)``, ``scores`` ``(N,)``, ``t_last`` ``(0,)`` or ``(1,)``."""
+        with self._lock:
+            nodes = list(self._nodes)
+            t_last = [] if self._t_last is None else [self._t_last]
+        return {
+            "t": np.array([n.t for n in nodes], np.float64),
+            "poses": np.stack([n.T_world_base for n in nodes]) if nodes else np.zeros((0, 4, 4)),
+            "scores": np.array([n.score for n in nodes], np.float64),
+            "t_last": np.array(t_last, np.float64),
+        }
+
+    def restore_arrays(self, arrays: dict[str, NDArray[np.float64]]) -> None:
+        """Replace the content with what :meth:`to_arrays` returned (checked first: on an error
+        the graph is unchanged).
+
+        Raises:
+            InputError: missing arrays, mismatched lengths, bad poses, scores or times.
+        """
+        try:
+            t, poses, scores = (np.asarray(arrays[k], np.float64) for k in ("t", "poses", "scores"))
+            t_last = np.asarray(arrays["t_last"], np.float64).reshape(-1)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"malformed supervision graph state: {exc!r}") from exc
+        if not (t.ndim == 1 and poses.shape == (len(t), 4, 4) and scores.shape == t.shape):
+            raise InputError(
+                f"malformed supervision graph state: t {t.shape}, poses {poses.shape}, "
+                f"scores {scores.shape}"
+            )
+        if len(t) > self.cfg.n_sup or len(t_last) > 1 or not np.all(np.isfinite(t)):
+            raise InputError(f"malformed supervision graph state: {len(t)} nodes, t_last {t_last}")
+        nodes = [
+            SupervisionNode(float(ti), check_pose(T, "T_world_base").copy(), _check_score(si))
+            for ti, T, si in zip(t, poses, scores, strict=True)
+        ]
+        with self._lock:
+            self._nodes = deque(nodes, maxlen=self.cfg.n_sup)
+            self._t_last = float(t_last[0]) if len(t_last) else None
+
     def reset(self) -> None:
         """Drop every node and the last timestamp."""
         with self._lock:

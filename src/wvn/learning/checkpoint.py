@@ -50,7 +50,9 @@ __all__ = [
     "CHECKPOINT_MAGIC",
     "CHECKPOINT_VERSION",
     "check_finite",
+    "decode_checkpoint",
     "encode_checkpoint",
+    "learner_payload",
     "load_checkpoint",
     "save_checkpoint",
 ]
@@ -127,6 +129,29 @@ def encode_checkpoint(payload: dict[str, Any]) -> bytes:
     return CHECKPOINT_MAGIC + json.dumps(header).encode("ascii") + b"\n" + body
 
 
+def learner_payload(
+    learner: Learner, extra: dict[str, Any] | None = None, where: str | Path = "checkpoint"
+) -> dict[str, Any]:
+    """The checkpoint payload of ``learner``'s state and ``extra`` (checked plain and finite).
+
+    Raises:
+        InputError: ``extra`` holds a value ``weights_only`` loading cannot read back.
+        CheckpointError: the learner's state holds NaN or infinite values.
+    """
+    extra = dict(extra or {})
+    _check_plain(extra, "extra")
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "learner": learner.state_dict(),
+        "extra": extra,
+    }
+    bad = check_finite(payload["learner"], "learner")
+    if bad is not None:
+        raise CheckpointError(f"not writing checkpoint {where}: non-finite values in {bad}")
+    return payload
+
+
 def save_checkpoint(
     path: str | Path, learner: Learner, extra: dict[str, Any] | None = None
 ) -> None:
@@ -138,17 +163,7 @@ def save_checkpoint(
             or the file cannot be written (the message names the path and the cause).
     """
     path = Path(path)
-    extra = dict(extra or {})
-    _check_plain(extra, "extra")
-    payload = {
-        "format": CHECKPOINT_FORMAT,
-        "version": CHECKPOINT_VERSION,
-        "learner": learner.state_dict(),
-        "extra": extra,
-    }
-    bad = check_finite(payload["learner"], "learner")
-    if bad is not None:
-        raise CheckpointError(f"not writing checkpoint {path}: non-finite values in {bad}")
+    payload = learner_payload(learner, extra, path)
     try:
         data = encode_checkpoint(payload)
         _write_atomically(path, data)
@@ -270,6 +285,17 @@ def _read_payload(path: Path) -> dict[str, Any]:
         data = path.read_bytes()
     except OSError as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
+    return decode_checkpoint(data, path)
+
+
+def decode_checkpoint(data: bytes, path: str | Path = "<bytes>") -> dict[str, Any]:
+    """The checked payload of checkpoint bytes (those :func:`encode_checkpoint` writes, or a
+    version-1 zip), with every check of :func:`load_checkpoint`; ``path`` names them in errors.
+
+    Raises:
+        CheckpointError: as :func:`load_checkpoint`.
+    """
+    path = Path(path)
     if not data:
         raise CheckpointError(f"cannot read checkpoint {path} (truncated: the file is empty)")
     if data.startswith(CHECKPOINT_MAGIC):

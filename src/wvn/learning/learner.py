@@ -43,6 +43,7 @@ import copy
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -217,7 +218,7 @@ class Learner:
         self._threshold_updates = 0
         self._ema = self._average_of(self.model) if lc.ema > 0 else None
         self._steps = 0
-        self._history: list[float] = []
+        self._history: deque[float] = deque(maxlen=lc.max_history)
         self._publish()
 
     def _optimizer(self, model: TraversabilityNet) -> torch.optim.Optimizer:
@@ -273,7 +274,7 @@ class Learner:
 
     @property
     def history(self) -> list[float]:
-        """Total loss of every step so far (a copy)."""
+        """Total loss of the last ``learning.max_history`` steps, oldest first (a copy)."""
         return list(self._history)
 
     # --- one step -------------------------------------------------------------------------------
@@ -494,6 +495,7 @@ class Learner:
                     "threshold": self._threshold,
                     "steps": self._steps,
                     "history": list(self._history),
+                    "threshold_updates": self._threshold_updates,
                     "rng": self._rng.bit_generator.state,
                     "dropout_rng": self._dropout_rng.get_state(),
                     "ema": None if self._ema is None else self._ema.state_dict(),
@@ -535,7 +537,8 @@ class Learner:
                 dropout_rng.set_state(state["dropout_rng"])
             threshold = float(state["threshold"])
             steps = int(state["steps"])
-            history = [float(v) for v in state["history"]]
+            history = deque((float(v) for v in state["history"]), maxlen=lc.max_history)
+            updates = int(state.get("threshold_updates", int(steps >= lc.threshold_update_every)))
             ema = None
             if lc.ema > 0:  # a checkpoint written without an average starts one from the model
                 ema = self._average_of(model)
@@ -549,5 +552,5 @@ class Learner:
             self._rng = rng
             self._dropout_rng = dropout_rng
             self._threshold, self._steps, self._history = threshold, steps, history
-            self._threshold_updates = int(steps >= lc.threshold_update_every)
+            self._threshold_updates = updates
             self._publish()

@@ -412,6 +412,49 @@ class AuxiliaryImage:
         """Bytes held (the image and about 200 B per polygon key)."""
         return int(self._values.nbytes + 200 * len(self._painted))
 
+    def to_arrays(self) -> dict[str, NDArray[np.generic]]:
+        """The whole state as plain numeric arrays (mission persistence; no Python objects)."""
+        keys = list(self._painted)
+        width = len(keys[0]) if keys else 0
+        return {
+            "K": self.K.copy(),
+            "T_cam_world": self._T_cam_world.copy(),
+            "size_near": np.array([self.height, self.width, self.near], np.float64),
+            "overlap": np.array(self.overlap),
+            "values": self._values.copy(),
+            "box": np.array(self._box, np.int64),
+            "painted_keys": np.frombuffer(b"".join(keys), np.uint8).reshape(len(keys), width),
+            "painted_scores": np.array(list(self._painted.values()), np.float64),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, NDArray[np.generic]]) -> AuxiliaryImage:
+        """Rebuild what :meth:`to_arrays` returned, bit for bit.
+
+        Raises:
+            InputError: a missing array, or arrays of the wrong shape or value.
+        """
+        try:
+            h, w, near = (float(v) for v in arrays["size_near"])
+            T_cam_world = np.asarray(arrays["T_cam_world"], np.float64)
+            aux = cls(arrays["K"], invert(T_cam_world), int(h), int(w), str(arrays["overlap"]), near)
+            values = np.asarray(arrays["values"], np.float32)
+            box = tuple(int(v) for v in arrays["box"])
+            keys = np.asarray(arrays["painted_keys"], np.uint8)
+            scores = np.asarray(arrays["painted_scores"], np.float64)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"malformed auxiliary image state: {exc!r}") from exc
+        if values.shape != (aux.height, aux.width) or len(box) != 4 or len(keys) != len(scores):
+            raise InputError(
+                f"malformed auxiliary image state: values {values.shape} for a "
+                f"{aux.height}x{aux.width} view, box {box}, {len(keys)} keys, {len(scores)} scores"
+            )
+        aux._T_cam_world = check_pose(T_cam_world, "T_cam_world").copy()
+        aux._values = values.copy()
+        aux._box = (box[0], box[1], box[2], box[3])
+        aux._painted = {k.tobytes(): float(v) for k, v in zip(keys, scores, strict=True)}
+        return aux
+
     def update(self, polygons_world: ArrayLike, scores: ArrayLike) -> int:
         """Make ``S`` that of the current track: polygons ``(M, P, 3)`` in world, oldest first,
         and their scores ``(M,)`` in ``[0, 1]`` (as for :func:`reproject_track`).

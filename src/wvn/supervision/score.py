@@ -168,6 +168,33 @@ class TraversabilityScorer:
         self.score = self._score(self._kf.x)
         return self.score
 
+    def state(self) -> dict[str, float | None]:
+        """The filter state as plain numbers (mission persistence)."""
+        return {
+            "x": self._kf.x,
+            "P": self._kf.P,
+            "t_last": self._t_last,
+            "raw_error": self.raw_error,
+            "score": self.score,
+        }
+
+    def restore(self, state: dict[str, float | None]) -> None:
+        """Take back what :meth:`state` returned.
+
+        Raises:
+            InputError: a value is missing or not finite (the scorer is unchanged then).
+        """
+        try:
+            x, P, raw, score = (float(state[k]) for k in ("x", "P", "raw_error", "score"))  # type: ignore[arg-type]
+            t_last = state["t_last"]
+            t = None if t_last is None else float(t_last)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"malformed traversability scorer state: {exc!r}") from exc
+        if not all(np.isfinite(v) for v in (x, P, raw, score, 0.0 if t is None else t)):
+            raise InputError(f"traversability scorer state is not finite: {state}")
+        self._kf.x, self._kf.P, self._t_last = x, P, t
+        self.raw_error, self.score = raw, score
+
     def reset(self) -> None:
         """Forget the filter state and the last timestamp."""
         self._kf.reset()

@@ -159,6 +159,39 @@ class VolumeLabels:
         """Bytes held."""
         return int(self.points.nbytes + self.rows.nbytes + self.cols.nbytes + self.values.nbytes)
 
+    def to_arrays(self) -> dict[str, NDArray[np.generic]]:
+        """The whole state as plain numeric arrays (mission persistence)."""
+        return {
+            "points": self.points.copy(),
+            "rows": self.rows.astype(np.int64),
+            "cols": self.cols.astype(np.int64),
+            "values": self.values.copy(),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, NDArray[np.generic]]) -> VolumeLabels:
+        """Rebuild what :meth:`to_arrays` returned.
+
+        Raises:
+            InputError: a missing array, or arrays whose lengths differ.
+        """
+        try:
+            vol = cls(
+                np.asarray(arrays["points"], np.float32).reshape(-1, 3),
+                np.asarray(arrays["rows"], np.intp),
+                np.asarray(arrays["cols"], np.intp),
+            )
+            values = np.asarray(arrays["values"], np.float32)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"malformed swept-volume state: {exc!r}") from exc
+        if values.shape != vol.values.shape:
+            raise InputError(
+                f"malformed swept-volume state: {values.shape[0]} values for "
+                f"{vol.values.shape[0]} points"
+            )
+        vol.values = values.copy()
+        return vol
+
     def update(self, T_world_base: ArrayLike, scores: ArrayLike, robot: RobotConfig) -> None:
         """Score the points with the current supervision track (the lowest box score; a point
         keeps the lowest score any track gave it)."""
