@@ -90,10 +90,12 @@ def _config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> WV
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    cfg = _config(args)
-    from wvn.replay import empty_reason, replay
+    from wvn.replay import empty_reason, mission_config, replay
 
-    metrics = replay(args.log, args.out, cfg, progress=not args.quiet)
+    given = bool(args.preset or args.config is not None or args.set)
+    # a resumed mission keeps its configuration: options given must agree with it
+    cfg = mission_config(args.out) if args.resume and not given else _config(args)
+    metrics = replay(args.log, args.out, cfg, progress=not args.quiet, resume=args.resume)
     print(json.dumps({k: v for k, v in metrics.items() if k != "overlays"}, indent=2))
     reason = empty_reason(metrics, cfg.replay)
     if reason is not None and not args.allow_empty:
@@ -258,13 +260,21 @@ def _add_run(sub: Any) -> None:
     run = sub.add_parser(
         "run",
         help="replay a recorded log through the online loop",
-        description="Replay a log through the online loop; writes overlays, metrics.json and "
-        "checkpoint.pt to --out. Exit 3 when the run learned nothing or skipped more than "
-        "replay.max_skipped_fraction of its images.",
+        description="Replay a log through the online loop; writes overlays, metrics.json, "
+        "checkpoint.pt and the persisted mission (mission.db, snapshots every "
+        "persistence.snapshot_every s of log time; --resume continues it) to --out. Exit 3 "
+        "when the run learned nothing or skipped more than replay.max_skipped_fraction of its "
+        "images.",
     )
     _common(run)
     run.add_argument("log", type=Path, help="ROS 2 bag folder (MCAP/sqlite3) or ROS 1 .bag")
     run.add_argument("--out", required=True, type=Path, help="output folder")
+    run.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the mission persisted in --out (mission.db) from its last snapshot, "
+        "after a crash or a kill; the log must be the same, the configuration is the mission's",
+    )
     run.add_argument(
         "--allow-empty",
         action="store_true",

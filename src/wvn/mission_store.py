@@ -118,7 +118,11 @@ def has_mission(directory: str | Path) -> bool:
 # ---------------------------------------------------------------------------------- encoding
 def _npz(arrays: dict[str, NDArray[Any]], compress: bool = False) -> bytes:
     buf = io.BytesIO()
-    (np.savez_compressed if compress else np.savez)(buf, **arrays)  # type: ignore[operator]
+    named: dict[str, Any] = dict(arrays)
+    if compress:
+        np.savez_compressed(buf, **named)
+    else:
+        np.savez(buf, **named)
     return buf.getvalue()
 
 
@@ -252,7 +256,8 @@ class MissionStore:
         path = folder / STORE_NAME
         if path.exists():
             raise MissionStoreError(
-                f"{folder} already holds a mission ({STORE_NAME}); resume it, or choose a new folder"
+                f"{folder} already holds a mission ({STORE_NAME}); resume it, or choose a new "
+                "folder"
             )
         try:
             folder.mkdir(parents=True, exist_ok=True)
@@ -438,11 +443,13 @@ class MissionStore:
             state = {r["key"]: bytes(r["data"]) for r in self._db.execute("SELECT * FROM state")}
             if "learner" not in state:
                 raise MissionStoreError(f"{self.path} holds no snapshot yet: nothing to resume")
-            nodes = [_node_from_row(r) for r in
-                     self._db.execute(f"SELECT {_NODE_COLUMNS} FROM nodes ORDER BY id")]  # fmt: skip
-            revs = {int(r["id"]): int(r["rev"]) for r in self._db.execute("SELECT id, rev FROM nodes")}
-            relabel = {int(r["id"]): _relabel_from_row(r)
-                       for r in self._db.execute("SELECT * FROM relabel")}  # fmt: skip
+            rows = self._db.execute(f"SELECT {_NODE_COLUMNS} FROM nodes ORDER BY id").fetchall()
+            nodes = [_node_from_row(r) for r in rows]
+            revs = {int(r["id"]): int(r["rev"]) for r in rows}
+            relabel = {
+                int(r["id"]): _relabel_from_row(r)
+                for r in self._db.execute("SELECT * FROM relabel")
+            }
         try:
             payload = decode_checkpoint(state["learner"], f"{self.path}:learner")
             pipe.learner.load_state_dict(payload["learner"])

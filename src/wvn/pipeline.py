@@ -199,6 +199,11 @@ class WVNPipeline:
             self.track_restarts += 1
 
     @property
+    def mission_time(self) -> float | None:
+        """Time of the latest proprioceptive sample taken, s (``None`` before the first)."""
+        return self._clock.last
+
+    @property
     def reproject_range(self) -> float:
         g = self.cfg.graph
         return g.reproject_range if g.reproject_range is not None else g.n_sup * g.d_sup
@@ -803,7 +808,9 @@ class WVNPipeline:
                 arrays[f"standardizer_{k}"] = value.numpy()
         return own, arrays
 
-    def restore_persistent_state(self, own: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> None:
+    def restore_persistent_state(
+        self, own: dict[str, Any], arrays: dict[str, NDArray[Any]]
+    ) -> None:
         """Take back what :meth:`persistent_state` returned.
 
         Raises:

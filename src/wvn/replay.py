@@ -11,6 +11,7 @@ that a wrong path is reported at once.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -33,16 +34,24 @@ from wvn.io import (
     read_log,
 )
 from wvn.io.bag import DEFAULT_REQUIRED, LogReader
+from wvn.io.messages import Event
 
 if TYPE_CHECKING:
     from wvn.pipeline import WVNPipeline
 
-__all__ = ["ReplayStats", "empty_reason", "open_log", "prepare_output", "replay"]
+__all__ = [
+    "ReplayStats",
+    "empty_reason",
+    "mission_config",
+    "open_log",
+    "prepare_output",
+    "replay",
+]
 
 
 @dataclass
 class ReplayStats:
-    """Counters of one replay, written to ``metrics.json``."""
+    """Counters of one replay, written to ``metrics.json`` (bounded: running sums, not lists)."""
 
     images: int = 0
     odometry: int = 0
@@ -51,8 +60,13 @@ class ReplayStats:
     learning_steps: int = 0
     skipped_images: dict[str, int] = field(default_factory=dict)
     rejected_inputs: dict[str, int] = field(default_factory=dict)
-    pixel_accuracy: list[float] = field(default_factory=list)
-    auroc: list[float] = field(default_factory=list)
+    ground_truth_frames: int = 0
+    accuracy_sum: float = 0.0
+    auroc_sum: float = 0.0
+    auroc_frames: int = 0
+    """Ground-truth frames with a finite AUROC (both classes present)."""
+    recent_accuracy: list[float] = field(default_factory=list)
+    """Pixel accuracy of the last 10 ground-truth frames (the progress bar shows their mean)."""
     overlays: list[str] = field(default_factory=list)
 
     def skip(self, reason: str) -> None:
@@ -60,6 +74,30 @@ class ReplayStats:
 
     def reject(self, reason: str) -> None:
         self.rejected_inputs[reason] = self.rejected_inputs.get(reason, 0) + 1
+
+    def add_ground_truth(self, accuracy: float, roc: float) -> None:
+        """Count one frame compared with the log's ground truth."""
+        self.ground_truth_frames += 1
+        self.accuracy_sum += accuracy
+        self.recent_accuracy = [*self.recent_accuracy[-9:], accuracy]
+        if np.isfinite(roc):
+            self.auroc_sum += roc
+            self.auroc_frames += 1
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ReplayStats:
+        """Counters stored by :meth:`to_json`.
+
+        Raises:
+            InputError: unknown or missing counters.
+        """
+        try:
+            return cls(**data)
+        except TypeError as exc:
+            raise InputError(f"malformed replay counters in the mission store: {exc}") from exc
 
 
 def _gt_metrics(
@@ -145,8 +183,8 @@ def _postfix(stats: ReplayStats, t: float, steps: int) -> str:
     n_skipped = sum(stats.skipped_images.values())
     if n_skipped:
         parts.append(f"skipped={n_skipped}")
-    if stats.pixel_accuracy:
-        parts.append(f"pixel acc vs log GT (last 10)={np.mean(stats.pixel_accuracy[-10:]):.2f}")
+    if stats.recent_accuracy:
+        parts.append(f"pixel acc vs log GT (last 10)={np.mean(stats.recent_accuracy):.2f}")
     return ", ".join(parts)
 
 
@@ -187,12 +225,249 @@ class _PendingOverlay:
         self._held = None
 
 
+@dataclass
+class _Stream:
+    """What the log has said so far that later events need (stored with each snapshot)."""
+
+    T_base_cam: NDArray[np.float64]
+    camera: CameraInfo | None = None
+    pose: NDArray[np.float64] | None = None
+    command: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6))
+    pending_gt: dict[float, NDArray[np.uint8]] = field(default_factory=dict)
+    """Ground truth that came before its image, by stamp (older than the newest image: dropped,
+    as no image can match it any more)."""
+
+    def to_arrays(self) -> dict[str, NDArray[Any]]:
+        arrays: dict[str, NDArray[Any]] = {"T_base_cam": self.T_base_cam, "command": self.command}
+        if self.camera is not None:
+            cam = self.camera
+            arrays["camera_K"] = cam.K
+            arrays["camera_size"] = np.array([cam.height, cam.width], np.int64)
+            arrays["camera_T_base_cam"] = cam.T_base_cam
+        if self.pose is not None:
+            arrays["pose"] = self.pose
+        stamps = sorted(self.pending_gt)
+        arrays["gt_stamps"] = np.array(stamps, np.float64)
+        for i, t in enumerate(stamps):
+            arrays[f"gt_{i}"] = self.pending_gt[t]
+        return arrays
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, NDArray[Any]]) -> _Stream:
+        """Rebuild what :meth:`to_arrays` returned.
+
+        Raises:
+            InputError: missing or malformed arrays.
+        """
+        try:
+            stream = cls(np.asarray(arrays["T_base_cam"], np.float64).reshape(4, 4))
+            stream.command = np.asarray(arrays["command"], np.float64).reshape(6)
+            if "camera_K" in arrays:
+                h, w = (int(v) for v in arrays["camera_size"])
+                stream.camera = CameraInfo(arrays["camera_K"], h, w, arrays["camera_T_base_cam"])
+            if "pose" in arrays:
+                stream.pose = np.asarray(arrays["pose"], np.float64).reshape(4, 4)
+            for i, t in enumerate(arrays["gt_stamps"].tolist()):
+                stream.pending_gt[float(t)] = np.asarray(arrays[f"gt_{i}"], np.uint8)
+        except (KeyError, ValueError, TypeError) as exc:
+            raise InputError(f"malformed replay state in the mission store: {exc!r}") from exc
+        return stream
+
+
+class _Replayer:
+    """Feeds a log's events to a pipeline, counting what it does; snapshots the mission before
+    an image when one is due (``persistence.snapshot_every`` s of log time)."""
+
+    def __init__(
+        self, pipe: WVNPipeline, out: Path, bar: Any, stats: ReplayStats, stream: _Stream
+    ) -> None:
+        self.pipe, self.cfg, self.bar = pipe, pipe.cfg, bar
+        self.stats, self.stream = stats, stream
+        self.overlay = _PendingOverlay(out)
+        self.last_pred: tuple[float, Any] | None = None
+        self.events = 0
+        """Events of the log consumed so far (handled or skipped at resume)."""
+        self.log_counts: dict[str, int] = {}
+        self.wall_before = 0.0
+        """Wall seconds of the earlier runs of a resumed mission."""
+
+    def handle(self, ev: Event) -> None:
+        if isinstance(ev, ImageEvent):
+            if self.pipe.snapshot_due(ev.t):
+                self.snapshot(ev.t)
+            self._image(ev)
+        elif isinstance(ev, TransformEvent):
+            self._transform(ev)
+        elif isinstance(ev, CameraInfoEvent):
+            try:
+                self.stream.camera = CameraInfo(ev.K, ev.height, ev.width, self.stream.T_base_cam)
+            except InputError as exc:
+                self.stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
+        elif isinstance(ev, CommandEvent):
+            self.stream.command = ev.twist
+        elif isinstance(ev, OdometryEvent):
+            self._odometry(ev)
+        elif isinstance(ev, GroundTruthEvent):
+            self._ground_truth(ev)
+        self.events += 1
+
+    def _transform(self, ev: TransformEvent) -> None:
+        topics, st = self.cfg.topics, self.stream
+        if ev.parent == topics.base_frame and ev.child == topics.camera_frame:
+            st.T_base_cam = ev.T
+            if st.camera is not None:
+                st.camera = CameraInfo(st.camera.K, st.camera.height, st.camera.width, ev.T)
+
+    def _odometry(self, ev: OdometryEvent) -> None:
+        try:
+            self.pipe.add_proprioception(ev.t, ev.T_world_base, ev.twist, self.stream.command)
+            self.stream.pose = ev.T_world_base
+            self.stats.odometry += 1
+        except InputError as exc:
+            self.stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
+
+    def _ground_truth(self, ev: GroundTruthEvent) -> None:
+        last = self.last_pred
+        if last is not None and abs(last[0] - ev.t) < 1e-6:
+            pred = last[1]
+            acc, roc = _gt_metrics(pred.traversability, pred.traversable, ev.mask)
+            self.stats.add_ground_truth(acc, roc)
+            self.overlay.add_ground_truth(ev.t, ev.mask)
+        else:
+            self.stream.pending_gt[ev.t] = ev.mask
+
+    def _image(self, ev: ImageEvent) -> None:
+        stats, st, rc = self.stats, self.stream, self.cfg.replay
+        self.bar.update(1)
+        steps = stats.learning_steps if rc.learning == "sync" else self.pipe.learner.steps
+        self.bar.set_postfix_str(_postfix(stats, ev.t, steps), refresh=False)
+        st.pending_gt = {t: m for t, m in st.pending_gt.items() if t >= ev.t - 1e-6}
+        if st.camera is None:
+            stats.skip("no camera info yet")
+            return
+        if st.pose is None:
+            stats.skip("no odometry yet")
+            return
+        try:
+            result = self.pipe.add_image(ev.t, ev.image, st.camera, st.pose)
+        except InputError as exc:
+            stats.skip(str(exc).split(":")[0])
+            return
+        stats.images += 1
+        if result.mission_node is not None:
+            stats.mission_nodes += 1
+        if rc.learning == "sync":
+            stats.learning_steps += len(self.pipe.train(rc.steps_per_image))
+        pred = result.prediction
+        self.last_pred = (ev.t, pred)
+        gt = st.pending_gt.pop(ev.t, None)
+        if gt is not None:
+            acc, roc = _gt_metrics(pred.traversability, pred.traversable, gt)
+            stats.add_ground_truth(acc, roc)
+        if (
+            rc.overlay_every
+            and stats.images % rc.overlay_every == 0
+            and len(stats.overlays) < rc.max_overlays
+        ):
+            self.overlay.flush()
+            self.overlay.hold(ev.t, f"overlay_{stats.images:05d}.png", ev.image, pred, gt)
+            stats.overlays.append(self.overlay.name)
+
+    def snapshot(self, t: float | None, wall: float = 0.0, done: bool = False) -> None:
+        """Persist the mission with the position in the log (the held overlay is written first:
+        its ground truth, which follows its image at the same stamp, has come by now)."""
+        self.overlay.flush()
+        progress = {
+            "events": self.events,
+            "done": done,
+            "log_counts": self.log_counts,
+            "stats": self.stats.to_json(),
+            "wall_seconds": self.wall_before + wall,
+        }
+        self.pipe.snapshot(progress, self.stream.to_arrays(), mission_t=t)
+
+    def restore(self, progress: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> int:
+        """Take back a snapshot's progress; returns the events to skip in the log."""
+        try:
+            self.stats = ReplayStats.from_json(progress["stats"])
+            self.wall_before = float(progress["wall_seconds"])
+            events = int(progress["events"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"malformed replay progress in the mission store: {exc!r}") from exc
+        self.stream = _Stream.from_arrays(arrays)
+        return events
+
+
+def mission_config(out_dir: str | Path) -> WVNConfig:
+    """The configuration of the mission persisted in ``out_dir``.
+
+    Raises:
+        MissionStoreError: no mission there, or not a readable one.
+    """
+    from wvn.mission_store import MissionStore
+
+    store = MissionStore.open(out_dir)
+    try:
+        return store.config()
+    finally:
+        store.close()
+
+
+def _check_same_log(stored: dict[str, Any], reader: LogReader, out: Path) -> None:
+    """Raise :class:`InputError` unless ``reader`` is the log the mission in ``out`` replayed."""
+    counts = stored.get("log_counts")
+    if counts != reader.counts:
+        raise InputError(
+            f"--resume: {reader.path} is not the log the mission in {out} was replaying "
+            f"(messages per topic {reader.counts}, the mission's log had {counts})"
+        )
+
+
+def _check_same_config(cfg: WVNConfig, stored: WVNConfig, out: Path) -> None:
+    """Raise :class:`InputError` naming the keys where ``cfg`` differs from the mission's."""
+    from wvn.config import config_to_dict
+
+    a, b = config_to_dict(cfg), config_to_dict(stored)
+    keys = [f"{sec}.{k}" for sec in a for k in a[sec] if a[sec][k] != b.get(sec, {}).get(k)]
+    if keys:
+        raise InputError(
+            f"--resume continues the mission in {out} with its own configuration; the one given "
+            f"differs in {', '.join(keys[:8])} (drop the configuration options, or start a new "
+            "--out)"
+        )
+
+
+def _open_pipeline(
+    out: Path, cfg: WVNConfig | None, pipeline: WVNPipeline | None, resume: bool
+) -> WVNPipeline:
+    """The pipeline of a new mission persisted in ``out``, or the resumed one."""
+    from wvn.mission_store import STORE_NAME, has_mission
+    from wvn.pipeline import WVNPipeline
+
+    if not resume:
+        if has_mission(out):
+            raise InputError(
+                f"the output folder {out} holds a mission ({STORE_NAME}) already: continue it "
+                "with --resume, or choose a new --out"
+            )
+        pipe = pipeline or WVNPipeline(cfg or WVNConfig())
+        pipe.persist(out, auto=False)
+        return pipe
+    if pipeline is not None:
+        raise InputError("replay(resume=True) builds the pipeline from the mission store")
+    pipe = WVNPipeline.resume(out, auto=False)
+    if cfg is not None:
+        _check_same_config(cfg, pipe.cfg, out)
+    return pipe
+
+
 def replay(
     log: str | Path,
     out_dir: str | Path,
     cfg: WVNConfig | None = None,
     pipeline: WVNPipeline | None = None,
     progress: bool = False,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Replay ``log`` through a fresh pipeline (or ``pipeline``), writing results under ``out_dir``.
 
@@ -201,6 +476,12 @@ def replay(
     learning steps, the skipped frames and, when the log has ground truth, the pixel accuracy of
     the last 10 predictions against it.
 
+    The mission is persisted in ``out_dir/mission.db`` (:mod:`wvn.mission_store`): a snapshot
+    before the first image, then every ``persistence.snapshot_every`` s of log time, and one at
+    the end. With ``resume`` the mission persisted there continues from its last snapshot: the
+    log is read from the event that snapshot was taken at, with the mission's configuration
+    (``cfg``, if given, must equal it), so the result is that of an uninterrupted run.
+
     Returns the metrics dictionary that is also written to ``out_dir/metrics.json``; it counts
     the inputs that were refused (``rejected_inputs``, ``skipped_images``), the undecodable
     messages skipped (``skipped_messages``) and those dropped for their size
@@ -208,121 +489,73 @@ def replay(
 
     Raises:
         LogError: the log is absent, unreadable, or lacks a topic that is not set empty.
-        InputError: ``out_dir`` exists and is not a folder, or cannot be created.
+        InputError: ``out_dir`` exists and is not a folder, or cannot be created; it holds a
+            mission already (without ``resume``), or it is another log's or configuration's
+            (with ``resume``).
+        MissionStoreError: no mission to resume in ``out_dir``, or a damaged one.
     """
-    cfg = cfg or WVNConfig()
-    reader = open_log(log, cfg.topics, cfg.limits)
+    log_cfg = mission_config(out_dir) if resume else cfg or WVNConfig()
+    reader = open_log(log, log_cfg.topics, log_cfg.limits)
     out = prepare_output(out_dir)
-    # the heavy modules load once the inputs are known to be good
-    from wvn.pipeline import WVNPipeline
-
-    pipe = pipeline or WVNPipeline(cfg)
-    rc = cfg.replay
+    pipe = _open_pipeline(out, cfg, pipeline, resume)
+    cfg = pipe.cfg
     bar = _progress_bar(reader.counts.get(cfg.topics.image, 0), progress)
-    stats = ReplayStats()
     T_base_cam = np.asarray(cfg.camera.T_base_cam, dtype=np.float64).reshape(4, 4)
-    camera: CameraInfo | None = None
-    pose: NDArray[np.float64] | None = None
-    command = np.zeros(6)
-    pending_gt: dict[float, NDArray[np.uint8]] = {}
-    last_pred: tuple[float, Any, NDArray[np.uint8]] | None = None
-    overlay = _PendingOverlay(out)
+    run = _Replayer(pipe, out, bar, ReplayStats(), _Stream(T_base_cam))
+    run.log_counts = dict(reader.counts)
+    skip = 0
+    if resume:
+        _check_same_log(pipe.resumed_progress, reader, out)
+        skip = run.restore(pipe.resumed_progress, pipe.resumed_arrays)
     t0 = time.perf_counter()
-    if rc.learning == "thread":
+    if cfg.replay.learning == "thread":
         pipe.start_learning()
     try:
         for ev in reader:
-            if isinstance(ev, TransformEvent):
-                if ev.parent == cfg.topics.base_frame and ev.child == cfg.topics.camera_frame:
-                    T_base_cam = ev.T
-                    if camera is not None:
-                        camera = CameraInfo(camera.K, camera.height, camera.width, T_base_cam)
-            elif isinstance(ev, CameraInfoEvent):
-                try:
-                    camera = CameraInfo(ev.K, ev.height, ev.width, T_base_cam)
-                except InputError as exc:
-                    stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
-            elif isinstance(ev, CommandEvent):
-                command = ev.twist
-            elif isinstance(ev, OdometryEvent):
-                try:
-                    pipe.add_proprioception(ev.t, ev.T_world_base, ev.twist, command)
-                    pose = ev.T_world_base
-                    stats.odometry += 1
-                except InputError as exc:
-                    stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
-            elif isinstance(ev, GroundTruthEvent):
-                if last_pred is not None and abs(last_pred[0] - ev.t) < 1e-6:
-                    acc, roc = _gt_metrics(
-                        last_pred[1].traversability, last_pred[1].traversable, ev.mask
-                    )
-                    stats.pixel_accuracy.append(acc)
-                    stats.auroc.append(roc)
-                    overlay.add_ground_truth(ev.t, ev.mask)
-                else:
-                    pending_gt[ev.t] = ev.mask
-            elif isinstance(ev, ImageEvent):
-                bar.update(1)
-                steps = stats.learning_steps if rc.learning == "sync" else pipe.learner.steps
-                bar.set_postfix_str(_postfix(stats, ev.t, steps), refresh=False)
-                if camera is None:
-                    stats.skip("no camera info yet")
-                    continue
-                if pose is None:
-                    stats.skip("no odometry yet")
-                    continue
-                try:
-                    result = pipe.add_image(ev.t, ev.image, camera, pose)
-                except InputError as exc:
-                    stats.skip(str(exc).split(":")[0])
-                    continue
-                stats.images += 1
-                if result.mission_node is not None:
-                    stats.mission_nodes += 1
-                if rc.learning == "sync":
-                    stats.learning_steps += len(pipe.train(rc.steps_per_image))
-                pred = result.prediction
-                last_pred = (ev.t, pred, ev.image)
-                gt = pending_gt.pop(ev.t, None)
-                if gt is not None:
-                    acc, roc = _gt_metrics(pred.traversability, pred.traversable, gt)
-                    stats.pixel_accuracy.append(acc)
-                    stats.auroc.append(roc)
-                if (
-                    rc.overlay_every
-                    and stats.images % rc.overlay_every == 0
-                    and len(stats.overlays) < rc.max_overlays
-                ):
-                    overlay.flush()
-                    overlay.hold(ev.t, f"overlay_{stats.images:05d}.png", ev.image, pred, gt)
-                    stats.overlays.append(overlay.name)
-        overlay.flush()
+            if run.events < skip:
+                run.events += 1
+                if isinstance(ev, ImageEvent):
+                    bar.update(1)
+                continue
+            run.handle(ev)
+        run.overlay.flush()
     finally:
         bar.close()
         reader.close()
-        if rc.learning == "thread":
+        if cfg.replay.learning == "thread":
             pipe.stop_learning()
-            stats.learning_steps = pipe.learner.steps
+            run.stats.learning_steps = pipe.learner.steps
+    stats = run.stats
+    if cfg.replay.learning == "thread":
+        stats.learning_steps = pipe.learner.steps
+    run.snapshot(pipe.mission_time, time.perf_counter() - t0, done=True)
+    metrics = _metrics(log, pipe, stats, reader, run.wall_before + time.perf_counter() - t0)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    pipe.save(out / "checkpoint.pt")
+    return metrics
+
+
+def _metrics(
+    log: str | Path, pipe: WVNPipeline, stats: ReplayStats, reader: LogReader, wall: float
+) -> dict[str, Any]:
+    """The ``metrics.json`` of a replay."""
     metrics: dict[str, Any] = {
         "log": str(log),
         "images": stats.images,
         "odometry_samples": stats.odometry,
         "mission_nodes": len(pipe.mission_graph),
         "supervised_mission_nodes": sum(1 for n in pipe.mission_graph.nodes() if n.supervised),
-        "learning_steps": stats.learning_steps if rc.learning == "sync" else pipe.learner.steps,
+        "learning_steps": stats.learning_steps,
         "threshold": float(pipe.learner.threshold),
         "skipped_images": stats.skipped_images,
         "rejected_inputs": stats.rejected_inputs,
         "skipped_messages": reader.skipped,
         "oversized_messages": dict(reader.oversized),
-        "wall_seconds": time.perf_counter() - t0,
+        "wall_seconds": wall,
         "overlays": stats.overlays,
     }
-    if stats.pixel_accuracy:
-        metrics["pixel_accuracy"] = float(np.mean(stats.pixel_accuracy))
-        finite = [a for a in stats.auroc if np.isfinite(a)]
-        metrics["auroc"] = float(np.mean(finite)) if finite else None
-        metrics["ground_truth_frames"] = len(stats.pixel_accuracy)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    pipe.save(out / "checkpoint.pt")
+    if stats.ground_truth_frames:
+        metrics["pixel_accuracy"] = stats.accuracy_sum / stats.ground_truth_frames
+        metrics["auroc"] = stats.auroc_sum / stats.auroc_frames if stats.auroc_frames else None
+        metrics["ground_truth_frames"] = stats.ground_truth_frames
     return metrics

@@ -437,7 +437,11 @@ class AuxiliaryImage:
         try:
             h, w, near = (float(v) for v in arrays["size_near"])
             T_cam_world = np.asarray(arrays["T_cam_world"], np.float64)
-            aux = cls(arrays["K"], invert(T_cam_world), int(h), int(w), str(arrays["overlap"]), near)
+            overlap = str(arrays["overlap"])
+            if overlap not in ("min", "max", "last"):
+                raise ValueError(f"unknown overlap rule {overlap!r}")
+            rule: Overlap = "min" if overlap == "min" else "max" if overlap == "max" else "last"
+            aux = cls(arrays["K"], invert(T_cam_world), int(h), int(w), rule, near)
             values = np.asarray(arrays["values"], np.float32)
             box = tuple(int(v) for v in arrays["box"])
             keys = np.asarray(arrays["painted_keys"], np.uint8)

@@ -177,7 +177,7 @@ class VolumeLabels:
         """
         try:
             vol = cls(
-                np.asarray(arrays["points"], np.float32).reshape(-1, 3),
+                np.asarray(arrays["points"], np.float64).reshape(-1, 3),
                 np.asarray(arrays["rows"], np.intp),
                 np.asarray(arrays["cols"], np.intp),
             )
