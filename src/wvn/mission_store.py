@@ -289,7 +289,10 @@ class MissionStore:
         path = folder / STORE_NAME
         if not path.is_file():
             raise MissionStoreError(f"no mission to resume in {folder}: {STORE_NAME} not found")
-        conn = cls._connect(path, durable=True)
+        try:
+            conn = cls._connect(path, durable=True)
+        except MissionStoreError as exc:
+            raise MissionStoreError(f"{path} is not a wvn mission store: {exc.__cause__}") from exc
         try:
             meta = {r["key"]: r["value"] for r in conn.execute("SELECT key, value FROM meta")}
         except sqlite3.Error as exc:
@@ -345,10 +348,15 @@ class MissionStore:
         one transaction: after a crash the store holds this snapshot whole or the previous one.
 
         Raises:
+            InputError: ``progress`` is not plain JSON (nothing is written).
             CheckpointError: the learner's state is not finite (nothing is written).
             MissionStoreError: the database cannot be written (the previous snapshot stays).
         """
         t0 = time.perf_counter()
+        try:
+            progress_json = json.dumps(progress or {}, allow_nan=False).encode()
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"snapshot progress must be plain JSON values: {exc}") from exc
         learner = encode_checkpoint(learner_payload(pipe.learner, where=self.path))
         with self._lock:
             rows, removed, relabel, graph = self._graph_rows(pipe)
@@ -358,7 +366,7 @@ class MissionStore:
                 "pipeline": json.dumps(own_json).encode(),
                 "pipeline_arrays": _npz(own_arrays),
                 "graph": _npz(graph),
-                "progress": json.dumps(progress or {}).encode(),
+                "progress": progress_json,
                 "progress_arrays": _npz(arrays or {}, compress=True),
             }
             size = sum(len(v) for v in state.values()) + sum(len(r[2]) for r in relabel)
