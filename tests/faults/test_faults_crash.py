@@ -156,14 +156,14 @@ def test_sigkill_three_times_then_resume_ends_as_the_uninterrupted_run(
     for kill in range(3):
         target += int(rng.integers(5, 8) if kill == 0 else rng.integers(3, 5))
         err = tmp / f"stderr_{kill}.txt"
-        proc = start(args + (["--resume"] if kill else []), err)
+        proc = start([*args, "--resume"] if kill else args, err)
         kill_after(proc, out, target, float(rng.uniform(0.0, 0.4)))
         t_snap = check_intact(out, reference)
         reached = reached_log_time(err)
         if reached is not None:
             lost.append(max(0.0, reached - t_snap))
     print(f"\nmission time lost per kill (log s, as far as the progress bar showed): {lost}")
-    proc = start(args + ["--resume"], tmp / "stderr_final.txt")
+    proc = start([*args, "--resume"], tmp / "stderr_final.txt")
     assert proc.wait(240) == 0, (tmp / "stderr_final.txt").read_text()[-2000:]
 
     got, want = (json.loads((d / "metrics.json").read_text()) for d in (out, ref))

@@ -161,7 +161,7 @@ def test_missing_foreign_and_empty_stores(tmp_path: Path) -> None:
 
 def test_a_failed_snapshot_keeps_the_previous_one(tmp_path: Path) -> None:
     pipe = persisted(tmp_path)
-    with pytest.raises(InputError, match="JSON|serializable"):
+    with pytest.raises(InputError, match="must be plain JSON values"):
         pipe.snapshot({"bad": object()})  # type: ignore[dict-item]
     drive(pipe, 60, 8)
     assert pipe.store is not None
