@@ -70,10 +70,10 @@ class ReplayStats:
     overlays: list[str] = field(default_factory=list)
 
     def skip(self, reason: str) -> None:
-        self.skipped_images[reason] = self.skipped_images.get(reason, 0) + 1
+        _count(self.skipped_images, reason)
 
     def reject(self, reason: str) -> None:
-        self.rejected_inputs[reason] = self.rejected_inputs.get(reason, 0) + 1
+        _count(self.rejected_inputs, reason)
 
     def add_ground_truth(self, accuracy: float, roc: float) -> None:
         """Count one frame compared with the log's ground truth."""
@@ -98,6 +98,15 @@ class ReplayStats:
             return cls(**data)
         except TypeError as exc:
             raise InputError(f"malformed replay counters in the mission store: {exc}") from exc
+
+
+MAX_REASONS = 50
+"""Distinct reasons a replay counts apart; the others are counted under ``"other"``."""
+
+
+def _count(counts: dict[str, int], reason: str) -> None:
+    key = reason if reason in counts or len(counts) < MAX_REASONS else "other"
+    counts[key] = counts.get(key, 0) + 1
 
 
 def _gt_metrics(

@@ -81,6 +81,8 @@ _LATCHED = Qos(
 """QoS of ``/tf_static`` publishers, so that ``ros2 bag play`` latches the static transforms."""
 
 _STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+MAX_KEPT_ERRORS = 100
+"""Decode errors a :class:`LogReader` keeps (the first ones); all are counted."""
 
 
 def _role_topics(topics: TopicsConfig) -> dict[str, Role]:
@@ -267,7 +269,8 @@ class LogReader(Iterator[Event]):
         path: the log file or directory read.
         counts: messages in the log per wvn topic (0 for optional topics the log lacks).
         skipped: messages skipped so far (``on_error="skip"``).
-        errors: the :class:`MessageDecodeError` of each skipped message.
+        errors: the :class:`MessageDecodeError` of the first :data:`MAX_KEPT_ERRORS` skipped
+            messages (``skipped`` counts them all; a long log stays bounded).
         oversized: messages dropped per topic for being larger than
             ``limits.max_message_bytes`` (not decoded; a warning is logged per topic).
     """
@@ -293,6 +296,7 @@ class LogReader(Iterator[Event]):
         self._roles = _role_topics(topics)
         self.skipped = 0
         self.errors: list[MessageDecodeError] = []
+        self._warned: set[str] = set()
         self.limits = limits or LimitsConfig()
         self.oversized: dict[str, int] = {}
         reader = _open(self.path)
@@ -383,14 +387,16 @@ class LogReader(Iterator[Event]):
             err.__cause__ = exc
             if self.on_error == "raise":
                 return err
-            if not any(e.topic == conn.topic for e in self.errors):
+            if conn.topic not in self._warned:
+                self._warned.add(conn.topic)
                 logger.warning(
                     "skipping undecodable message (more on this topic are logged at DEBUG): %s", err
                 )
             else:
                 logger.debug("skipping undecodable message: %s", err)
             self.skipped += 1
-            self.errors.append(err)
+            if len(self.errors) < MAX_KEPT_ERRORS:
+                self.errors.append(err)
             return []
 
     def __next__(self) -> Event:
