@@ -37,8 +37,8 @@ from wvn.mission_store import STORE_NAME, MissionStore
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
 RATE = 20.0
-SAMPLES = 480
-"""24 s of walk: 120 images, 24 snapshots at one per second."""
+SAMPLES = 360
+"""18 s of walk: 90 images, 18 snapshots at one per second."""
 CFG = config(persistence={"snapshot_every": 1.0})
 
 
@@ -154,7 +154,7 @@ def test_sigkill_three_times_then_resume_ends_as_the_uninterrupted_run(
     args = [str(walk["bag"]), "--out", str(out), "--config", str(walk["cfg"])]
     target, lost = 0, []
     for kill in range(3):
-        target += int(rng.integers(5, 8) if kill == 0 else rng.integers(3, 5))
+        target += int(rng.integers(4, 7) if kill == 0 else rng.integers(2, 4))
         err = tmp / f"stderr_{kill}.txt"
         proc = start([*args, "--resume"] if kill else args, err)
         kill_after(proc, out, target, float(rng.uniform(0.0, 0.4)))

@@ -182,6 +182,8 @@ def _node(graph: MissionGraph, i: int, T: np.ndarray, seg: np.ndarray) -> Missio
 
 
 def test_mission_graph_keeps_relabel_state_until_freeze_or_eviction() -> None:
+    """Eviction takes the oldest frozen node first (it can never be relabelled), else the
+    oldest node; its relabel state goes with it."""
     g = MissionGraph(GraphConfig(max_mission_nodes=2))
     seg = np.zeros((H, W), np.int64)
     a, b = _node(g, 0, pose(0.0), seg), _node(g, 1, pose(1.0), seg)
@@ -195,8 +197,11 @@ def test_mission_graph_keeps_relabel_state_until_freeze_or_eviction() -> None:
     assert g.relabel_state(b) is None
     g.set_relabel_state(b, img)  # ignored: frozen
     assert g.relabel_state(b) is None
-    _node(g, 2, pose(2.0), seg)  # evicts a
-    assert g.relabel_state(a) is None and g.memory_bytes() < base + H * W * 4
+    c = _node(g, 2, pose(2.0), seg)  # evicts b, the oldest frozen node, before the older a
+    assert g.get(b.id) is None and g.relabel_state(a) is img
+    _node(g, 3, pose(3.0), seg)  # none frozen: evicts the oldest, a, with its state
+    assert g.get(a.id) is None and g.relabel_state(a) is None and g.get(c.id) is c
+    assert g.memory_bytes() < base + H * W * 4
 
 
 @pytest.mark.parametrize("overlap", ["min", "last"])

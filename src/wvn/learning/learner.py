@@ -494,7 +494,8 @@ class Learner:
                     "confidence": self.confidence.state_dict(),
                     "threshold": self._threshold,
                     "steps": self._steps,
-                    "history": list(self._history),
+                    # one tensor, not a list of floats: cheap to save, hash and check finite
+                    "history": torch.tensor(list(self._history), dtype=torch.float64),
                     "threshold_updates": self._threshold_updates,
                     "rng": self._rng.bit_generator.state,
                     "dropout_rng": self._dropout_rng.get_state(),
@@ -537,7 +538,10 @@ class Learner:
                 dropout_rng.set_state(state["dropout_rng"])
             threshold = float(state["threshold"])
             steps = int(state["steps"])
-            history = deque((float(v) for v in state["history"]), maxlen=lc.max_history)
+            raw = state["history"]
+            flat = raw.tolist() if isinstance(raw, Tensor) and raw.ndim == 1 else raw
+            values = [float(v) for v in flat]
+            history = deque(values, maxlen=lc.max_history)
             updates = int(state.get("threshold_updates", int(steps >= lc.threshold_update_every)))
             ema = None
             if lc.ema > 0:  # a checkpoint written without an average starts one from the model
