@@ -151,8 +151,6 @@ class Soak:
         self.db = folder / "mission" / STORE_NAME
         self.windows: list[Window] = []
         self.drops: dict[str, int] = {}
-        self.snapshot_costs: list[tuple[int, float]] = []
-        """``(nodes written, ms)`` of every snapshot (one per ``--snapshot-every`` s)."""
         self._reset_window()
 
     def _reset_window(self) -> None:
@@ -186,7 +184,6 @@ class Soak:
             info = self.pipe.snapshot({"sample": i}, mission_t=t)
             self._snap_ms.append(1e3 * info.seconds)
             self._written += info.written
-            self.snapshot_costs.append((info.written, 1e3 * info.seconds))
         t0 = time.perf_counter()
         try:
             self.pipe.add_image(t, image, CAMERA, T)
@@ -274,9 +271,6 @@ def summarize(soak: Soak) -> dict[str, Any]:
     written = sum(w.nodes_written for w in ws)
     n_snap = sum(w.snapshots for w in ws)
     image_ms = float(np.median([w.image_ms_p50 for w in ws]))
-    # snapshot ms = fixed + per_node * nodes written (least squares over every snapshot)
-    costs = np.array(soak.snapshot_costs, np.float64)
-    per_node, fixed = np.polyfit(costs[:, 0], costs[:, 1], 1) if len(costs) > 2 else (0.0, 0.0)
     train_ms = float(np.median([w.train_ms_p50 for w in ws]))
     return {
         "simulated_minutes": ws[-1].sim_s / 60.0,
@@ -299,8 +293,6 @@ def summarize(soak: Soak) -> dict[str, Any]:
         "snapshots": n_snap,
         "snapshot_ms_mean": snap_ms,
         "nodes_written": written,
-        "snapshot_ms_fit_fixed": float(fixed),
-        "snapshot_ms_fit_per_written_node": float(per_node),
         "written_nodes_per_snapshot_mean": written / max(n_snap, 1),
         "snapshot_percent_of_loop_time": 100.0
         * snap_ms
@@ -311,6 +303,24 @@ def summarize(soak: Soak) -> dict[str, Any]:
         "drops_total": sum(soak.drops.values()),
         "learning_steps": soak.pipe.learner.steps,
         "max_rss_mb_getrusage": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def per_node_cost(soak: Soak, folder: Path, repeats: int = 3) -> dict[str, float]:
+    """Persistence cost per mission node: a snapshot of the whole graph into a fresh store
+    (every node written) against one that writes no node (nothing changed), medians."""
+    full, none = [], []
+    for k in range(repeats):
+        soak.pipe.persist(folder / f"cost_{k}", auto=False)
+        full.append(soak.pipe.snapshot().seconds)
+        none.append(soak.pipe.snapshot().seconds)
+    n = len(soak.pipe.mission_graph)
+    t_full, t_none = float(np.median(full)), float(np.median(none))
+    return {
+        "snapshot_ms_no_node_written": 1e3 * t_none,
+        "snapshot_ms_all_nodes_written": 1e3 * t_full,
+        "nodes_in_full_snapshot": n,
+        "persistence_ms_per_node": 1e3 * (t_full - t_none) / max(n, 1),
     }
 
 
@@ -334,6 +344,11 @@ def main() -> None:
             print(_HEADER, flush=True)
         soak.run()
         summary = summarize(soak)
+        summary.update(per_node_cost(soak, Path(folder)))
+        image_step = summary["image_ms_p50"] + summary["train_ms_p50"]
+        summary["persistence_percent_of_step_per_node"] = (
+            100.0 * summary["persistence_ms_per_node"] / image_step
+        )
     print(json.dumps(summary, indent=2))
     if args.json is not None:
         result = {"args": vars(args) | {"json": str(args.json)}, "summary": summary,
