@@ -186,7 +186,9 @@ class MissionGraph:
     """All mission nodes, spaced by ``cfg.d_mis``, in insertion order.
 
     Keeps an index of the valid nodes (>= 1 nonzero label) for O(k) sampling, and of the nodes not
-    yet frozen. Evicts the oldest node beyond ``cfg.max_mission_nodes`` when that is set.
+    yet frozen. Beyond ``cfg.max_mission_nodes`` (when set) it evicts the oldest frozen node,
+    else the oldest node. Each node has a revision, bumped whenever it changes, so that mission
+    persistence writes only what changed (:mod:`wvn.mission_store`).
     """
 
     def __init__(self, cfg: GraphConfig) -> None:
