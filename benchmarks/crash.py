@@ -4,9 +4,11 @@ Writes a bag of the soak world (``soak.py``: the circle route, 20 Hz odometry, 5
 :class:`wvn.io.BagWriter`, replays it once uninterrupted, then replays it again killing the
 process with SIGKILL ``--kills`` times (each a random delay after a random number of snapshots)
 and resuming it after each kill. For every kill it reports how much mission was lost: the log
-time the run had reached (its progress bar) minus the time of the snapshot it resumed from, and
-the mission nodes of the uninterrupted run in that gap. At the end it checks that the resumed
-run's model and counters equal the uninterrupted run's.
+time the run had reached minus the time of the snapshot it resumed from, and
+the mission nodes of the uninterrupted run in that gap. The log time reached at the kill is
+estimated from the wall time since the last snapshot and the replay rate over the last five
+snapshots (the store records both); the progress bar's last value is printed too but lags. At
+the end it checks that the resumed run's model and counters equal the uninterrupted run's.
 
 Usage:
     python benchmarks/crash.py [--seconds 40] [--kills 3] [--snapshot-every 1] [--json out.json]
@@ -88,7 +90,19 @@ def last_snapshot_time(out: Path) -> float:
     return float(last["mission_t"])
 
 
+def log_rate(out: Path) -> tuple[float, float]:
+    """Wall time of the last snapshot, and log seconds replayed per wall second over the last
+    five snapshots (from the store's ``snapshots`` table)."""
+    with sqlite3.connect(out / STORE_NAME) as conn:
+        rows = conn.execute(
+            "SELECT mission_t, wall FROM snapshots ORDER BY seq DESC LIMIT 5"
+        ).fetchall()
+    (t1, w1), (t0, w0) = rows[0], rows[-1]
+    return w1, (t1 - t0) / (w1 - w0) if w1 > w0 else float("nan")
+
+
 def reached(stderr: Path) -> float | None:
+    """The last log time the progress bar showed (it lags: a lower bound)."""
     found = re.findall(r"log t=([0-9.]+) s", stderr.read_text(errors="replace"))
     return float(found[-1]) if found else None
 
@@ -104,18 +118,21 @@ def kill_once(args: list[str], out: Path, target: int, delay: float, err: Path) 
     time.sleep(delay)
     if proc.poll() is not None:
         raise SystemExit("wvn run finished before the kill; use a longer --seconds")
+    killed_at = time.time()
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     with sqlite3.connect(out / STORE_NAME) as conn:
         intact = conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     t_snap = last_snapshot_time(out)
     t_reached = reached(err)
+    wall_last, rate = log_rate(out)
     return {
         "wall_s_alive": time.perf_counter() - t0,
         "killed_after_snapshot": target,
         "resumes_from_log_t": t_snap,
         "reached_log_t": t_reached,
-        "lost_log_s": None if t_reached is None else max(0.0, t_reached - t_snap),
+        "lost_log_s": (killed_at - wall_last) * rate,
+        "lost_log_s_progress_bar": None if t_reached is None else max(0.0, t_reached - t_snap),
         "sqlite_integrity_ok": intact,
     }
 
@@ -148,9 +165,9 @@ def main() -> None:
             run_args = [*args, "--resume"] if k else args
             kill = kill_once(run_args, tmp / "run", target, float(rng.uniform(0, 1)),
                              tmp / f"err{k}.txt")  # fmt: skip
-            if kill["reached_log_t"] is not None:
-                gap = (node_t >= kill["resumes_from_log_t"]) & (node_t < kill["reached_log_t"])
-                kill["mission_nodes_lost"] = int(gap.sum())
+            lost_until = kill["resumes_from_log_t"] + kill["lost_log_s"]
+            gap = (node_t >= kill["resumes_from_log_t"]) & (node_t < lost_until)
+            kill["mission_nodes_lost"] = int(gap.sum())
             kills.append(kill)
             print(json.dumps(kill), flush=True)
         t0 = time.perf_counter()
@@ -168,7 +185,7 @@ def main() -> None:
             np.array_equal(x.predict(probe).traversability, y.predict(probe).traversability)
             and x.learner.history == y.learner.history
         )
-    lost = [k["lost_log_s"] for k in kills if k["lost_log_s"] is not None]
+    lost = [k["lost_log_s"] for k in kills]
     summary = {
         "bag_seconds": a.seconds,
         "snapshot_every_s": a.snapshot_every,

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import sqlite3
 import subprocess
@@ -96,15 +95,9 @@ def kill_after(proc: subprocess.Popen[bytes], out: Path, target: int, delay: flo
     assert proc.wait(30) == -signal.SIGKILL
 
 
-def reached_log_time(stderr: Path) -> float | None:
-    """The last log time the progress bar of a killed run showed."""
-    found = re.findall(r"log t=([0-9.]+) s", stderr.read_text(errors="replace"))
-    return float(found[-1]) if found else None
-
-
-def check_intact(out: Path, reference: WVNPipeline) -> float:
+def check_intact(out: Path, reference: WVNPipeline) -> None:
     """The store after a kill: SQLite-intact, its snapshot loads, and it holds exactly the
-    uninterrupted run's mission nodes up to the snapshot's time. Returns that time."""
+    uninterrupted run's mission nodes up to the snapshot's time."""
     with sqlite3.connect(out / STORE_NAME) as conn:
         assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     store = MissionStore.open(out)
@@ -129,7 +122,6 @@ def check_intact(out: Path, reference: WVNPipeline) -> float:
         pipe.close()
         assert pipe.store is not None
         pipe.store.close()
-    return t_snap
 
 
 @pytest.fixture(scope="module")
@@ -152,17 +144,13 @@ def test_sigkill_three_times_then_resume_ends_as_the_uninterrupted_run(
     reference = WVNPipeline.resume(ref, auto=False)
     out = tmp / "killed"
     args = [str(walk["bag"]), "--out", str(out), "--config", str(walk["cfg"])]
-    target, lost = 0, []
+    target = 0
     for kill in range(3):
         target += int(rng.integers(4, 7) if kill == 0 else rng.integers(2, 4))
         err = tmp / f"stderr_{kill}.txt"
         proc = start([*args, "--resume"] if kill else args, err)
         kill_after(proc, out, target, float(rng.uniform(0.0, 0.4)))
-        t_snap = check_intact(out, reference)
-        reached = reached_log_time(err)
-        if reached is not None:
-            lost.append(max(0.0, reached - t_snap))
-    print(f"\nmission time lost per kill (log s, as far as the progress bar showed): {lost}")
+        check_intact(out, reference)
     proc = start([*args, "--resume"], tmp / "stderr_final.txt")
     assert proc.wait(240) == 0, (tmp / "stderr_final.txt").read_text()[-2000:]
 
