@@ -5,6 +5,7 @@ hostile or missing store is refused with a clear error; what a long mission keep
 from __future__ import annotations
 
 import io
+import json
 import pickle
 import sqlite3
 from pathlib import Path
@@ -174,3 +175,13 @@ def test_learner_history_is_bounded() -> None:
     pipe = trained(config(learning={"max_history": 5}))
     assert pipe.learner.steps > 5 and len(pipe.learner.history) == 5
     assert MissionStore is not None
+
+
+def test_out_of_range_filter_state_is_refused(tmp_path: Path) -> None:
+    persisted(tmp_path)
+    with sqlite3.connect(tmp_path / "m" / STORE_NAME) as db:
+        own = json.loads(db.execute("SELECT data FROM state WHERE key = 'pipeline'").fetchone()[0])
+        own["scorer"]["P"] = -1.0
+        db.execute("UPDATE state SET data = ? WHERE key = 'pipeline'", (json.dumps(own).encode(),))
+    with pytest.raises(MissionStoreError, match="scorer state is not finite or out of range"):
+        WVNPipeline.resume(tmp_path / "m")

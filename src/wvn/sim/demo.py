@@ -669,8 +669,9 @@ def _losses(
             "w_trav L_trav": [cfg.learning.w_trav * r.trav for r in results],
             "w_reco L_reco": [cfg.learning.w_reco * r.reco for r in results],
         }
-    history = pipe.learner.history
-    return list(range(1, len(history) + 1)), {"total": history}
+    history = pipe.learner.history  # the last learning.max_history steps
+    first = pipe.learner.steps - len(history) + 1
+    return list(range(first, first + len(history))), {"total": history}
 
 
 def _write_overlays(out: Path, dc: DemoConfig, evaluate: _Evaluator) -> list[str]:

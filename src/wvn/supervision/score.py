@@ -70,6 +70,13 @@ def traversability_from_error(v_error: ArrayLike, k: float, v_thr: float) -> NDA
     return np.asarray(0.5 * (1.0 + np.tanh(0.5 * x)))
 
 
+def _number(value: object) -> float:
+    """``value`` as a float; :class:`TypeError` unless it is a real number (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(f"expected a number, got {type(value).__name__} {value!r}")
+    return float(value)
+
+
 class KalmanFilter1D:
     """Scalar Kalman filter with a random-walk state model (identity process and measurement).
 
@@ -185,13 +192,13 @@ class TraversabilityScorer:
             InputError: a value is missing or not finite (the scorer is unchanged then).
         """
         try:
-            x, P, raw, score = (float(state[k]) for k in ("x", "P", "raw_error", "score"))  # type: ignore[arg-type]
-            t_last = state["t_last"]
-            t = None if t_last is None else float(t_last)
+            x, P, raw, score = (_number(state[k]) for k in ("x", "P", "raw_error", "score"))
+            t = None if state["t_last"] is None else _number(state["t_last"])
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"malformed traversability scorer state: {exc!r}") from exc
-        if not all(np.isfinite(v) for v in (x, P, raw, score, 0.0 if t is None else t)):
-            raise InputError(f"traversability scorer state is not finite: {state}")
+        finite = all(np.isfinite(v) for v in (x, P, raw, score, 0.0 if t is None else t))
+        if not (finite and P >= 0.0 and 0.0 <= score <= 1.0):
+            raise InputError(f"traversability scorer state is not finite or out of range: {state}")
         self._kf.x, self._kf.P, self._t_last = x, P, t
         self.raw_error, self.score = raw, score
 
