@@ -17,7 +17,8 @@ percentiles, prediction rate at the start and at the end, snapshot cost, and dro
 Usage:
     python benchmarks/soak.py --minutes 15                 # the long run (wall-clock minutes)
     python benchmarks/soak.py --minutes 3 --max-nodes 1500 # the short one
-    python benchmarks/soak.py --minutes 3 --json soak.json
+    python benchmarks/soak.py --minutes 3 --json soak.json --plot soak.png
+    python benchmarks/soak.py --plot-from soak.json --plot soak.png  # plot an earlier result
 """
 
 from __future__ import annotations
@@ -324,6 +325,35 @@ def per_node_cost(soak: Soak, folder: Path, repeats: int = 3) -> dict[str, float
     }
 
 
+def plot(result: dict[str, Any], path: Path) -> None:
+    """RSS and mission nodes over simulated time, and step times, from a ``--json`` result."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    samples = result["samples"]
+    minutes = [w["sim_s"] / 60.0 for w in samples]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    top.plot(minutes, [w["rss_mb"] for w in samples], "o-", label="process RSS")
+    top.set_ylabel("RSS, MB")
+    nodes = top.twinx()
+    nodes.plot(minutes, [w["nodes"] for w in samples], "s--", color="tab:green", label="nodes")
+    nodes.set_ylabel("mission nodes", color="tab:green")
+    nodes.set_ylim(0, 1.6 * max(w["nodes"] for w in samples))  # below the RSS curve
+    top.set_title("soak: memory and mission graph size")
+    series = {"image_ms_p50": "image p50", "image_ms_p95": "image p95",
+              "train_ms_p50": "learning p50", "snapshot_ms_mean": "snapshot"}  # fmt: skip
+    for key, label in series.items():
+        bottom.plot(minutes, [w[key] for w in samples], label=label)
+    bottom.set_xlabel("simulated minutes")
+    bottom.set_ylabel("ms")
+    bottom.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=3.0, help="wall-clock minutes to run")
@@ -336,7 +366,15 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     p.add_argument("--quiet", action="store_true", help="no table while running")
+    p.add_argument("--plot", type=Path, default=None, help="also plot the samples to this PNG")
+    p.add_argument(
+        "--plot-from", type=Path, default=None, metavar="JSON", help="only plot a --json result"
+    )
     args = p.parse_args()
+    if args.plot_from is not None:
+        target = args.plot or args.plot_from.with_suffix(".png")
+        plot(json.loads(args.plot_from.read_text()), target)
+        return
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="wvn-soak-") as folder:
         soak = Soak(args, Path(folder))
@@ -354,6 +392,8 @@ def main() -> None:
         result = {"args": vars(args) | {"json": str(args.json)}, "summary": summary,
                   "samples": [asdict(w) for w in soak.windows]}  # fmt: skip
         args.json.write_text(json.dumps(result, indent=2))
+    if args.plot is not None:
+        plot({"samples": [asdict(w) for w in soak.windows]}, args.plot)
 
 
 if __name__ == "__main__":
