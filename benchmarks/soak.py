@@ -73,6 +73,13 @@ def rss_mb() -> float:
     return float("nan")
 
 
+def _malloc_trim() -> None:
+    """Hand the heap's free memory back to the system (glibc), so that RSS counts live memory."""
+    import ctypes
+
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
 class World:
     """The circle route and the image seen along it."""
 
@@ -200,6 +207,8 @@ class Soak:
         def pct(values: list[float], q: float) -> float:
             return float(np.percentile(values, q)) if values else float("nan")
 
+        if self.args.malloc_trim:
+            _malloc_trim()
         graph = self.pipe.mission_graph
         store = sum(p.stat().st_size for p in self.db.parent.glob(STORE_NAME + "*"))
         w = Window(
@@ -366,6 +375,12 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     p.add_argument("--quiet", action="store_true", help="no table while running")
+    p.add_argument(
+        "--malloc-trim",
+        action="store_true",
+        help="call glibc malloc_trim(0) before each RSS sample: RSS then counts live memory, "
+        "not free heap memory the allocator kept",
+    )
     p.add_argument("--plot", type=Path, default=None, help="also plot the samples to this PNG")
     p.add_argument(
         "--plot-from", type=Path, default=None, metavar="JSON", help="only plot a --json result"
