@@ -43,6 +43,7 @@ import copy
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -232,7 +233,7 @@ class Learner:
         self._threshold_updates = 0
         self._ema = self._average_of(self.model) if lc.ema > 0 else None
         self._steps = 0
-        self._history: list[float] = []
+        self._history: deque[float] = deque(maxlen=lc.max_history)
         self._publish()
 
     def _optimizer(self, model: TraversabilityNet) -> torch.optim.Optimizer:
@@ -288,7 +289,7 @@ class Learner:
 
     @property
     def history(self) -> list[float]:
-        """Total loss of every step so far (a copy)."""
+        """Total loss of the last ``learning.max_history`` steps, oldest first (a copy)."""
         return list(self._history)
 
     # --- one step -------------------------------------------------------------------------------
@@ -523,7 +524,9 @@ class Learner:
                     "confidence": self.confidence.state_dict(),
                     "threshold": self._threshold,
                     "steps": self._steps,
-                    "history": list(self._history),
+                    # one tensor, not a list of floats: cheap to save, hash and check finite
+                    "history": torch.tensor(list(self._history), dtype=torch.float64),
+                    "threshold_updates": self._threshold_updates,
                     "rng": self._rng.bit_generator.state,
                     "dropout_rng": self._dropout_rng.get_state(),
                     "ema": None if self._ema is None else self._ema.state_dict(),
@@ -565,7 +568,11 @@ class Learner:
                 dropout_rng.set_state(state["dropout_rng"])
             threshold = float(state["threshold"])
             steps = int(state["steps"])
-            history = [float(v) for v in state["history"]]
+            raw = state["history"]
+            flat = raw.tolist() if isinstance(raw, Tensor) and raw.ndim == 1 else raw
+            values = [float(v) for v in flat]
+            history = deque(values, maxlen=lc.max_history)
+            updates = int(state.get("threshold_updates", int(steps >= lc.threshold_update_every)))
             ema = None
             if lc.ema > 0:  # a checkpoint written without an average starts one from the model
                 ema = self._average_of(model)
@@ -579,5 +586,5 @@ class Learner:
             self._rng = rng
             self._dropout_rng = dropout_rng
             self._threshold, self._steps, self._history = threshold, steps, history
-            self._threshold_updates = int(steps >= lc.threshold_update_every)
+            self._threshold_updates = updates
             self._publish()
