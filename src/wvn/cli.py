@@ -1,4 +1,5 @@
-"""Command line: ``wvn demo``, ``wvn record``, ``wvn run LOG``, ``wvn bench``, ``wvn config``.
+"""Command line: ``wvn demo``, ``wvn record``, ``wvn run LOG``, ``wvn bench``, ``wvn config``,
+``wvn eval STUDY`` (the paper's offline studies, :mod:`wvn.eval.studies`).
 
 Each subcommand is one typed function returning an exit code. Options that are parameters of the
 system come from the configuration, not from flags of their own. The configuration is built in
@@ -319,6 +320,26 @@ def _add_config(sub: Any) -> None:
     cfg.set_defaults(func=_cmd_config)
 
 
+def _add_eval(sub: Any) -> None:
+    from wvn.eval.studies.runner import add_arguments
+
+    ev = sub.add_parser(
+        "eval",
+        help="rerun the paper's offline studies (Tab. II-IV, Fig. 9-10) on the worlds and RUGD",
+        description="Tables (markdown), numbers (JSON) and figures (PNG) of a study in --out; "
+        "see docs/STUDIES.md.",
+    )
+    _common(ev)
+    add_arguments(ev)
+    ev.set_defaults(func=_cmd_eval)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from wvn.eval.studies.runner import run
+
+    return run(args, _layers(args))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="wvn",
@@ -328,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"wvn {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_demo, _add_record, _add_run, _add_bench, _add_config):
+    for add in (_add_demo, _add_record, _add_run, _add_bench, _add_config, _add_eval):
         add(sub)
     return parser
 

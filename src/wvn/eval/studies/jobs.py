@@ -1,0 +1,402 @@
+"""The studies' independent jobs and what each computes (the paper's section V-C).
+
+A job is one (study, dataset, fold, seed) unit: it reads its cached :class:`SegmentData`, trains
+and scores, and returns plain rows. Jobs share nothing, set one torch thread and seed everything
+they draw from ``seed`` (``learning.seed``, the forest's and the subsample's ``random_state``),
+so a job's rows are the same in any process and in any order.
+
+Splits. A world (one recording): the first ``train_fraction`` of the demonstration's mission
+nodes train, the rest validate (*SELF*), the held-out views test (*GT*), like the paper's
+80 % / 20 % of its training sequence and its separately recorded test frames. RUGD: leave one
+sequence out (:mod:`wvn.eval.offline`); no validation frames, so no *SELF*.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from wvn.config import WVNConfig, config_to_dict, load_config_dict, merge_dicts
+from wvn.errors import InputError
+from wvn.eval.studies.data import FRAME_NODE, FRAME_VIEW, SegmentData, featurize_rugd, featurize_world
+from wvn.eval.studies.models import (
+    CLASSICAL_METHODS,
+    Fitted,
+    WvnModel,
+    fit_classical,
+    train_wvn,
+)
+from wvn.eval.studies.scoring import best_row, gt_scores, horizon_accuracy, self_accuracy
+
+__all__ = [
+    "OBJECTIVES",
+    "RUGD",
+    "STUDIES",
+    "Job",
+    "StudyParams",
+    "Split",
+    "backbone_variant",
+    "data_jobs",
+    "run_job",
+    "split_of",
+    "study_jobs",
+]
+
+STUDIES = ("methods", "objective", "features", "adaptation", "speed")
+"""The studies in the paper's order (Tab. II, III, IV, Fig. 9, Fig. 10)."""
+
+RUGD = "rugd"
+"""Dataset name of the real RUGD frames (leave one sequence out)."""
+
+OBJECTIVES: dict[str, dict[str, Any]] = {
+    "trav": {"objective": "trav"},
+    "fixed": {"objective": "wvn", "threshold": "fixed", "fixed_threshold": 0.5},
+    "anomaly": {"objective": "anomaly"},
+    "wvn": {"objective": "wvn"},
+    "wvn_roc": {"objective": "wvn", "threshold": "adaptive"},
+}
+"""Tab. III's columns as ``learning`` overrides: traversability only, fixed threshold 0.5,
+anomaly only, the full method with the configuration's adaptive threshold rule (default the
+log-odds midpoint) and with the paper's ROC-at-FPR rule."""
+
+
+@dataclass(frozen=True)
+class StudyParams:
+    """Sizes of the studies (each one a flag of ``wvn eval``; :data:`QUICK` for ``--quick``)."""
+
+    seeds: int = 5
+    """Model seeds per dataset (``learning.seed`` 0..N-1; the paper's 5)."""
+    world_seed: int = 0
+    """World seed of every world's recording (a tuning seed of every world)."""
+    steps: int = 1000
+    """Learning steps of every MLP (the paper's 1000)."""
+    train_fraction: float = 0.8
+    """Share of the demonstration (mission nodes in time order) that trains; the rest validates."""
+    max_train_segments: int = 0
+    """At most this many training segments (drawn per seed) for the forest and SVMs; 0: all."""
+    rf_trees: int = 100
+    """Trees of the random forest."""
+    adapt_steps: int = 100
+    """Learning steps of the short online adaptation in the target world (Fig. 9)."""
+    adapt_fraction: float = 0.2
+    """Share of the target world's demonstration (its first nodes) the adaptation sees."""
+    speed_steps: int = 300
+    """Learning steps of the speed study (Fig. 10)."""
+    speed_every: int = 2
+    """The speed study scores every this many steps (the paper's 2)."""
+    speed_fractions: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+    """Shares of the training demonstration used by the speed study (its first nodes)."""
+    backbones: tuple[str, ...] = (
+        "efficientnet_lite0", "efficientnet_lite1", "efficientnet_lite2", "classical",
+        "efficientnet_lite2:random",
+    )  # fmt: skip
+    """Backbones of the feature study (``NAME:random``: random weights, the control)."""
+    rugd_root: str | None = "../shared/data/rugd"
+    """RUGD frames (rows of Tab. II-IV); ``None`` or a missing folder: worlds only."""
+    cache_dir: str = "out/eval_cache"
+    """Cache of recordings and features."""
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1 or self.steps < 1 or self.speed_steps < 1 or self.speed_every < 1:
+            raise InputError("seeds, steps, speed_steps and speed_every must be >= 1")
+        if not 0.0 < self.train_fraction < 1.0 or not 0.0 < self.adapt_fraction <= 1.0:
+            raise InputError(
+                f"train_fraction must lie in (0, 1) and adapt_fraction in (0, 1], got "
+                f"{self.train_fraction} and {self.adapt_fraction}"
+            )
+        if not self.speed_fractions or any(not 0.0 < f <= 1.0 for f in self.speed_fractions):
+            raise InputError(f"speed_fractions must lie in (0, 1], got {self.speed_fractions}")
+
+
+QUICK_PARAMS: dict[str, Any] = {
+    "seeds": 2, "steps": 20, "max_train_segments": 400, "rf_trees": 10, "adapt_steps": 10,
+    "speed_steps": 10, "speed_every": 2, "speed_fractions": (0.5, 1.0),
+    "backbones": ("classical", "efficientnet_lite0:random"),
+}  # fmt: skip
+"""``--quick``: tiny sizes of every study."""
+
+QUICK_CONFIG: dict[str, Any] = {
+    "sim": {"demo_duration": 8.0, "texture_size": 256, "image_height": 64, "image_width": 64,
+            "n_held_out": 4},
+    "backbone": {"input_size": [64, 64], "name": "classical", "layers": [3]},
+    "segmentation": {"n_segments": 30},
+    "learning": {"hidden": [32, 8]},
+}  # fmt: skip
+"""``--quick``: a tiny renderer, backbone and network (CI)."""
+
+
+def backbone_variant(cfg_dict: dict[str, Any], variant: str) -> tuple[dict[str, Any], bool]:
+    """The configuration of backbone ``variant`` (``NAME`` or ``NAME:random``) and whether its
+    weights are random."""
+    name, _, flag = variant.partition(":")
+    if flag not in ("", "random"):
+        raise InputError(f"backbone variant must be NAME or NAME:random, got {variant!r}")
+    d = merge_dicts(cfg_dict, {"backbone": {"name": name}})
+    if name == "classical":
+        d = merge_dicts(d, {"backbone": {"layers": [3]}})
+    return d, flag == "random"
+
+
+# --- data ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Job:
+    """One independent unit of work (``kind``: ``record``, ``extract`` or a study)."""
+
+    kind: str
+    dataset: str
+    """A world preset or :data:`RUGD`."""
+    config: dict[str, Any]
+    params: StudyParams
+    fold: int = -1
+    """RUGD: the held-out sequence's index; worlds: -1."""
+    seed: int = 0
+    variant: str = ""
+    """Backbone variant (features jobs and the feature study)."""
+    worlds: tuple[str, ...] = field(default_factory=tuple)
+    """The adaptation study's worlds."""
+
+
+def load_data(dataset: str, cfg_dict: dict[str, Any], p: StudyParams, variant: str = "") -> SegmentData:
+    """The cached :class:`SegmentData` of ``dataset`` (built when missing)."""
+    d, random_init = backbone_variant(cfg_dict, variant) if variant else (cfg_dict, False)
+    cfg = load_config_dict(d)
+    cache = Path(p.cache_dir)
+    if dataset == RUGD:
+        if p.rugd_root is None:
+            raise InputError("RUGD was asked for but no RUGD folder is set")
+        return featurize_rugd(cfg, Path(p.rugd_root), cache, random_init)
+    return featurize_world(cfg, dataset, p.world_seed, cache, random_init)
+
+
+def rugd_available(p: StudyParams) -> bool:
+    return p.rugd_root is not None and Path(p.rugd_root).is_dir()
+
+
+def data_jobs(
+    study: str, worlds: Sequence[str], cfg: WVNConfig, p: StudyParams
+) -> tuple[list[Job], list[Job]]:
+    """The recordings, then the feature extractions ``study`` needs (two lists: the second
+    reads what the first writes)."""
+    d = config_to_dict(cfg)
+    variants = list(p.backbones) if study == "features" else [""]
+    record = [Job("record", w, d, p) for w in worlds]
+    datasets = list(worlds) + ([RUGD] if study in ("methods", "objective", "features")
+                               and rugd_available(p) else [])  # fmt: skip
+    feats = [Job("extract", ds, d, p, variant=v) for ds in datasets for v in variants]
+    return record, feats
+
+
+# --- splits -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Split:
+    train: NDArray[np.int64]
+    val: NDArray[np.int64]
+    test: NDArray[np.int64]
+    horizon_row: int
+
+
+def split_of(data: SegmentData, fold: int, train_fraction: float) -> Split:
+    """The training, validation and test frames of a world (``fold < 0``) or of RUGD fold
+    ``fold`` (its sequence held out)."""
+    if fold < 0:
+        nodes = data.frames_of(FRAME_NODE)
+        n = max(1, min(len(nodes) - 1, int(round(train_fraction * len(nodes)))))
+        test = data.frames_of(FRAME_VIEW)
+        return Split(nodes[:n], nodes[n:], test, data.horizon_row)
+    test = np.flatnonzero(data.group == fold)
+    train = np.flatnonzero(data.group != fold)
+    if test.size == 0:
+        raise InputError(f"fold {fold} has no frame (groups {data.group_names})")
+    return Split(train, np.zeros(0, np.int64), test, best_row(data, train))
+
+
+def folds_of(dataset: str, cfg_dict: dict[str, Any], p: StudyParams) -> list[int]:
+    if dataset != RUGD:
+        return [-1]
+    return list(range(len(load_data(RUGD, cfg_dict, p).group_names)))
+
+
+# --- scoring ------------------------------------------------------------------------------------
+
+
+def _scores(data: SegmentData, split: Split, model: Any) -> dict[str, float]:
+    rows_t = data.segments_of(split.test)
+    fit: Fitted = model.predict(rows_t)
+    out = gt_scores(data, rows_t, fit)
+    rows_v = data.segments_of(split.val)
+    out["self_accuracy"] = self_accuracy(data, rows_v, model.predict(rows_v)) if rows_v.size else float("nan")
+    out["horizon"] = horizon_accuracy(data, split.test, split.horizon_row)
+    return out
+
+
+def _seeded(cfg_dict: dict[str, Any], seed: int, learning: dict[str, Any] | None = None) -> WVNConfig:
+    return load_config_dict(merge_dicts(cfg_dict, {"learning": {**(learning or {}), "seed": seed}}))
+
+
+def _row(job: Job, column: str, metrics: dict[str, Any]) -> dict[str, Any]:
+    return {"study": job.kind, "dataset": job.dataset, "fold": job.fold, "seed": job.seed,
+            "column": column, **metrics}  # fmt: skip
+
+
+def _wvn_row(job: Job, column: str, cfg: WVNConfig, data: SegmentData, split: Split) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    model = train_wvn(cfg, data, split.train, job.params.steps)
+    train_s = time.perf_counter() - t0
+    update = float(np.median(model.step_seconds)) if model.step_seconds else float("nan")
+    return _row(job, column, {**_scores(data, split, model), "update_s": update,
+                              "train_s": train_s, "threshold": model.learner.threshold})  # fmt: skip
+
+
+def _methods(job: Job) -> list[dict[str, Any]]:
+    p = job.params
+    data = load_data(job.dataset, job.config, p)
+    split = split_of(data, job.fold, p.train_fraction)
+    rows = []
+    for m in CLASSICAL_METHODS:
+        model = fit_classical(m, data, split.train, job.seed, p.max_train_segments, p.rf_trees)
+        rows.append(_row(job, m, {**_scores(data, split, model), "update_s": model.fit_seconds,
+                                  "train_s": model.fit_seconds}))  # fmt: skip
+    rows.append(_wvn_row(job, "wvn", _seeded(job.config, job.seed), data, split))
+    return rows
+
+
+def _objective(job: Job) -> list[dict[str, Any]]:
+    data = load_data(job.dataset, job.config, job.params)
+    split = split_of(data, job.fold, job.params.train_fraction)
+    return [
+        _wvn_row(job, name, _seeded(job.config, job.seed, learning), data, split)
+        for name, learning in OBJECTIVES.items()
+    ]
+
+
+def _features(job: Job) -> list[dict[str, Any]]:
+    data = load_data(job.dataset, job.config, job.params, job.variant)
+    split = split_of(data, job.fold, job.params.train_fraction)
+    cfg_dict, _ = backbone_variant(job.config, job.variant)
+    return [
+        _wvn_row(job, f"{job.variant}|{obj}", _seeded(cfg_dict, job.seed, OBJECTIVES[obj]), data,
+                 split)  # fmt: skip
+        for obj in ("trav", "wvn")
+    ]
+
+
+def _first(frames: NDArray[np.int64], fraction: float) -> NDArray[np.int64]:
+    return frames[: max(1, int(round(fraction * len(frames))))]
+
+
+def _adaptation(job: Job) -> list[dict[str, Any]]:
+    p = job.params
+    cfg = _seeded(job.config, job.seed)
+    data = {w: load_data(w, job.config, p) for w in job.worlds}
+    source = data[job.dataset]
+    s_split = split_of(source, -1, p.train_fraction)
+    model = train_wvn(cfg, source, s_split.train, p.steps)
+    state = model.learner.state_dict()
+    rows = []
+    for target in job.worlds:
+        t = data[target]
+        t_split = split_of(t, -1, p.train_fraction)
+        for mode in ("none", "adapted"):
+            m = WvnModel(cfg, t, t_split.train, std=model.std)
+            m.learner.load_state_dict(copy.deepcopy(state))
+            if mode == "adapted":
+                m.set_frames(_first(t_split.train, p.adapt_fraction))
+                m.train(p.adapt_steps)
+            rows.append(_row(job, f"{target}|{mode}", _scores(t, t_split, m)))
+    return rows
+
+
+def _speed(job: Job) -> list[dict[str, Any]]:
+    p = job.params
+    data = load_data(job.dataset, job.config, p)
+    split = split_of(data, -1, p.train_fraction)
+    rows_t = data.segments_of(split.test)
+    cfg = _seeded(job.config, job.seed)
+    rows = []
+    for fraction in p.speed_fractions:
+        model = WvnModel(cfg, data, _first(split.train, fraction))
+        steps: list[int] = []
+        acc: list[float] = []
+
+        def record(step: int, model: WvnModel = model, steps: list[int] = steps,
+                   acc: list[float] = acc) -> None:  # fmt: skip
+            steps.append(step)
+            acc.append(gt_scores(data, rows_t, model.predict(rows_t))["accuracy"])
+
+        model.train(p.speed_steps, p.speed_every, record)
+        rows.append(_row(job, f"{fraction:g}", {"steps": steps, "accuracy_curve": acc,
+                                                "accuracy": acc[-1] if acc else float("nan")}))
+    return rows
+
+
+_STUDY_FUNCS = {
+    "methods": _methods,
+    "objective": _objective,
+    "features": _features,
+    "adaptation": _adaptation,
+    "speed": _speed,
+}
+
+
+def study_jobs(study: str, worlds: Sequence[str], cfg: WVNConfig, p: StudyParams) -> list[Job]:
+    """The jobs of ``study`` (its data must exist: run :func:`data_jobs` first)."""
+    if study not in _STUDY_FUNCS:
+        raise InputError(f"study must be one of {STUDIES}, got {study!r}")
+    d = config_to_dict(cfg)
+    seeds = range(p.seeds)
+    if study == "adaptation":
+        if len(worlds) < 2:
+            raise InputError(f"the adaptation study needs >= 2 worlds, got {list(worlds)}")
+        return [Job(study, w, d, p, seed=s, worlds=tuple(worlds)) for w in worlds for s in seeds]
+    if study == "speed":
+        return [Job(study, w, d, p, seed=s) for w in worlds for s in seeds]
+    datasets = list(worlds) + ([RUGD] if rugd_available(p) else [])
+    variants = list(p.backbones) if study == "features" else [""]
+    return [
+        Job(study, ds, d, p, fold=f, seed=s, variant=v)
+        for ds in datasets for v in variants for f in folds_of(ds, d, p) for s in seeds
+    ]  # fmt: skip
+
+
+def run_job(job: Job) -> list[dict[str, Any]]:
+    """Run one job in this process (one torch thread); its rows."""
+    torch.set_num_threads(1)
+    if job.kind == "record":
+        from wvn.eval.studies.data import record_world
+
+        record_world(load_config_dict(job.config), job.dataset, job.params.world_seed,
+                     Path(job.params.cache_dir))  # fmt: skip
+        return []
+    if job.kind == "extract":
+        load_data(job.dataset, job.config, job.params, job.variant)
+        return []
+    return _STUDY_FUNCS[job.kind](job)
+
+
+def describe(job: Job) -> str:
+    """A short label of ``job`` for the progress bar."""
+    parts = [job.kind, job.dataset]
+    if job.fold >= 0:
+        parts.append(f"fold {job.fold}")
+    if job.variant:
+        parts.append(job.variant)
+    if job.kind not in ("record", "extract"):
+        parts.append(f"seed {job.seed}")
+    return " ".join(parts)
+
+
+def replace_params(p: StudyParams, **changes: Any) -> StudyParams:
+    return dataclasses.replace(p, **changes)

@@ -1,0 +1,259 @@
+"""``wvn eval STUDY``: run a study's jobs (serially or over local processes) and write its
+table, numbers and figure.
+
+Outputs in ``--out`` per study: ``STUDY.md`` (the paper-layout table and every metric),
+``STUDY.json`` (every row of every job, the aggregate, the sizes, the configuration, the wall
+time) and ``STUDY.png`` (bars for Tab. II-IV, the 3 x 3 matrices of Fig. 9, the heatmaps of
+Fig. 10). Jobs are spread over ``--jobs`` processes (``concurrent.futures``, ``spawn``); each
+job is deterministic given its seed and rows are kept in job order, so the numbers are the same
+as a serial run's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wvn.config import WVNConfig, load_config_dict, merge_dicts
+from wvn.errors import InputError
+from wvn.eval.studies.jobs import (
+    QUICK_CONFIG,
+    QUICK_PARAMS,
+    RUGD,
+    STUDIES,
+    Job,
+    StudyParams,
+    backbone_variant,
+    data_jobs,
+    describe,
+    rugd_available,
+    run_job,
+    study_jobs,
+)
+from wvn.eval.studies.report import aggregate, figure, markdown
+
+__all__ = ["RESERVED_SEEDS", "WORLDS", "add_arguments", "params_from_args", "run", "run_study"]
+
+WORLDS = ("hilly", "forest", "grass-lake")
+
+RESERVED_SEEDS = (20, 21, 22, 23, 24)
+"""The next report seeds of docs/QUALITY.md: fixed before any was run, run only for a final
+report (``--report-seeds`` allows them)."""
+
+
+def _run_all(
+    jobs: Sequence[Job], n_jobs: int, desc: str, progress: bool
+) -> list[list[dict[str, Any]]]:
+    """Every job's rows, in job order (``n_jobs > 1``: over that many processes)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc=desc, disable=not progress, unit="job", dynamic_ncols=True)
+    results: list[list[dict[str, Any]]] = [[] for _ in jobs]
+    try:
+        if n_jobs <= 1 or len(jobs) <= 1:
+            for i, job in enumerate(jobs):
+                bar.set_postfix_str(describe(job), refresh=False)
+                results[i] = run_job(job)
+                bar.update(1)
+            return results
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
+            futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
+            from concurrent.futures import as_completed
+
+            for fut in as_completed(futures):
+                i = futures[fut]
+                results[i] = fut.result()
+                bar.set_postfix_str(describe(jobs[i]), refresh=False)
+                bar.update(1)
+        return results
+    finally:
+        bar.close()
+
+
+def _backbone_info(cfg_dict: dict[str, Any], p: StudyParams, worlds: Sequence[str]) -> dict[str, Any]:
+    """Per feature-study backbone: parameter count and seconds per image (median of 3 of the
+    first world's held-out views, this machine, one thread)."""
+    import torch
+
+    from wvn.eval.studies.data import _extractor, record_world
+
+    rec, _ = record_world(load_config_dict(cfg_dict), worlds[0], p.world_seed, Path(p.cache_dir))
+    out: dict[str, Any] = {}
+    for v in p.backbones:
+        d, random_init = backbone_variant(cfg_dict, v)
+        ex = _extractor(load_config_dict(d), random_init)
+        params = sum(t.numel() for t in getattr(ex.backbone, "parameters", lambda: [])())
+        times = []
+        with torch.inference_mode():
+            for rgb in rec.view_rgb[:3]:
+                t0 = time.perf_counter()
+                ex(np.ascontiguousarray(rgb))
+                times.append(time.perf_counter() - t0)
+        out[v] = {"params": int(params), "seconds_per_image": float(np.median(times))}
+    return out
+
+
+def _caption(study: str, worlds: Sequence[str], p: StudyParams, cfg: WVNConfig, seconds: float) -> str:
+    data = (f"worlds {', '.join(worlds)} (world seed {p.world_seed}, {cfg.sim.demo_duration:g} s "
+            f"demonstration, {cfg.sim.image_height}x{cfg.sim.image_width} px renders, "
+            f"{cfg.sim.n_held_out} held-out views)")  # fmt: skip
+    if study in ("methods", "objective", "features") and rugd_available(p):
+        data += ", RUGD leave one sequence out"
+    b = cfg.backbone
+    return (f"{data}; backbone {b.name} {list(b.layers)} at {b.input_size[0]}x{b.input_size[1]}"
+            f"; {p.seeds} model seeds (mean ± std); {p.steps} steps; wall {seconds:.0f} s.")  # fmt: skip
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+def run_study(
+    study: str,
+    worlds: Sequence[str],
+    cfg: WVNConfig,
+    p: StudyParams,
+    out_dir: Path,
+    n_jobs: int = 1,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run ``study`` and write ``STUDY.md``, ``STUDY.json`` and ``STUDY.png`` to ``out_dir``;
+    the JSON's content."""
+    if study not in STUDIES:
+        raise InputError(f"study must be one of {STUDIES} or all, got {study!r}")
+    t0 = time.perf_counter()
+    record, feats = data_jobs(study, worlds, cfg, p)
+    _run_all(record, n_jobs, f"{study}: recording", progress)
+    _run_all(feats, n_jobs, f"{study}: features", progress)
+    jobs = study_jobs(study, worlds, cfg, p)
+    rows = [r for rs in _run_all(jobs, n_jobs, f"{study}: jobs", progress) for r in rs]
+    agg = aggregate(rows)
+    seconds = time.perf_counter() - t0
+    extra: dict[str, Any] = {"caption": _caption(study, worlds, p, cfg, seconds)}
+    if study == "features":
+        extra["backbones"] = _backbone_info(jobs[0].config, p, worlds)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = markdown(study, agg, extra)
+    (out_dir / f"{study}.md").write_text(md)
+    figure(study, agg, out_dir / f"{study}.png")
+    result = {
+        "study": study,
+        "worlds": list(worlds),
+        "rugd": study in ("methods", "objective", "features") and rugd_available(p),
+        "params": asdict(p),
+        "config": jobs[0].config if jobs else {},
+        "rows": rows,
+        "summary": agg,
+        "extra": extra,
+        "wall_seconds": seconds,
+        "jobs": n_jobs,
+    }
+    (out_dir / f"{study}.json").write_text(json.dumps(_clean(result), indent=1))
+    if log is not None:
+        log(md)
+    return result
+
+
+# --- command line -------------------------------------------------------------------------------
+
+_FLAGS: dict[str, str] = {
+    "steps": "learning steps of every MLP",
+    "world_seed": "world seed of the recordings (20-24 are reserved report seeds)",
+    "train_fraction": "share of the demonstration that trains (the rest: SELF validation)",
+    "max_train_segments": "training segments (drawn per seed) for RF/SVM; 0: all",
+    "rf_trees": "trees of the random forest",
+    "adapt_steps": "steps of the short adaptation in the test world (adaptation)",
+    "adapt_fraction": "share of the test world's demonstration the adaptation sees",
+    "speed_steps": "learning steps of the speed study",
+    "speed_every": "the speed study scores every N steps",
+    "speed_fractions": "shares of the training demonstration of the speed study",
+    "backbones": "feature-study backbones, NAME or NAME:random",
+    "rugd_root": "RUGD folder (rows of Tab. II-IV); skipped when missing",
+    "cache_dir": "cache of recordings and features",
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``wvn eval``'s own flags (the configuration flags are added by :mod:`wvn.cli`)."""
+    p.add_argument("study", choices=[*STUDIES, "all"], help="which study (all: every one)")
+    p.add_argument("--worlds", nargs="+", choices=WORLDS, default=list(WORLDS), help="worlds")
+    p.add_argument("--seeds", type=int, default=None, help="model seeds (default 5; quick 2)")
+    p.add_argument("--out", type=Path, default=Path("out/eval"), help="output folder")
+    p.add_argument("--quick", action="store_true", help="every study on tiny sizes (CI)")
+    p.add_argument("--jobs", type=int, default=1, help="local processes for independent jobs")
+    p.add_argument("--no-rugd", action="store_true", help="worlds only")
+    p.add_argument("--report-seeds", action="store_true",
+                   help=f"allow the reserved report seeds {list(RESERVED_SEEDS)}")  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    defaults = StudyParams()
+    for f in fields(StudyParams):
+        if f.name == "seeds":
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        value = getattr(defaults, f.name)
+        if isinstance(value, tuple):
+            kind: Any = float if f.name == "speed_fractions" else str
+            p.add_argument(flag, nargs="+", type=kind, default=None, help=_FLAGS[f.name])
+        else:
+            kind = int if isinstance(value, int) else float if isinstance(value, float) else str
+            p.add_argument(flag, type=kind, default=None, help=f"{_FLAGS[f.name]} (default {value})")
+
+
+def params_from_args(args: argparse.Namespace) -> StudyParams:
+    """:class:`StudyParams` of the flags (``--quick`` sizes first, then explicit flags)."""
+    values: dict[str, Any] = dict(QUICK_PARAMS) if args.quick else {}
+    for f in fields(StudyParams):
+        v = getattr(args, f.name, None)
+        if v is not None:
+            values[f.name] = tuple(v) if isinstance(v, list) else v
+    if args.no_rugd:
+        values["rugd_root"] = None
+    p = StudyParams(**values)
+    if p.world_seed in RESERVED_SEEDS and not args.report_seeds:
+        raise InputError(
+            f"world seed {p.world_seed} is a reserved report seed {list(RESERVED_SEEDS)} "
+            "(docs/QUALITY.md); pass --report-seeds only for the final report"
+        )
+    if args.jobs < 1:
+        raise InputError(f"--jobs must be >= 1, got {args.jobs}")
+    return p
+
+
+def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
+    """Run ``wvn eval`` with the configuration mapping ``layers`` (defaults, preset, file,
+    ``--set``); with ``--quick`` the tiny renderer goes under those layers."""
+    cfg = load_config_dict(merge_dicts(QUICK_CONFIG, layers) if args.quick else layers)
+    p = params_from_args(args)
+    studies = list(STUDIES) if args.study == "all" else [args.study]
+    if "adaptation" in studies and len(args.worlds) < 2:
+        studies.remove("adaptation")
+        if not studies:
+            raise InputError("the adaptation study needs at least 2 --worlds")
+    for study in studies:
+        result = run_study(study, args.worlds, cfg, p, args.out, args.jobs, not args.quiet)
+        print((args.out / f"{study}.md").read_text(), flush=True)
+        print(f"wvn eval {study}: {result['wall_seconds']:.0f} s, wrote {args.out}/{study}.md "
+              f"/.json /.png", file=sys.stderr)  # fmt: skip
+    return 0
+
+
+__all__ += ["RUGD"]
