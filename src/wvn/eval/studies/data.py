@@ -159,9 +159,18 @@ class SegmentData:
     horizon_row: int
 
     KEYS = (
-        "features", "labels", "area", "counts", "frame", "kind", "group", "row_pos", "row_neg",
-        "group_names", "horizon_row",
-    )  # fmt: skip
+        "features",
+        "labels",
+        "area",
+        "counts",
+        "frame",
+        "kind",
+        "group",
+        "row_pos",
+        "row_neg",
+        "group_names",
+        "horizon_row",
+    )
 
     @property
     def n_frames(self) -> int:
@@ -218,9 +227,13 @@ def segment_counts(
     lower[h // 2 :] = True
     out = np.zeros((n, 4), dtype=np.float32)
     for j, m in enumerate(
-        (traversable & valid, ~traversable & valid, traversable & valid & lower,
-         ~traversable & valid & lower)
-    ):  # fmt: skip
+        (
+            traversable & valid,
+            ~traversable & valid,
+            traversable & valid & lower,
+            ~traversable & valid & lower,
+        )
+    ):
         out[:, j] = np.bincount(seg[m].ravel(), minlength=n)[:n]
     return out
 
@@ -259,9 +272,15 @@ class Recording:
     """Best horizon row on the demonstration frames' ground truth (the demo's baseline)."""
 
     KEYS = (
-        "node_rgb", "node_gt", "node_labels", "node_n_segments", "node_checksum", "view_rgb",
-        "view_gt", "horizon_row",
-    )  # fmt: skip
+        "node_rgb",
+        "node_gt",
+        "node_labels",
+        "node_n_segments",
+        "node_checksum",
+        "view_rgb",
+        "view_gt",
+        "horizon_row",
+    )
 
 
 def recording_settings(cfg: WVNConfig, world: str, seed: int) -> dict[str, Any]:
@@ -366,8 +385,9 @@ def record_world(
         return out
 
     a = _cached(path, Recording.KEYS, build, log)
-    rec = Recording(**{k: a[k] for k in Recording.KEYS if k != "horizon_row"},
-                    horizon_row=int(a["horizon_row"]))  # fmt: skip
+    rec = Recording(
+        **{k: a[k] for k in Recording.KEYS if k != "horizon_row"}, horizon_row=int(a["horizon_row"])
+    )
     return rec, key
 
 
@@ -397,8 +417,14 @@ def _features_of_world(rec: Recording, cfg: WVNConfig, random_init: bool) -> Seg
     ex = _extractor(cfg, random_init)
     feats, labels, area, counts, frame, kind, rp, rn = [], [], [], [], [], [], [], []
     offsets = np.concatenate([[0], np.cumsum(rec.node_n_segments)])
-    images = [(FRAME_NODE, i, rgb, g) for i, (rgb, g) in enumerate(zip(rec.node_rgb, rec.node_gt))]
-    images += [(FRAME_VIEW, i, rgb, g) for i, (rgb, g) in enumerate(zip(rec.view_rgb, rec.view_gt))]
+    images = [
+        (FRAME_NODE, i, rgb, g)
+        for i, (rgb, g) in enumerate(zip(rec.node_rgb, rec.node_gt, strict=False))
+    ]
+    images += [
+        (FRAME_VIEW, i, rgb, g)
+        for i, (rgb, g) in enumerate(zip(rec.view_rgb, rec.view_gt, strict=False))
+    ]
     with torch.inference_mode():
         for f, (k, i, rgb, g) in enumerate(images):
             out = ex(np.ascontiguousarray(rgb))
@@ -423,12 +449,18 @@ def _features_of_world(rec: Recording, cfg: WVNConfig, random_init: bool) -> Seg
             rp.append(pos)
             rn.append(neg)
     return SegmentData(
-        features=np.concatenate(feats), labels=np.concatenate(labels), area=np.concatenate(area),
-        counts=np.concatenate(counts), frame=np.concatenate(frame),
-        kind=np.asarray(kind, np.int8), group=np.zeros(len(kind), np.int16),
-        row_pos=np.stack(rp), row_neg=np.stack(rn), group_names=("all",),
+        features=np.concatenate(feats),
+        labels=np.concatenate(labels),
+        area=np.concatenate(area),
+        counts=np.concatenate(counts),
+        frame=np.concatenate(frame),
+        kind=np.asarray(kind, np.int8),
+        group=np.zeros(len(kind), np.int16),
+        row_pos=np.stack(rp),
+        row_neg=np.stack(rn),
+        group_names=("all",),
         horizon_row=int(rec.horizon_row),
-    )  # fmt: skip
+    )
 
 
 def featurize_world(
@@ -476,12 +508,18 @@ def _features_of_rugd(root: Path, cfg: WVNConfig, random_init: bool) -> SegmentD
             rp.append(pos)
             rn.append(neg)
     return SegmentData(
-        features=np.concatenate(feats), labels=np.concatenate(labels), area=np.concatenate(area),
-        counts=np.concatenate(counts), frame=np.concatenate(frame),
+        features=np.concatenate(feats),
+        labels=np.concatenate(labels),
+        area=np.concatenate(area),
+        counts=np.concatenate(counts),
+        frame=np.concatenate(frame),
         kind=np.full(len(frames), FRAME_VIEW, np.int8),
         group=np.array([groups.index(f.group) for f in frames], np.int16),
-        row_pos=np.stack(rp), row_neg=np.stack(rn), group_names=tuple(groups), horizon_row=-1,
-    )  # fmt: skip
+        row_pos=np.stack(rp),
+        row_neg=np.stack(rn),
+        group_names=tuple(groups),
+        horizon_row=-1,
+    )
 
 
 def featurize_rugd(
@@ -495,13 +533,16 @@ def featurize_rugd(
     key: the frame files' names and sizes, segmentation and backbone settings)."""
     if not root.is_dir():
         raise InputError(f"RUGD folder {root} does not exist")
-    files = sorted((p.relative_to(root).as_posix(), p.stat().st_size)
-                   for p in root.rglob("*") if p.is_file())  # fmt: skip
-    key = settings_key({
-        "files": files,
-        "segmentation": config_to_dict(cfg)["segmentation"],
-        "backbone": backbone_settings(cfg, random_init),
-    })  # fmt: skip
+    files = sorted(
+        (p.relative_to(root).as_posix(), p.stat().st_size) for p in root.rglob("*") if p.is_file()
+    )
+    key = settings_key(
+        {
+            "files": files,
+            "segmentation": config_to_dict(cfg)["segmentation"],
+            "backbone": backbone_settings(cfg, random_init),
+        }
+    )
     tag = cfg.backbone.name + ("-random" if random_init else "")
     path = cache_dir / f"features_rugd_{tag}_{key}.npz"
     a = _cached(

@@ -27,7 +27,13 @@ from numpy.typing import NDArray
 
 from wvn.config import WVNConfig, config_to_dict, load_config_dict, merge_dicts
 from wvn.errors import InputError
-from wvn.eval.studies.data import FRAME_NODE, FRAME_VIEW, SegmentData, featurize_rugd, featurize_world
+from wvn.eval.studies.data import (
+    FRAME_NODE,
+    FRAME_VIEW,
+    SegmentData,
+    featurize_rugd,
+    featurize_world,
+)
 from wvn.eval.studies.models import (
     CLASSICAL_METHODS,
     Fitted,
@@ -42,8 +48,8 @@ __all__ = [
     "RUGD",
     "STUDIES",
     "Job",
-    "StudyParams",
     "Split",
+    "StudyParams",
     "backbone_variant",
     "data_jobs",
     "run_job",
@@ -96,10 +102,17 @@ class StudyParams:
     speed_fractions: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
     """Shares of the training demonstration used by the speed study (its first nodes)."""
     backbones: tuple[str, ...] = (
-        "efficientnet_lite0", "efficientnet_lite1", "efficientnet_lite2", "classical",
+        "efficientnet_lite0",
+        "efficientnet_lite1",
+        "efficientnet_lite2",
+        "classical",
         "efficientnet_lite2:random",
-    )  # fmt: skip
+    )
     """Backbones of the feature study (``NAME:random``: random weights, the control)."""
+    feature_objectives: tuple[str, ...] = ("trav",)
+    """Objectives (:data:`OBJECTIVES`) of the feature study's MLPs (the paper's: ``trav``)."""
+    rugd_studies: tuple[str, ...] = ("methods", "objective", "features")
+    """Studies with a RUGD row (leave one sequence out); the others run in the worlds only."""
     rugd_root: str | None = "../shared/data/rugd"
     """RUGD frames (rows of Tab. II-IV); ``None`` or a missing folder: worlds only."""
     cache_dir: str = "out/eval_cache"
@@ -113,24 +126,38 @@ class StudyParams:
                 f"train_fraction must lie in (0, 1) and adapt_fraction in (0, 1], got "
                 f"{self.train_fraction} and {self.adapt_fraction}"
             )
+        unknown = [o for o in self.feature_objectives if o not in OBJECTIVES]
+        if not self.feature_objectives or unknown:
+            raise InputError(f"feature_objectives must be among {list(OBJECTIVES)}, got {unknown}")
         if not self.speed_fractions or any(not 0.0 < f <= 1.0 for f in self.speed_fractions):
             raise InputError(f"speed_fractions must lie in (0, 1], got {self.speed_fractions}")
 
 
 QUICK_PARAMS: dict[str, Any] = {
-    "seeds": 2, "steps": 20, "max_train_segments": 400, "rf_trees": 10, "adapt_steps": 10,
-    "speed_steps": 10, "speed_every": 2, "speed_fractions": (0.5, 1.0),
+    "seeds": 2,
+    "steps": 20,
+    "max_train_segments": 400,
+    "rf_trees": 10,
+    "adapt_steps": 10,
+    "speed_steps": 10,
+    "speed_every": 2,
+    "speed_fractions": (0.5, 1.0),
     "backbones": ("classical", "efficientnet_lite0:random"),
-}  # fmt: skip
+}
 """``--quick``: tiny sizes of every study."""
 
 QUICK_CONFIG: dict[str, Any] = {
-    "sim": {"demo_duration": 8.0, "texture_size": 256, "image_height": 64, "image_width": 64,
-            "n_held_out": 4},
+    "sim": {
+        "demo_duration": 6.0,
+        "texture_size": 256,
+        "image_height": 64,
+        "image_width": 64,
+        "n_held_out": 4,
+    },
     "backbone": {"input_size": [64, 64], "name": "classical", "layers": [3]},
     "segmentation": {"n_segments": 30},
     "learning": {"hidden": [32, 8]},
-}  # fmt: skip
+}
 """``--quick``: a tiny renderer, backbone and network (CI)."""
 
 
@@ -167,7 +194,9 @@ class Job:
     """The adaptation study's worlds."""
 
 
-def load_data(dataset: str, cfg_dict: dict[str, Any], p: StudyParams, variant: str = "") -> SegmentData:
+def load_data(
+    dataset: str, cfg_dict: dict[str, Any], p: StudyParams, variant: str = ""
+) -> SegmentData:
     """The cached :class:`SegmentData` of ``dataset`` (built when missing)."""
     d, random_init = backbone_variant(cfg_dict, variant) if variant else (cfg_dict, False)
     cfg = load_config_dict(d)
@@ -183,6 +212,13 @@ def rugd_available(p: StudyParams) -> bool:
     return p.rugd_root is not None and Path(p.rugd_root).is_dir()
 
 
+def uses_rugd(study: str, p: StudyParams) -> bool:
+    """Whether ``study`` has a RUGD row (in ``p.rugd_studies`` and the frames are there)."""
+    return study in p.rugd_studies and study in ("methods", "objective", "features") and (
+        rugd_available(p)
+    )
+
+
 def data_jobs(
     study: str, worlds: Sequence[str], cfg: WVNConfig, p: StudyParams
 ) -> tuple[list[Job], list[Job]]:
@@ -191,8 +227,9 @@ def data_jobs(
     d = config_to_dict(cfg)
     variants = list(p.backbones) if study == "features" else [""]
     record = [Job("record", w, d, p) for w in worlds]
-    datasets = list(worlds) + ([RUGD] if study in ("methods", "objective", "features")
-                               and rugd_available(p) else [])  # fmt: skip
+    datasets = list(worlds) + (
+        [RUGD] if uses_rugd(study, p) else []
+    )
     feats = [Job("extract", ds, d, p, variant=v) for ds in datasets for v in variants]
     return record, feats
 
@@ -213,7 +250,7 @@ def split_of(data: SegmentData, fold: int, train_fraction: float) -> Split:
     ``fold`` (its sequence held out)."""
     if fold < 0:
         nodes = data.frames_of(FRAME_NODE)
-        n = max(1, min(len(nodes) - 1, int(round(train_fraction * len(nodes)))))
+        n = max(1, min(len(nodes) - 1, round(train_fraction * len(nodes))))
         test = data.frames_of(FRAME_VIEW)
         return Split(nodes[:n], nodes[n:], test, data.horizon_row)
     test = np.flatnonzero(data.group == fold)
@@ -237,27 +274,47 @@ def _scores(data: SegmentData, split: Split, model: Any) -> dict[str, float]:
     fit: Fitted = model.predict(rows_t)
     out = gt_scores(data, rows_t, fit)
     rows_v = data.segments_of(split.val)
-    out["self_accuracy"] = self_accuracy(data, rows_v, model.predict(rows_v)) if rows_v.size else float("nan")
+    out["self_accuracy"] = (
+        self_accuracy(data, rows_v, model.predict(rows_v)) if rows_v.size else float("nan")
+    )
     out["horizon"] = horizon_accuracy(data, split.test, split.horizon_row)
     return out
 
 
-def _seeded(cfg_dict: dict[str, Any], seed: int, learning: dict[str, Any] | None = None) -> WVNConfig:
+def _seeded(
+    cfg_dict: dict[str, Any], seed: int, learning: dict[str, Any] | None = None
+) -> WVNConfig:
     return load_config_dict(merge_dicts(cfg_dict, {"learning": {**(learning or {}), "seed": seed}}))
 
 
 def _row(job: Job, column: str, metrics: dict[str, Any]) -> dict[str, Any]:
-    return {"study": job.kind, "dataset": job.dataset, "fold": job.fold, "seed": job.seed,
-            "column": column, **metrics}  # fmt: skip
+    return {
+        "study": job.kind,
+        "dataset": job.dataset,
+        "fold": job.fold,
+        "seed": job.seed,
+        "column": column,
+        **metrics,
+    }
 
 
-def _wvn_row(job: Job, column: str, cfg: WVNConfig, data: SegmentData, split: Split) -> dict[str, Any]:
+def _wvn_row(
+    job: Job, column: str, cfg: WVNConfig, data: SegmentData, split: Split
+) -> dict[str, Any]:
     t0 = time.perf_counter()
     model = train_wvn(cfg, data, split.train, job.params.steps)
     train_s = time.perf_counter() - t0
     update = float(np.median(model.step_seconds)) if model.step_seconds else float("nan")
-    return _row(job, column, {**_scores(data, split, model), "update_s": update,
-                              "train_s": train_s, "threshold": model.learner.threshold})  # fmt: skip
+    return _row(
+        job,
+        column,
+        {
+            **_scores(data, split, model),
+            "update_s": update,
+            "train_s": train_s,
+            "threshold": model.learner.threshold,
+        },
+    )
 
 
 def _methods(job: Job) -> list[dict[str, Any]]:
@@ -267,8 +324,17 @@ def _methods(job: Job) -> list[dict[str, Any]]:
     rows = []
     for m in CLASSICAL_METHODS:
         model = fit_classical(m, data, split.train, job.seed, p.max_train_segments, p.rf_trees)
-        rows.append(_row(job, m, {**_scores(data, split, model), "update_s": model.fit_seconds,
-                                  "train_s": model.fit_seconds}))  # fmt: skip
+        rows.append(
+            _row(
+                job,
+                m,
+                {
+                    **_scores(data, split, model),
+                    "update_s": model.fit_seconds,
+                    "train_s": model.fit_seconds,
+                },
+            )
+        )
     rows.append(_wvn_row(job, "wvn", _seeded(job.config, job.seed), data, split))
     return rows
 
@@ -287,14 +353,15 @@ def _features(job: Job) -> list[dict[str, Any]]:
     split = split_of(data, job.fold, job.params.train_fraction)
     cfg_dict, _ = backbone_variant(job.config, job.variant)
     return [
-        _wvn_row(job, f"{job.variant}|{obj}", _seeded(cfg_dict, job.seed, OBJECTIVES[obj]), data,
-                 split)  # fmt: skip
-        for obj in ("trav", "wvn")
+        _wvn_row(
+            job, f"{job.variant}|{obj}", _seeded(cfg_dict, job.seed, OBJECTIVES[obj]), data, split
+        )
+        for obj in job.params.feature_objectives
     ]
 
 
 def _first(frames: NDArray[np.int64], fraction: float) -> NDArray[np.int64]:
-    return frames[: max(1, int(round(fraction * len(frames))))]
+    return frames[: max(1, round(fraction * len(frames)))]
 
 
 def _adaptation(job: Job) -> list[dict[str, Any]]:
@@ -331,14 +398,24 @@ def _speed(job: Job) -> list[dict[str, Any]]:
         steps: list[int] = []
         acc: list[float] = []
 
-        def record(step: int, model: WvnModel = model, steps: list[int] = steps,
-                   acc: list[float] = acc) -> None:  # fmt: skip
+        def record(
+            step: int, model: WvnModel = model, steps: list[int] = steps, acc: list[float] = acc
+        ) -> None:
             steps.append(step)
             acc.append(gt_scores(data, rows_t, model.predict(rows_t))["accuracy"])
 
         model.train(p.speed_steps, p.speed_every, record)
-        rows.append(_row(job, f"{fraction:g}", {"steps": steps, "accuracy_curve": acc,
-                                                "accuracy": acc[-1] if acc else float("nan")}))
+        rows.append(
+            _row(
+                job,
+                f"{fraction:g}",
+                {
+                    "steps": steps,
+                    "accuracy_curve": acc,
+                    "accuracy": acc[-1] if acc else float("nan"),
+                },
+            )
+        )
     return rows
 
 
@@ -363,12 +440,15 @@ def study_jobs(study: str, worlds: Sequence[str], cfg: WVNConfig, p: StudyParams
         return [Job(study, w, d, p, seed=s, worlds=tuple(worlds)) for w in worlds for s in seeds]
     if study == "speed":
         return [Job(study, w, d, p, seed=s) for w in worlds for s in seeds]
-    datasets = list(worlds) + ([RUGD] if rugd_available(p) else [])
+    datasets = list(worlds) + ([RUGD] if uses_rugd(study, p) else [])
     variants = list(p.backbones) if study == "features" else [""]
     return [
         Job(study, ds, d, p, fold=f, seed=s, variant=v)
-        for ds in datasets for v in variants for f in folds_of(ds, d, p) for s in seeds
-    ]  # fmt: skip
+        for ds in datasets
+        for v in variants
+        for f in folds_of(ds, d, p)
+        for s in seeds
+    ]
 
 
 def run_job(job: Job) -> list[dict[str, Any]]:
@@ -377,8 +457,12 @@ def run_job(job: Job) -> list[dict[str, Any]]:
     if job.kind == "record":
         from wvn.eval.studies.data import record_world
 
-        record_world(load_config_dict(job.config), job.dataset, job.params.world_seed,
-                     Path(job.params.cache_dir))  # fmt: skip
+        record_world(
+            load_config_dict(job.config),
+            job.dataset,
+            job.params.world_seed,
+            Path(job.params.cache_dir),
+        )
         return []
     if job.kind == "extract":
         load_data(job.dataset, job.config, job.params, job.variant)

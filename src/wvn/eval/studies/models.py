@@ -31,8 +31,8 @@ from wvn.learning import Batch, Learner
 
 __all__ = [
     "CLASSICAL_METHODS",
-    "Fitted",
     "SELF_POSITIVE",
+    "Fitted",
     "WvnModel",
     "fit_classical",
     "standardizer_for",
@@ -71,9 +71,12 @@ class WvnModel:
     """The WVN learner trained offline on the supervised frames of a split."""
 
     def __init__(
-        self, cfg: WVNConfig, data: SegmentData, train_frames: NDArray[np.integer],
+        self,
+        cfg: WVNConfig,
+        data: SegmentData,
+        train_frames: NDArray[np.integer],
         std: FeatureStandardizer | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.cfg = cfg
         self.data = data
         self.std = std if std is not None else standardizer_for(data, train_frames)
@@ -103,7 +106,9 @@ class WvnModel:
             labels=torch.cat([self._y[int(i)] for i in idx]),
         )
 
-    def train(self, steps: int, every: int = 0, callback: Callable[[int], None] | None = None) -> None:
+    def train(
+        self, steps: int, every: int = 0, callback: Callable[[int], None] | None = None
+    ) -> None:
         """``steps`` learning steps; with ``every > 0``, ``callback(step)`` after every
         ``every``-th."""
         for i in range(1, steps + 1):
@@ -177,8 +182,10 @@ def fit_classical(
     x = std.apply(torch.from_numpy(data.features[rows].astype(np.float32))).numpy()
     y = data.labels[rows] >= SELF_POSITIVE
     if y.all() or not y.any():
-        raise InputError(f"{method}: the training labels hold one class only ({int(y.sum())} "
-                         f"traversable of {y.size})")  # fmt: skip
+        raise InputError(
+            f"{method}: the training labels hold one class only ({int(y.sum())} "
+            f"traversable of {y.size})"
+        )
     est: object
     if method == "rf":
         est = RandomForestClassifier(n_estimators=rf_trees, random_state=seed, n_jobs=1)

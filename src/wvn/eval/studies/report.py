@@ -24,8 +24,13 @@ METRICS = ("accuracy", "self_accuracy", "auroc", "auroc_lower", "horizon", "upda
 
 DATASET_NAMES = {"hilly": "Hilly", "forest": "Forest", "grass-lake": "Grass-lake", RUGD: "RUGD"}
 METHOD_NAMES = {"rf": "RF", "svm_rbf": "SVC-RBF", "svm_poly": "SVC-Poly", "wvn": "WVN"}
-OBJECTIVE_NAMES = {"trav": "Trav", "fixed": "Fixed-Threshold", "anomaly": "Anom",
-                   "wvn": "WVN", "wvn_roc": "WVN (ROC@FPR)"}  # fmt: skip
+OBJECTIVE_NAMES = {
+    "trav": "Trav",
+    "fixed": "Fixed-Threshold",
+    "anomaly": "Anom",
+    "wvn": "WVN",
+    "wvn_roc": "WVN (ROC@FPR)",
+}
 
 PAPER: dict[str, dict[str, dict[str, float]]] = {
     "methods": {
@@ -98,19 +103,29 @@ def _datasets(agg: Mapping[str, Any]) -> list[str]:
     return [d for d in order if d in agg] + sorted(d for d in agg if d not in order)
 
 
-def _paper_table(agg: Mapping[str, Any], columns: Mapping[str, str], paper: Mapping[str, Any]) -> list[str]:
+def _paper_table(
+    agg: Mapping[str, Any], columns: Mapping[str, str], paper: Mapping[str, Any]
+) -> list[str]:
     head = "| Env | Metric | " + " | ".join(columns.values()) + " |"
     lines = [head, "|---|---|" + "---:|" * len(columns)]
     for ds in _datasets(agg):
         name = DATASET_NAMES.get(ds, ds)
         cells = agg[ds]
-        lines.append(f"| **{name}** | *GT* | " + " | ".join(_pct(cells.get(c)) for c in columns) + " |")
+        lines.append(
+            f"| **{name}** | *GT* | " + " | ".join(_pct(cells.get(c)) for c in columns) + " |"
+        )
         if ds != RUGD:
-            lines.append("|  | *SELF* | " + " | ".join(_pct(cells.get(c), "self_accuracy")
-                                                      for c in columns) + " |")  # fmt: skip
+            lines.append(
+                "|  | *SELF* | "
+                + " | ".join(_pct(cells.get(c), "self_accuracy") for c in columns)
+                + " |"
+            )
         if ds in paper:
-            lines.append("|  | paper *GT* | " + " | ".join(
-                f"{paper[ds][c]:.2f}" if c in paper[ds] else "-" for c in columns) + " |")  # fmt: skip
+            lines.append(
+                "|  | paper *GT* | "
+                + " | ".join(f"{paper[ds][c]:.2f}" if c in paper[ds] else "-" for c in columns)
+                + " |"
+            )
     return lines
 
 
@@ -123,10 +138,14 @@ def _detail_table(agg: Mapping[str, Any], columns: Mapping[str, str], cost: bool
             cell = agg[ds].get(c)
             if cell is None:
                 continue
-            line = (f"| {DATASET_NAMES.get(ds, ds)} | {label} | {_num(cell, 'accuracy')} | "
-                    f"{_num(cell, 'auroc')} | {_num(cell, 'auroc_lower')} | {_num(cell, 'horizon')} |")  # fmt: skip
+            line = (
+                f"| {DATASET_NAMES.get(ds, ds)} | {label} | {_num(cell, 'accuracy')} | "
+                f"{_num(cell, 'auroc')} | {_num(cell, 'auroc_lower')} | {_num(cell, 'horizon')} |"
+            )
             if cost:
-                line += f" {_num(cell, 'update_s', 1000, '.2f')} | {_num(cell, 'train_s', 1, '.2f')} |"
+                line += (
+                    f" {_num(cell, 'update_s', 1000, '.2f')} | {_num(cell, 'train_s', 1, '.2f')} |"
+                )
             lines.append(line)
     return lines
 
@@ -140,9 +159,11 @@ def _feature_columns(agg: Mapping[str, Any]) -> list[str]:
 
 
 def _features_md(agg: Mapping[str, Any], extra: Mapping[str, Any]) -> list[str]:
-    lines = ["| Env | Backbone | Param | Time / image (ms, here) | *GT* (trav) | *SELF* (trav) | "
-             "*GT* (wvn) | AUROC (trav) | AUROC lower (trav) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    lines = [
+        "| Env | Backbone | Param | Time / image (ms, here) | *GT* (trav) | *SELF* (trav) | "
+        "*GT* (wvn) | AUROC (trav) | AUROC lower (trav) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     info = extra.get("backbones", {})
     for ds in _datasets(agg):
         for v in _feature_columns(agg):
@@ -152,9 +173,11 @@ def _features_md(agg: Mapping[str, Any], extra: Mapping[str, Any]) -> list[str]:
             b = info.get(v, {})
             par = f"{b['params'] / 1e6:.2f}M" if "params" in b else "-"
             ms = f"{1000 * b['seconds_per_image']:.0f}" if "seconds_per_image" in b else "-"
-            lines.append(f"| {DATASET_NAMES.get(ds, ds)} | {v} | {par} | {ms} | {_pct(t)} | "
-                         f"{_pct(t, 'self_accuracy')} | {_pct(w)} | {_num(t, 'auroc')} | "
-                         f"{_num(t, 'auroc_lower')} |")  # fmt: skip
+            lines.append(
+                f"| {DATASET_NAMES.get(ds, ds)} | {v} | {par} | {ms} | {_pct(t)} | "
+                f"{_pct(t, 'self_accuracy')} | {_pct(w)} | {_num(t, 'auroc')} | "
+                f"{_num(t, 'auroc_lower')} |"
+            )
     return lines
 
 
@@ -162,20 +185,31 @@ def _adaptation_md(agg: Mapping[str, Any]) -> list[str]:
     worlds = _datasets(agg)
     lines = []
     for mode, title in (("none", "without adaptation"), ("adapted", "after the short adaptation")):
-        lines += [f"*GT* accuracy (%), {title}; rows: training world, columns: test world", "",
-                  "| Training | " + " | ".join(f"**{DATASET_NAMES.get(w, w)}**" for w in worlds) + " |",
-                  "|---|" + "---:|" * len(worlds)]  # fmt: skip
+        lines += [
+            f"*GT* accuracy (%), {title}; rows: training world, columns: test world",
+            "",
+            "| Training | " + " | ".join(f"**{DATASET_NAMES.get(w, w)}**" for w in worlds) + " |",
+            "|---|" + "---:|" * len(worlds),
+        ]
         for a in worlds:
-            lines.append(f"| **{DATASET_NAMES.get(a, a)}** | " + " | ".join(
-                _pct(agg[a].get(f"{b}|{mode}")) for b in worlds) + " |")  # fmt: skip
+            lines.append(
+                f"| **{DATASET_NAMES.get(a, a)}** | "
+                + " | ".join(_pct(agg[a].get(f"{b}|{mode}")) for b in worlds)
+                + " |"
+            )
         lines.append("")
     paper = PAPER["adaptation"]
     if all(w in paper for w in worlds):
-        lines += ["The paper's Tab. V (*GT*, %):", "",
-                  "| Training | " + " | ".join(DATASET_NAMES[w] for w in worlds) + " |",
-                  "|---|" + "---:|" * len(worlds)]  # fmt: skip
-        lines += [f"| {DATASET_NAMES[a]} | " + " | ".join(f"{paper[a][b]:.2f}" for b in worlds) + " |"
-                  for a in worlds]  # fmt: skip
+        lines += [
+            "The paper's Tab. V (*GT*, %):",
+            "",
+            "| Training | " + " | ".join(DATASET_NAMES[w] for w in worlds) + " |",
+            "|---|" + "---:|" * len(worlds),
+        ]
+        lines += [
+            f"| {DATASET_NAMES[a]} | " + " | ".join(f"{paper[a][b]:.2f}" for b in worlds) + " |"
+            for a in worlds
+        ]
     return lines
 
 
@@ -185,30 +219,44 @@ def _speed_md(agg: Mapping[str, Any]) -> list[str]:
         cols = sorted(agg[ds], key=float)
         steps = agg[ds][cols[0]]["steps"]
         picks = sorted({i for i in np.linspace(0, len(steps) - 1, 6).round().astype(int)})
-        lines += [f"**{DATASET_NAMES.get(ds, ds)}**: *GT* accuracy (%) after N learning steps, by "
-                  "share of the training demonstration", "",
-                  "| data | " + " | ".join(f"{steps[i]}" for i in picks) + " |",
-                  "|---:|" + "---:|" * len(picks)]  # fmt: skip
+        lines += [
+            f"**{DATASET_NAMES.get(ds, ds)}**: *GT* accuracy (%) after N learning steps, by "
+            "share of the training demonstration",
+            "",
+            "| data | " + " | ".join(f"{steps[i]}" for i in picks) + " |",
+            "|---:|" + "---:|" * len(picks),
+        ]
         for c in cols:
             curve = agg[ds][c]["accuracy_curve"]
-            lines.append(f"| {100 * float(c):.0f} % | " + " | ".join(
-                f"{100 * curve[i]:.1f}" for i in picks) + " |")  # fmt: skip
+            lines.append(
+                f"| {100 * float(c):.0f} % | "
+                + " | ".join(f"{100 * curve[i]:.1f}" for i in picks)
+                + " |"
+            )
         lines.append("")
     return lines
 
 
 def markdown(study: str, agg: Mapping[str, Any], extra: Mapping[str, Any]) -> str:
     """The study's markdown: the paper-layout table, then every metric."""
-    title = {"methods": "Learning methods (Tab. II)", "objective": "Training objective (Tab. III)",
-             "features": "Features (Tab. IV)", "adaptation": "Scene adaptation (Fig. 9 / Tab. V)",
-             "speed": "Adaptation speed vs data size (Fig. 10)"}[study]  # fmt: skip
+    title = {
+        "methods": "Learning methods (Tab. II)",
+        "objective": "Training objective (Tab. III)",
+        "features": "Features (Tab. IV)",
+        "adaptation": "Scene adaptation (Fig. 9 / Tab. V)",
+        "speed": "Adaptation speed vs data size (Fig. 10)",
+    }[study]
     lines = [f"### {title}", "", str(extra.get("caption", "")), ""]
     if study == "methods":
         cols = METHOD_NAMES
-        lines += _paper_table(agg, cols, PAPER["methods"]) + [""] + _detail_table(agg, cols, True)
+        lines += [*_paper_table(agg, cols, PAPER["methods"]), "", *_detail_table(agg, cols, True)]
     elif study == "objective":
         cols = {k: OBJECTIVE_NAMES[k] for k in OBJECTIVES}
-        lines += _paper_table(agg, cols, PAPER["objective"]) + [""] + _detail_table(agg, cols, False)
+        lines += [
+            *_paper_table(agg, cols, PAPER["objective"]),
+            "",
+            *_detail_table(agg, cols, False),
+        ]
     elif study == "features":
         lines += _features_md(agg, extra)
     elif study == "adaptation":
@@ -223,7 +271,9 @@ def markdown(study: str, agg: Mapping[str, Any], extra: Mapping[str, Any]) -> st
 
 def _bars(agg: Mapping[str, Any], columns: Mapping[str, str], title: str) -> Figure:
     datasets = _datasets(agg)
-    fig = Figure(figsize=(max(6.0, 1.6 * len(datasets) * len(columns) / 3), 4.0), layout="constrained")
+    fig = Figure(
+        figsize=(max(6.0, 1.6 * len(datasets) * len(columns) / 3), 4.0), layout="constrained"
+    )
     ax = fig.subplots()
     width = 0.8 / len(columns)
     x = np.arange(len(datasets))
@@ -231,8 +281,12 @@ def _bars(agg: Mapping[str, Any], columns: Mapping[str, str], title: str) -> Fig
         cells = [agg[d].get(c) or {} for d in datasets]
         mean = [100 * cell["accuracy"]["mean"] if "accuracy" in cell else np.nan for cell in cells]
         std = [100 * cell["accuracy"]["std"] if "accuracy" in cell else 0.0 for cell in cells]
-        ax.bar(x + (i - (len(columns) - 1) / 2) * width, mean, width, yerr=std, capsize=3, label=label)
-    horizon = [100 * agg[d][next(iter(agg[d]))].get("horizon", {}).get("mean", np.nan) for d in datasets]
+        ax.bar(
+            x + (i - (len(columns) - 1) / 2) * width, mean, width, yerr=std, capsize=3, label=label
+        )
+    horizon = [
+        100 * agg[d][next(iter(agg[d]))].get("horizon", {}).get("mean", np.nan) for d in datasets
+    ]
     ax.scatter(x, horizon, marker="_", s=900, color="black", zorder=3, label="horizon line")
     ax.set_xticks(x, [DATASET_NAMES.get(d, d) for d in datasets])
     ax.set_ylabel("GT pixel accuracy (%), mean ± std over seeds")
@@ -248,17 +302,33 @@ def _matrices(agg: Mapping[str, Any], title: str) -> Figure:
     names = [DATASET_NAMES.get(w, w) for w in worlds]
     fig = Figure(figsize=(9.0, 4.2), layout="constrained")
     axes = fig.subplots(1, 2)
-    for ax, (mode, sub) in zip(axes, (("none", "without adaptation"),
-                                      ("adapted", "after short adaptation in the test world")),
-                               strict=True):  # fmt: skip
-        m = np.array([[100 * (agg[a].get(f"{b}|{mode}") or {}).get("accuracy", {}).get("mean", np.nan)
-                       for b in worlds] for a in worlds])  # fmt: skip
+    for ax, (mode, sub) in zip(
+        axes,
+        (("none", "without adaptation"), ("adapted", "after short adaptation in the test world")),
+        strict=True,
+    ):
+        m = np.array(
+            [
+                [
+                    100 * (agg[a].get(f"{b}|{mode}") or {}).get("accuracy", {}).get("mean", np.nan)
+                    for b in worlds
+                ]
+                for a in worlds
+            ]
+        )
         im = ax.imshow(m, cmap="viridis", vmin=np.nanmin(m) - 1, vmax=np.nanmax(m) + 1)
         for i in range(len(worlds)):
             for j in range(len(worlds)):
                 light = m[i, j] > (np.nanmin(m) + np.nanmax(m)) / 2
-                ax.text(j, i, f"{m[i, j]:.1f}", ha="center", va="center", fontsize=11,
-                        color="black" if light else "white")
+                ax.text(
+                    j,
+                    i,
+                    f"{m[i, j]:.1f}",
+                    ha="center",
+                    va="center",
+                    fontsize=11,
+                    color="black" if light else "white",
+                )
         ax.set_xticks(range(len(worlds)), names)
         ax.set_yticks(range(len(worlds)), names)
         ax.set_xlabel("test world")
@@ -277,8 +347,13 @@ def _heatmaps(agg: Mapping[str, Any], title: str) -> Figure:
         cols = sorted(agg[ds], key=float)
         steps = agg[ds][cols[0]]["steps"]
         m = 100 * np.array([agg[ds][c]["accuracy_curve"] for c in cols])
-        im = ax.imshow(m, aspect="auto", origin="lower", cmap="magma",
-                       extent=(steps[0] - 1, steps[-1] + 1, -0.5, len(cols) - 0.5))  # fmt: skip
+        im = ax.imshow(
+            m,
+            aspect="auto",
+            origin="lower",
+            cmap="magma",
+            extent=(steps[0] - 1, steps[-1] + 1, -0.5, len(cols) - 0.5),
+        )
         ax.set_yticks(range(len(cols)), [f"{100 * float(c):.0f}%" for c in cols])
         ax.set_xlabel("learning step")
         ax.set_ylabel("share of the training demonstration")

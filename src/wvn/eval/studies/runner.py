@@ -18,7 +18,7 @@ import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -37,9 +37,9 @@ from wvn.eval.studies.jobs import (
     backbone_variant,
     data_jobs,
     describe,
-    rugd_available,
     run_job,
     study_jobs,
+    uses_rugd,
 )
 from wvn.eval.studies.report import aggregate, figure, markdown
 
@@ -52,37 +52,42 @@ RESERVED_SEEDS = (20, 21, 22, 23, 24)
 report (``--report-seeds`` allows them)."""
 
 
+def _pool(n_jobs: int) -> ProcessPoolExecutor | None:
+    """A pool of ``n_jobs`` fresh (``spawn``) processes, or ``None`` for ``n_jobs <= 1``."""
+    if n_jobs <= 1:
+        return None
+    return ProcessPoolExecutor(max_workers=n_jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
 def _run_all(
-    jobs: Sequence[Job], n_jobs: int, desc: str, progress: bool
+    jobs: Sequence[Job], pool: ProcessPoolExecutor | None, desc: str, progress: bool
 ) -> list[list[dict[str, Any]]]:
-    """Every job's rows, in job order (``n_jobs > 1``: over that many processes)."""
+    """Every job's rows, in job order (in ``pool``'s processes when given)."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), desc=desc, disable=not progress, unit="job", dynamic_ncols=True)
     results: list[list[dict[str, Any]]] = [[] for _ in jobs]
     try:
-        if n_jobs <= 1 or len(jobs) <= 1:
+        if pool is None or len(jobs) <= 1:
             for i, job in enumerate(jobs):
                 bar.set_postfix_str(describe(job), refresh=False)
                 results[i] = run_job(job)
                 bar.update(1)
             return results
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
-            futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
-            from concurrent.futures import as_completed
-
-            for fut in as_completed(futures):
-                i = futures[fut]
-                results[i] = fut.result()
-                bar.set_postfix_str(describe(jobs[i]), refresh=False)
-                bar.update(1)
+        futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            results[i] = fut.result()
+            bar.set_postfix_str(describe(jobs[i]), refresh=False)
+            bar.update(1)
         return results
     finally:
         bar.close()
 
 
-def _backbone_info(cfg_dict: dict[str, Any], p: StudyParams, worlds: Sequence[str]) -> dict[str, Any]:
+def _backbone_info(
+    cfg_dict: dict[str, Any], p: StudyParams, worlds: Sequence[str]
+) -> dict[str, Any]:
     """Per feature-study backbone: parameter count and seconds per image (median of 3 of the
     first world's held-out views, this machine, one thread)."""
     import torch
@@ -105,15 +110,21 @@ def _backbone_info(cfg_dict: dict[str, Any], p: StudyParams, worlds: Sequence[st
     return out
 
 
-def _caption(study: str, worlds: Sequence[str], p: StudyParams, cfg: WVNConfig, seconds: float) -> str:
-    data = (f"worlds {', '.join(worlds)} (world seed {p.world_seed}, {cfg.sim.demo_duration:g} s "
-            f"demonstration, {cfg.sim.image_height}x{cfg.sim.image_width} px renders, "
-            f"{cfg.sim.n_held_out} held-out views)")  # fmt: skip
-    if study in ("methods", "objective", "features") and rugd_available(p):
+def _caption(
+    study: str, worlds: Sequence[str], p: StudyParams, cfg: WVNConfig, seconds: float
+) -> str:
+    data = (
+        f"worlds {', '.join(worlds)} (world seed {p.world_seed}, {cfg.sim.demo_duration:g} s "
+        f"demonstration, {cfg.sim.image_height}x{cfg.sim.image_width} px renders, "
+        f"{cfg.sim.n_held_out} held-out views)"
+    )
+    if uses_rugd(study, p):
         data += ", RUGD leave one sequence out"
     b = cfg.backbone
-    return (f"{data}; backbone {b.name} {list(b.layers)} at {b.input_size[0]}x{b.input_size[1]}"
-            f"; {p.seeds} model seeds (mean ± std); {p.steps} steps; wall {seconds:.0f} s.")  # fmt: skip
+    return (
+        f"{data}; backbone {b.name} {list(b.layers)} at {b.input_size[0]}x{b.input_size[1]}"
+        f"; {p.seeds} model seeds (mean ± std); {p.steps} steps; wall {seconds:.0f} s."
+    )
 
 
 def _clean(v: Any) -> Any:
@@ -135,17 +146,39 @@ def run_study(
     n_jobs: int = 1,
     progress: bool = True,
     log: Callable[[str], None] | None = None,
+    pool: ProcessPoolExecutor | None = None,
 ) -> dict[str, Any]:
     """Run ``study`` and write ``STUDY.md``, ``STUDY.json`` and ``STUDY.png`` to ``out_dir``;
-    the JSON's content."""
+    the JSON's content. Jobs run in ``pool`` if given, else in a pool of ``n_jobs`` processes
+    made for this study (``n_jobs <= 1``: in this process)."""
+    own = pool is None and n_jobs > 1
+    pool = _pool(n_jobs) if own else pool
+    try:
+        return _study(study, worlds, cfg, p, out_dir, n_jobs, progress, log, pool)
+    finally:
+        if own and pool is not None:
+            pool.shutdown()
+
+
+def _study(
+    study: str,
+    worlds: Sequence[str],
+    cfg: WVNConfig,
+    p: StudyParams,
+    out_dir: Path,
+    n_jobs: int,
+    progress: bool,
+    log: Callable[[str], None] | None,
+    pool: ProcessPoolExecutor | None,
+) -> dict[str, Any]:
     if study not in STUDIES:
         raise InputError(f"study must be one of {STUDIES} or all, got {study!r}")
     t0 = time.perf_counter()
     record, feats = data_jobs(study, worlds, cfg, p)
-    _run_all(record, n_jobs, f"{study}: recording", progress)
-    _run_all(feats, n_jobs, f"{study}: features", progress)
+    _run_all(record, pool, f"{study}: recording", progress)
+    _run_all(feats, pool, f"{study}: features", progress)
     jobs = study_jobs(study, worlds, cfg, p)
-    rows = [r for rs in _run_all(jobs, n_jobs, f"{study}: jobs", progress) for r in rs]
+    rows = [r for rs in _run_all(jobs, pool, f"{study}: jobs", progress) for r in rs]
     agg = aggregate(rows)
     seconds = time.perf_counter() - t0
     extra: dict[str, Any] = {"caption": _caption(study, worlds, p, cfg, seconds)}
@@ -158,7 +191,7 @@ def run_study(
     result = {
         "study": study,
         "worlds": list(worlds),
-        "rugd": study in ("methods", "objective", "features") and rugd_available(p),
+        "rugd": uses_rugd(study, p),
         "params": asdict(p),
         "config": jobs[0].config if jobs else {},
         "rows": rows,
@@ -187,6 +220,8 @@ _FLAGS: dict[str, str] = {
     "speed_every": "the speed study scores every N steps",
     "speed_fractions": "shares of the training demonstration of the speed study",
     "backbones": "feature-study backbones, NAME or NAME:random",
+    "feature_objectives": "objectives of the feature study (trav: the paper's; also wvn ...)",
+    "rugd_studies": "studies with a RUGD row (of methods, objective, features)",
     "rugd_root": "RUGD folder (rows of Tab. II-IV); skipped when missing",
     "cache_dir": "cache of recordings and features",
 }
@@ -201,8 +236,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="every study on tiny sizes (CI)")
     p.add_argument("--jobs", type=int, default=1, help="local processes for independent jobs")
     p.add_argument("--no-rugd", action="store_true", help="worlds only")
-    p.add_argument("--report-seeds", action="store_true",
-                   help=f"allow the reserved report seeds {list(RESERVED_SEEDS)}")  # fmt: skip
+    p.add_argument(
+        "--report-seeds",
+        action="store_true",
+        help=f"allow the reserved report seeds {list(RESERVED_SEEDS)}",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     defaults = StudyParams()
     for f in fields(StudyParams):
@@ -215,7 +253,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
             p.add_argument(flag, nargs="+", type=kind, default=None, help=_FLAGS[f.name])
         else:
             kind = int if isinstance(value, int) else float if isinstance(value, float) else str
-            p.add_argument(flag, type=kind, default=None, help=f"{_FLAGS[f.name]} (default {value})")
+            p.add_argument(
+                flag, type=kind, default=None, help=f"{_FLAGS[f.name]} (default {value})"
+            )
 
 
 def params_from_args(args: argparse.Namespace) -> StudyParams:
@@ -248,11 +288,21 @@ def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
         studies.remove("adaptation")
         if not studies:
             raise InputError("the adaptation study needs at least 2 --worlds")
-    for study in studies:
-        result = run_study(study, args.worlds, cfg, p, args.out, args.jobs, not args.quiet)
-        print((args.out / f"{study}.md").read_text(), flush=True)
-        print(f"wvn eval {study}: {result['wall_seconds']:.0f} s, wrote {args.out}/{study}.md "
-              f"/.json /.png", file=sys.stderr)  # fmt: skip
+    pool = _pool(args.jobs)
+    try:
+        for study in studies:
+            result = run_study(
+                study, args.worlds, cfg, p, args.out, args.jobs, not args.quiet, pool=pool
+            )
+            print((args.out / f"{study}.md").read_text(), flush=True)
+            print(
+                f"wvn eval {study}: {result['wall_seconds']:.0f} s, wrote {args.out}/{study}.md"
+                " /.json /.png",
+                file=sys.stderr,
+            )
+    finally:
+        if pool is not None:
+            pool.shutdown()
     return 0
 
 

@@ -1,0 +1,199 @@
+"""``wvn eval``: scoring, the npz cache, and one ``--quick`` run of every study (tables, JSON,
+figures; serial equals parallel; the cache is reused and a corrupt file rebuilt)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from sklearn.metrics import roc_auc_score
+
+from wvn.cli import main
+from wvn.eval.studies.data import CacheError, SegmentData, _cached, load_npz, save_npz
+from wvn.eval.studies.models import Fitted
+from wvn.eval.studies.scoring import (
+    best_row,
+    gt_scores,
+    horizon_accuracy,
+    self_accuracy,
+    weighted_auroc,
+)
+
+TIMING = ("update_s", "train_s")
+
+
+def _data(rng: np.random.Generator, n: int = 40) -> SegmentData:
+    counts = rng.integers(0, 20, size=(n, 4)).astype(np.float32)
+    counts[:, 2:] = np.minimum(counts[:, 2:], counts[:, :2])
+    return SegmentData(
+        features=rng.normal(size=(n, 3)).astype(np.float16),
+        labels=rng.random(n).astype(np.float32),
+        area=(counts[:, 0] + counts[:, 1] + 1).astype(np.float32),
+        counts=counts,
+        frame=(np.arange(n) // 10).astype(np.int32),
+        kind=np.array([0, 0, 1, 1], np.int8),
+        group=np.zeros(4, np.int16),
+        row_pos=rng.integers(0, 5, size=(4, 6)).astype(np.float32),
+        row_neg=rng.integers(0, 5, size=(4, 6)).astype(np.float32),
+        group_names=("all",),
+        horizon_row=3,
+    )
+
+
+def test_pixel_scores_equal_the_expanded_pixels() -> None:
+    rng = np.random.default_rng(0)
+    d = _data(rng)
+    rows = np.arange(len(d.labels))
+    score = rng.random(len(rows))
+    fit = Fitted(score=score, traversable=score >= 0.5)
+    # expand every segment to its pixels
+    pix_s = np.repeat(
+        np.concatenate([score, score]), np.concatenate([d.counts[:, 0], d.counts[:, 1]]).astype(int)
+    )
+    pix_y = np.repeat(
+        np.r_[np.ones(len(rows)), np.zeros(len(rows))],
+        np.concatenate([d.counts[:, 0], d.counts[:, 1]]).astype(int),
+    )
+    got = gt_scores(d, rows, fit)
+    assert got["auroc"] == pytest.approx(roc_auc_score(pix_y, pix_s))
+    assert got["accuracy"] == pytest.approx(((pix_s >= 0.5) == pix_y).mean())
+    assert np.isnan(weighted_auroc(score, d.counts[:, 0], np.zeros(len(rows))))
+    y = d.labels >= 0.5
+    assert self_accuracy(d, rows, fit) == pytest.approx(
+        (d.area * (fit.traversable == y)).sum() / d.area.sum()
+    )
+
+
+def test_horizon_row_is_the_best_one() -> None:
+    d = _data(np.random.default_rng(1))
+    frames = np.array([0, 1])
+    best = best_row(d, frames)
+    accs = [horizon_accuracy(d, frames, r) for r in range(d.row_pos.shape[1] + 1)]
+    assert accs[best] == pytest.approx(max(accs))
+
+
+def test_cache_is_plain_npz_and_a_corrupt_file_is_rebuilt(tmp_path: Path) -> None:
+    path = tmp_path / "c.npz"
+    builds: list[int] = []
+
+    def build() -> dict[str, Any]:
+        builds.append(1)
+        return {"a": np.arange(3), "b": np.asarray(["x", "y"])}
+
+    a = _cached(path, ["a", "b"], build, None)
+    assert _cached(path, ["a", "b"], build, None)["a"].tolist() == a["a"].tolist()
+    assert len(builds) == 1  # reused
+    path.write_bytes(b"not a zip file")
+    with pytest.raises(CacheError, match="does not load"):
+        load_npz(path, ["a"])
+    _cached(path, ["a", "b"], build, None)
+    assert len(builds) == 2  # rebuilt
+    with pytest.raises(CacheError, match="lacks"):
+        load_npz(path, ["a", "missing"])
+    np.savez(path, a=np.array([{"code": 1}], dtype=object))  # a pickled object: never loaded
+    with pytest.raises(CacheError):
+        load_npz(path, ["a"])
+    with pytest.raises(Exception, match="object"):
+        save_npz(tmp_path / "o.npz", {"a": np.array([{}], dtype=object)})
+
+
+def test_reserved_report_seeds_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["eval", "methods", "--world-seed", "22", "--quiet"]) == 2
+    assert "reserved report seed" in capsys.readouterr().err
+
+
+# --- one quick run of every study (renders two tiny worlds) -------------------------------------
+
+QUICK = ["--quick", "--worlds", "hilly", "forest", "--no-rugd", "--quiet"]
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    rows = json.loads(path.read_text())["rows"]
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip("wvn.sim")
+    root = tmp_path_factory.mktemp("eval")
+    args = [
+        "eval",
+        "all",
+        *QUICK,
+        "--jobs",
+        "2",
+        "--out",
+        str(root / "par"),
+        "--cache-dir",
+        str(root / "cache"),
+    ]
+    assert main(args) == 0
+    return root
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_quick_run_writes_every_study(quick_run: Path) -> None:
+    out = quick_run / "par"
+    for study in ("methods", "objective", "features", "adaptation", "speed"):
+        for ext in ("md", "json", "png"):
+            assert (out / f"{study}.{ext}").stat().st_size > 0, (study, ext)
+    res = json.loads((out / "methods.json").read_text())
+    cell = res["summary"]["hilly"]["wvn"]["accuracy"]
+    seeds = [r["accuracy"] for r in res["rows"] if r["dataset"] == "hilly" and r["column"] == "wvn"]
+    assert cell["n"] == len(seeds) == 2
+    assert cell["mean"] == pytest.approx(np.mean(seeds))
+    assert cell["std"] == pytest.approx(np.std(seeds))
+    md = (out / "methods.md").read_text()
+    line = next(m for m in md.splitlines() if m.startswith("| **Hilly** | *GT*"))
+    wvn = line.strip("| ").split(" | ")[-1]
+    assert wvn == f"{100 * cell['mean']:.2f} ± {100 * cell['std']:.2f}"
+    assert "81.05" in md  # the paper's number beside ours
+    adapt = json.loads((out / "adaptation.json").read_text())["summary"]
+    assert set(adapt) == {"hilly", "forest"}
+    assert set(adapt["hilly"]) == {
+        f"{w}|{m}" for w in ("hilly", "forest") for m in ("none", "adapted")
+    }
+    speed = json.loads((out / "speed.json").read_text())["summary"]["hilly"]["1"]
+    assert speed["steps"] == [2, 4, 6, 8, 10]
+    assert re.search(r"\| 100 % \|", (out / "speed.md").read_text())
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_serial_equals_parallel_and_the_cache_is_reused(quick_run: Path) -> None:
+    cache = quick_run / "cache"
+    before = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
+    for study in ("methods",):
+        args = [
+            "eval",
+            study,
+            *QUICK,
+            "--jobs",
+            "1",
+            "--out",
+            str(quick_run / "ser"),
+            "--cache-dir",
+            str(cache),
+        ]
+        assert main(args) == 0
+        assert _rows(quick_run / "ser" / f"{study}.json") == _rows(
+            quick_run / "par" / f"{study}.json"
+        )
+    assert {p.name: p.stat().st_mtime_ns for p in cache.iterdir()} == before  # all hits
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_corrupt_cache_file_is_rebuilt(quick_run: Path) -> None:
+    cache = quick_run / "cache"
+    victim = next(p for p in sorted(cache.iterdir()) if p.name.startswith("features_hilly"))
+    victim.write_bytes(victim.read_bytes()[:100])  # truncated
+    args = ["eval", "speed", *QUICK, "--out", str(quick_run / "re"), "--cache-dir", str(cache)]
+    assert main(args) == 0
+    assert load_npz(victim, SegmentData.KEYS)["features"].size > 0
+    assert _rows(quick_run / "re" / "speed.json") == _rows(quick_run / "par" / "speed.json")
