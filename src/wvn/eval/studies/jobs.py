@@ -214,8 +214,10 @@ def rugd_available(p: StudyParams) -> bool:
 
 def uses_rugd(study: str, p: StudyParams) -> bool:
     """Whether ``study`` has a RUGD row (in ``p.rugd_studies`` and the frames are there)."""
-    return study in p.rugd_studies and study in ("methods", "objective", "features") and (
-        rugd_available(p)
+    return (
+        study in p.rugd_studies
+        and study in ("methods", "objective", "features")
+        and (rugd_available(p))
     )
 
 
@@ -227,9 +229,7 @@ def data_jobs(
     d = config_to_dict(cfg)
     variants = list(p.backbones) if study == "features" else [""]
     record = [Job("record", w, d, p) for w in worlds]
-    datasets = list(worlds) + (
-        [RUGD] if uses_rugd(study, p) else []
-    )
+    datasets = list(worlds) + ([RUGD] if uses_rugd(study, p) else [])
     feats = [Job("extract", ds, d, p, variant=v) for ds in datasets for v in variants]
     return record, feats
 
