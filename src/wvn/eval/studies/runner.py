@@ -113,13 +113,16 @@ def _backbone_info(
 def _caption(
     study: str, worlds: Sequence[str], p: StudyParams, cfg: WVNConfig, seconds: float
 ) -> str:
-    data = (
-        f"worlds {', '.join(worlds)} (world seed {p.world_seed}, {cfg.sim.demo_duration:g} s "
-        f"demonstration, {cfg.sim.image_height}x{cfg.sim.image_width} px renders, "
-        f"{cfg.sim.n_held_out} held-out views)"
-    )
+    parts = []
+    if worlds:
+        parts.append(
+            f"worlds {', '.join(worlds)} (world seed {p.world_seed}, {cfg.sim.demo_duration:g} "
+            f"s demonstration, {cfg.sim.image_height}x{cfg.sim.image_width} px renders, "
+            f"{cfg.sim.n_held_out} held-out views)"
+        )
     if uses_rugd(study, p):
-        data += ", RUGD leave one sequence out"
+        parts.append("RUGD leave one sequence out")
+    data = ", ".join(parts)
     b = cfg.backbone
     return (
         f"{data}; backbone {b.name} {list(b.layers)} at {b.input_size[0]}x{b.input_size[1]}"
@@ -182,7 +185,7 @@ def _study(
     agg = aggregate(rows)
     seconds = time.perf_counter() - t0
     extra: dict[str, Any] = {"caption": _caption(study, worlds, p, cfg, seconds)}
-    if study == "features":
+    if study == "features" and worlds:
         extra["backbones"] = _backbone_info(jobs[0].config, p, worlds)
     out_dir.mkdir(parents=True, exist_ok=True)
     md = markdown(study, agg, extra)
@@ -230,7 +233,13 @@ _FLAGS: dict[str, str] = {
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """``wvn eval``'s own flags (the configuration flags are added by :mod:`wvn.cli`)."""
     p.add_argument("study", choices=[*STUDIES, "all"], help="which study (all: every one)")
-    p.add_argument("--worlds", nargs="+", choices=WORLDS, default=list(WORLDS), help="worlds")
+    p.add_argument(
+        "--worlds",
+        nargs="*",
+        choices=WORLDS,
+        default=list(WORLDS),
+        help="worlds (none: RUGD alone, for methods, objective and features)",
+    )
     p.add_argument("--seeds", type=int, default=None, help="model seeds (default 5; quick 2)")
     p.add_argument("--out", type=Path, default=Path("out/eval"), help="output folder")
     p.add_argument("--quick", action="store_true", help="every study on tiny sizes (CI)")
@@ -278,16 +287,30 @@ def params_from_args(args: argparse.Namespace) -> StudyParams:
     return p
 
 
+def _studies(study: str, worlds: Sequence[str], p: StudyParams) -> list[str]:
+    """The studies ``study`` (or ``all``) runs with ``worlds``: adaptation needs two worlds, the
+    speed study one, the others a world or RUGD (``all`` drops those that cannot run)."""
+    needs = {s: 1 for s in STUDIES} | {"adaptation": 2}
+    rugd = {s for s in STUDIES if uses_rugd(s, p)}
+    ok = [s for s in STUDIES if len(worlds) >= needs[s] or s in rugd]
+    if study != "all":
+        if study not in ok:
+            raise InputError(
+                f"wvn eval {study} needs {needs[study]} world(s) or RUGD rows, got worlds "
+                f"{list(worlds)} (RUGD: {sorted(rugd) or 'none'})"
+            )
+        return [study]
+    if not ok:
+        raise InputError("no study can run: give --worlds or the RUGD frames")
+    return ok
+
+
 def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
     """Run ``wvn eval`` with the configuration mapping ``layers`` (defaults, preset, file,
     ``--set``); with ``--quick`` the tiny renderer goes under those layers."""
     cfg = load_config_dict(merge_dicts(QUICK_CONFIG, layers) if args.quick else layers)
     p = params_from_args(args)
-    studies = list(STUDIES) if args.study == "all" else [args.study]
-    if "adaptation" in studies and len(args.worlds) < 2:
-        studies.remove("adaptation")
-        if not studies:
-            raise InputError("the adaptation study needs at least 2 --worlds")
+    studies = _studies(args.study, args.worlds, p)
     pool = _pool(args.jobs)
     try:
         for study in studies:
