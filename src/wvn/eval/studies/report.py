@@ -159,25 +159,29 @@ def _feature_columns(agg: Mapping[str, Any]) -> list[str]:
 
 
 def _features_md(agg: Mapping[str, Any], extra: Mapping[str, Any]) -> list[str]:
-    lines = [
-        "| Env | Backbone | Param | Time / image (ms, here) | *GT* (trav) | *SELF* (trav) | "
-        "*GT* (wvn) | AUROC (trav) | AUROC lower (trav) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    objectives = [
+        o for o in OBJECTIVES if any(c.endswith(f"|{o}") for d in agg.values() for c in d)
     ]
+    head = "| Env | Backbone | Param | Time / image (ms, here) |"
+    for o in objectives:
+        head += f" *GT* ({o}) | *SELF* ({o}) | AUROC ({o}) | AUROC lower ({o}) |"
+    lines = [head, "|---|---|---:|---:|" + "---:|---:|---:|---:|" * len(objectives)]
     info = extra.get("backbones", {})
     for ds in _datasets(agg):
         for v in _feature_columns(agg):
-            t, w = agg[ds].get(f"{v}|trav"), agg[ds].get(f"{v}|wvn")
-            if t is None:
+            cells = [agg[ds].get(f"{v}|{o}") for o in objectives]
+            if all(c is None for c in cells):
                 continue
             b = info.get(v, {})
             par = f"{b['params'] / 1e6:.2f}M" if "params" in b else "-"
             ms = f"{1000 * b['seconds_per_image']:.0f}" if "seconds_per_image" in b else "-"
-            lines.append(
-                f"| {DATASET_NAMES.get(ds, ds)} | {v} | {par} | {ms} | {_pct(t)} | "
-                f"{_pct(t, 'self_accuracy')} | {_pct(w)} | {_num(t, 'auroc')} | "
-                f"{_num(t, 'auroc_lower')} |"
-            )
+            line = f"| {DATASET_NAMES.get(ds, ds)} | {v} | {par} | {ms} |"
+            for c in cells:
+                line += (
+                    f" {_pct(c)} | {_pct(c, 'self_accuracy')} | {_num(c, 'auroc')} | "
+                    f"{_num(c, 'auroc_lower')} |"
+                )
+            lines.append(line)
     return lines
 
 
@@ -364,7 +368,11 @@ def _heatmaps(agg: Mapping[str, Any], title: str) -> Figure:
 
 
 def _feature_bars(agg: Mapping[str, Any], title: str) -> Figure:
-    cols = {f"{v}|trav": v for v in _feature_columns(agg)}
+    objective = next(
+        (o for o in OBJECTIVES if any(c.endswith(f"|{o}") for d in agg.values() for c in d)),
+        "trav",
+    )
+    cols = {f"{v}|{objective}": v for v in _feature_columns(agg)}
     return _bars(agg, cols, title)
 
 
@@ -376,7 +384,7 @@ def figure(study: str, agg: Mapping[str, Any], path: Path) -> None:
         cols = {k: OBJECTIVE_NAMES[k] for k in OBJECTIVES}
         fig = _bars(agg, cols, "Training objective (Tab. III): GT accuracy on unseen views")
     elif study == "features":
-        fig = _feature_bars(agg, "Features (Tab. IV): GT accuracy, trav objective")
+        fig = _feature_bars(agg, "Features (Tab. IV): GT accuracy, first objective studied")
     elif study == "adaptation":
         fig = _matrices(agg, "Scene adaptation (Fig. 9): train in one world, test in each")
     else:

@@ -89,7 +89,7 @@ def _backbone_info(
     cfg_dict: dict[str, Any], p: StudyParams, worlds: Sequence[str]
 ) -> dict[str, Any]:
     """Per feature-study backbone: parameter count and seconds per image (median of 3 of the
-    first world's held-out views, this machine, one thread)."""
+    first world's held-out views after one warm-up call, this machine, one thread)."""
     import torch
 
     from wvn.eval.studies.data import _extractor, record_world
@@ -102,6 +102,7 @@ def _backbone_info(
         params = sum(t.numel() for t in getattr(ex.backbone, "parameters", lambda: [])())
         times = []
         with torch.inference_mode():
+            ex(np.ascontiguousarray(rec.view_rgb[0]))  # warm-up: lazy initialisation
             for rgb in rec.view_rgb[:3]:
                 t0 = time.perf_counter()
                 ex(np.ascontiguousarray(rgb))
