@@ -125,9 +125,16 @@ def _caption(
         parts.append("RUGD leave one sequence out")
     data = ", ".join(parts)
     b = cfg.backbone
+    steps = f"{p.steps} steps"
+    if study == "speed":
+        steps = f"{p.speed_steps} steps scored every {p.speed_every}"
+    elif study == "adaptation":
+        steps += (
+            f", then {p.adapt_steps} on the first {100 * p.adapt_fraction:g} % of the test world"
+        )
     return (
         f"{data}; backbone {b.name} {list(b.layers)} at {b.input_size[0]}x{b.input_size[1]}"
-        f"; {p.seeds} model seeds (mean ± std); {p.steps} steps; wall {seconds:.0f} s."
+        f"; {p.seeds} model seeds (mean ± std); {steps}; wall {seconds:.0f} s."
     )
 
 
