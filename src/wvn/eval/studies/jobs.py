@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -194,6 +195,11 @@ class Job:
     """The adaptation study's worlds."""
 
 
+def _warn(message: str) -> None:
+    """Report a cache file that is rebuilt (on stderr: every process's own)."""
+    print(f"wvn eval: {message}", file=sys.stderr, flush=True)
+
+
 def load_data(
     dataset: str, cfg_dict: dict[str, Any], p: StudyParams, variant: str = ""
 ) -> SegmentData:
@@ -204,8 +210,8 @@ def load_data(
     if dataset == RUGD:
         if p.rugd_root is None:
             raise InputError("RUGD was asked for but no RUGD folder is set")
-        return featurize_rugd(cfg, Path(p.rugd_root), cache, random_init)
-    return featurize_world(cfg, dataset, p.world_seed, cache, random_init)
+        return featurize_rugd(cfg, Path(p.rugd_root), cache, random_init, _warn)
+    return featurize_world(cfg, dataset, p.world_seed, cache, random_init, _warn)
 
 
 def rugd_available(p: StudyParams) -> bool:
@@ -462,6 +468,7 @@ def run_job(job: Job) -> list[dict[str, Any]]:
             job.dataset,
             job.params.world_seed,
             Path(job.params.cache_dir),
+            _warn,
         )
         return []
     if job.kind == "extract":
