@@ -1,10 +1,12 @@
-"""Command line: ``wvn demo``, ``wvn record``, ``wvn run LOG``, ``wvn bench``, ``wvn config``.
+"""Command line: ``wvn demo``, ``wvn nav``, ``wvn record``, ``wvn run LOG``, ``wvn bench``,
+``wvn config``.
 
 Each subcommand is one typed function returning an exit code. Options that are parameters of the
 system come from the configuration, not from flags of their own. The configuration is built in
 layers, each overriding the keys it names in the ones before (nested keys one by one): the
 defaults, then ``--preset NAME``, then ``--config FILE``, then each ``--set section.key=value`` in
-the order given; a command's own flags (``--world``, ``--seed``) win over all of them.
+the order given; a command's own flags (``--world``, ``--seed``, ``--task``, ``--method``) win
+over all of them.
 ``--set key=`` (nothing after ``=``) sets an empty string (an empty topic name:
 that topic is not read); ``--set key=null`` sets ``None``.
 
@@ -131,6 +133,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_nav(args: argparse.Namespace) -> int:
+    from wvn.sim.nav_tasks import run_nav
+
+    nav = {k: v for k, v in (("task", args.task), ("method", args.method)) if v is not None}
+    cfg = _config(args, {"nav": nav} if nav else None)
+    metrics = run_nav(
+        cfg, world=args.world, seed=args.seed, out_dir=Path(args.out), progress=not args.quiet
+    )
+    print(json.dumps({k: v for k, v in metrics.items() if not k.startswith("per_")}, indent=2))
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from wvn.eval.bench import run_bench
 
@@ -217,6 +231,40 @@ def _add_demo(sub: Any) -> None:
     demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     _quiet(demo)
     demo.set_defaults(func=_cmd_demo)
+
+
+def _add_nav(sub: Any) -> None:
+    nav = sub.add_parser(
+        "nav",
+        help="demonstrate, then let the robot drive itself on what it learned (closed loop)",
+        description="A `wvn demo` demonstration with online learning, then the closed loop: the "
+        "planner's twist drives the simulated robot on the local map's layer of --method, the "
+        "learner keeps learning. Writes metrics.json, topdown.png and camera_strip.png to --out "
+        "(docs/NAV.md). Task and method settings are in the nav section of the configuration.",
+    )
+    _common(nav)
+    nav.add_argument(
+        "--task",
+        choices=["goals", "path"],
+        default=None,
+        help="goals: point-to-point goals behind trees and bushes; path: follow the dirt path "
+        "with the smart carrot (default: nav.task, goals)",
+    )
+    nav.add_argument(
+        "--method",
+        choices=["wvn", "geometric-slope", "geometric-step"],
+        default=None,
+        help="map layer the planner uses (default: nav.method, wvn)",
+    )
+    nav.add_argument(
+        "--world",
+        default=None,
+        help="world preset: hilly, forest, grass-lake or flat (default: sim.world, hilly)",
+    )
+    nav.add_argument("--seed", type=int, default=None, help="world seed (default: sim.seed, 0)")
+    nav.add_argument("--out", default="out/nav", help="output folder (default: out/nav)")
+    _quiet(nav)
+    nav.set_defaults(func=_cmd_nav)
 
 
 def _add_record(sub: Any) -> None:
@@ -328,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"wvn {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_demo, _add_record, _add_run, _add_bench, _add_config):
+    for add in (_add_demo, _add_nav, _add_record, _add_run, _add_bench, _add_config):
         add(sub)
     return parser
 

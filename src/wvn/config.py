@@ -33,6 +33,7 @@ __all__ = [
     "LearningConfig",
     "LimitsConfig",
     "MapConfig",
+    "NavConfig",
     "PlannerConfig",
     "ReplayConfig",
     "RobotConfig",
@@ -845,6 +846,86 @@ class PlannerConfig:
 
 
 @dataclass
+class NavConfig:
+    """``wvn nav``: the closed loop in a simulated world after the demonstration (paper IV, V).
+
+    After ``sim.demo_duration`` s of demonstration (``wvn demo``'s), the planner's twist drives
+    the robot through the simulator's controller; every camera frame is predicted, fused into the
+    local map with its depth and learned from (the online learner keeps learning).
+    """
+
+    task: Literal["goals", "path"] = "goals"
+    """``goals``: ``n_goals`` point-to-point goals, each behind an object of ``goal_kinds``;
+    ``path``: follow the world's dirt path with the smart carrot for ``path_length`` m."""
+    method: Literal["wvn", "geometric-slope", "geometric-step"] = "wvn"
+    """Map layer the planner uses: WVN's fused traversability, or a geometric baseline."""
+    steps_per_frame: int = 8
+    """Learning steps after each camera frame while the robot drives itself (in this thread)."""
+    max_point_height: float = 2.0
+    """Depth points more than this above the ground under the robot are not fused, m: overhangs
+    (tree crowns) a ground robot passes under (the height filter of elevation mapping)."""
+    n_goals: int = 8
+    """Goals of the ``goals`` task, visited in turn."""
+    goal_kinds: tuple[str, ...] = ("tree", "fir", "bush")
+    """Kinds of world objects a goal is hidden behind (``tall_grass``: beyond a grass patch)."""
+    goal_distance: tuple[float, float] = (4.0, 12.0)
+    """Range of the straight-line distance from one goal (the first: the robot) to the next, m."""
+    goal_behind: float = 1.5
+    """Distance of a goal past the far edge of the object it is hidden behind, m."""
+    goal_clearance: float = 1.2
+    """Least distance of a goal to the edge of any blocking object, m."""
+    goal_timeout: float = 60.0
+    """Simulated time after which a goal not yet reached is given up, s."""
+    path_length: float = 300.0
+    """``path`` task: distance to drive along the dirt path, m (a lap is ~80 m)."""
+    path_lookahead: float = 3.0
+    """``path`` task: the smart carrot's arc is centred on the bearing to the path point this far
+    ahead of the nearest one, m (the path gives the direction, the SDF the goal)."""
+    max_path_deviation: float = 2.0
+    """``path`` task: farther than this from the path's centre line the robot has left the path:
+    an intervention puts it back, m."""
+    path_speed: float = 0.2
+    """``path`` task: the run stops after ``path_length / path_speed`` simulated s, m/s."""
+    collision_gap: float = 1.0
+    """Contacts of the robot with obstacles less than this apart are one collision, s."""
+    stall_speed: float = 0.1
+    """Measured speed below which the robot stalls while commanded at least twice as fast, m/s."""
+    stall_time: float = 4.0
+    """A stall lasting this long is counted (goals: the goal is given up; path: an
+    intervention), s."""
+    strip_frames: int = 6
+    """Camera frames, spread over the run, in the strip of frames with their prediction."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_point_height", "goal_behind", "goal_timeout", "path_length",
+                     "path_lookahead", "max_path_deviation", "path_speed", "stall_speed",
+                     "stall_time"):  # fmt: skip
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"nav.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("steps_per_frame", "goal_clearance", "collision_gap", "strip_frames"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"nav.{name} must be >= 0, got {getattr(self, name)}")
+        if self.n_goals < 1:
+            raise ConfigError(f"nav.n_goals must be >= 1, got {self.n_goals}")
+        lo, hi = self.goal_distance
+        if not 0.0 < lo < hi:
+            raise ConfigError(f"nav.goal_distance must be (low, high) with 0 < low < high, got "
+                              f"{self.goal_distance}")  # fmt: skip
+        kinds = {"tree", "fir", "bush", "rock", "tall_grass"}
+        if not self.goal_kinds or not set(self.goal_kinds) <= kinds:
+            raise ConfigError(
+                f"nav.goal_kinds must be among {sorted(kinds)}, got {list(self.goal_kinds)}"
+            )
+        if self.task not in ("goals", "path"):
+            raise ConfigError(f"nav.task must be 'goals' or 'path', got {self.task!r}")
+        if self.method not in ("wvn", "geometric-slope", "geometric-step"):
+            raise ConfigError(
+                "nav.method must be one of ['wvn', 'geometric-slope', 'geometric-step'], got "
+                f"{self.method!r}"
+            )
+
+
+@dataclass
 class WVNConfig:
     """Everything wvn needs, with the paper's defaults."""
 
@@ -864,6 +945,7 @@ class WVNConfig:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     map: MapConfig = field(default_factory=MapConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    nav: NavConfig = field(default_factory=NavConfig)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -51,7 +51,7 @@ def _filter(elevation: FloatArray, size: int, fn: str) -> FloatArray:
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = ndimage.uniform_filter(z, size=size, mode="nearest") / cnt
             sq = ndimage.uniform_filter(z * z, size=size, mode="nearest") / cnt
-        out = np.sqrt(np.maximum(sq - mean * mean, 0.0))
+            out = np.sqrt(np.maximum(sq - mean * mean, 0.0))
     return np.where(known, out, np.nan)
 
 

@@ -80,6 +80,7 @@ from wvn.sim.worlds import World, build_world
 __all__ = [
     "EvalPoint",
     "HeldOutView",
+    "Teaching",
     "ViewPrediction",
     "ViewScores",
     "demo_config",
@@ -90,6 +91,7 @@ __all__ = [
     "predict_view",
     "run_demo",
     "score_views",
+    "teach",
     "to_pixels",
 ]
 
@@ -656,6 +658,35 @@ def _demonstrate(
             raise pipe.learner.error
     bar.close()
     return rec
+
+
+@dataclass(frozen=True)
+class Teaching:
+    """What a demonstration taught (:func:`teach`)."""
+
+    held_out: ViewScores
+    """Scores of the final model on the world's held-out views."""
+    learning_steps: int
+    frames: int
+    trajectory: NDArray[np.float64]
+    """``(N, 2)`` odometry positions of the demonstration, m."""
+
+
+def teach(sim: Simulator, pipe: WVNPipeline, progress: bool = True) -> Teaching:
+    """Run ``wvn demo``'s demonstration in ``sim`` from its current state with online learning
+    into ``pipe`` (``demo.learning``; the learner is stopped after it), score the final model on
+    the held-out views, and write nothing: the teaching phase of ``wvn nav``."""
+    cfg = sim.cfg
+    evaluate = _Evaluator(pipe, _held_out(sim, sim.world, pipe), 0)
+    rec = _demonstrate(sim, pipe, demonstration_route(sim.world, cfg.demo), evaluate, progress)
+    evaluate(rec.t + 1.0 / cfg.sim.control_rate)
+    assert evaluate.last is not None
+    return Teaching(
+        held_out=evaluate.last,
+        learning_steps=pipe.learner.steps,
+        frames=rec.frames,
+        trajectory=np.asarray(rec.trajectory, dtype=np.float64).reshape(-1, 2),
+    )
 
 
 def _losses(

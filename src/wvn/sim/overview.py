@@ -36,7 +36,7 @@ def _colours() -> dict[int, tuple[float, float, float]]:
     return {**{int(c): rgb for c, rgb in GROUND_COLOURS.items()}, TerrainClass.WATER: _WATER}
 
 
-def _ground(world: World, size: int) -> NDArray[np.uint8]:
+def ground_image(world: World, size: int) -> NDArray[np.uint8]:
     """The ground classes in their base colours, ``(size, size, 3)`` RGB, north up."""
     colours = np.zeros((256, 3), dtype=np.float32)
     for cls, rgb in _colours().items():
@@ -62,7 +62,7 @@ def world_map(
     """
     if size < 64:
         raise InputError(f"map size must be at least 64 px, got {size}")
-    img = _ground(world, size)
+    img = ground_image(world, size)
     scale = size / world.size
 
     def px(x: float, y: float) -> tuple[int, int]:
@@ -95,7 +95,7 @@ def world_map(
     return img
 
 
-def _objects(ax: Axes, world: World) -> None:
+def draw_objects(ax: Axes, world: World) -> None:
     """Objects as discs (tree and fir crowns), one legend entry per kind present."""
     for kind, colour in _OBJECT_COLOURS.items():
         objs = [o for o in world.objects if o.kind == kind]
@@ -130,8 +130,8 @@ def world_map_figure(
     half = world.size / 2
     fig = Figure(figsize=(8.2, 6.0), dpi=100, layout="constrained")
     ax = fig.subplots()
-    ax.imshow(_ground(world, 512), extent=(-half, half, -half, half), interpolation="nearest")
-    _objects(ax, world)
+    ax.imshow(ground_image(world, 512), extent=(-half, half, -half, half), interpolation="nearest")
+    draw_objects(ax, world)
     route = np.vstack([world.route, world.route[:1]])
     ax.plot(route[:, 0], route[:, 1], color="white", lw=1.5, label="operator route (planned)")
     if trajectory is not None and len(trajectory) > 1:

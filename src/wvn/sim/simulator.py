@@ -121,6 +121,7 @@ class Simulator:
         self._q = {n: int(self.model.jnt_qposadr[j]) for n, j in jid.items()}
         self._v = {n: int(self.model.jnt_dofadr[j]) for n, j in jid.items()}
         self._cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
+        self._body_geom = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "robot_body")
         # this configuration's camera and timestep win over those the world was built with
         s = self.cfg.sim
         self.model.cam_fovy[self._cam_id] = vertical_fov_deg(
@@ -157,6 +158,25 @@ class Simulator:
         self._rng = np.random.default_rng(self.cfg.sim.seed)
         self._drift = np.zeros(2)
         mujoco.mj_forward(self.model, self.data)
+
+    def place(self, T_world_base: FloatArray) -> None:
+        """Put the robot at rest at ``T_world_base`` (its x, y, yaw) on the terrain without
+        rewinding time or the odometry noise (an operator carrying it back, an intervention)."""
+        T = check_pose(T_world_base, "T_world_base")
+        q, v = self.data.qpos, self.data.qvel
+        q[self._q["x"]], q[self._q["y"]], q[self._q["yaw"]] = T[0, 3], T[1, 3], yaw_of(T)
+        q[self._q["z"]] = self._base_height(T[0, 3], T[1, 3])
+        v[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def in_contact(self) -> bool:
+        """Whether the robot's body touches an obstacle (a trunk, bush or rock) now."""
+        d = self.data
+        ncon = int(d.ncon)
+        if ncon == 0:
+            return False
+        geoms = d.contact.geom[:ncon]
+        return bool(np.any(geoms == self._body_geom))
 
     def _base_height(self, x: float, y: float) -> float:
         ground = float(self.world.height_at(x, y))

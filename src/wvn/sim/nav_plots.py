@@ -1,0 +1,247 @@
+"""Figures of ``wvn nav``: the top-down map of a run and the strip of camera frames.
+
+``topdown.png``, three panels over the region the robot visited, north up, in metres: (1) the
+world's ground classes and objects with the dirt path, the demonstration, the driven path, the
+goals (reached or not), collisions and interventions; (2) the planner's layer as fused over the
+whole run (unknown cells grey); (3) the signed distance field of that layer. ``camera_strip.png``:
+frames of the closed loop, each above its predicted traversability with the learner's threshold
+as a white contour.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from wvn.eval.visualize import save_figure
+from wvn.geometry import FloatArray
+from wvn.mapping import LocalMap
+from wvn.sim.nav import NavFrame, NavLoop
+from wvn.sim.nav_tasks import Goal, Intervention
+from wvn.sim.overview import draw_objects, ground_image
+
+__all__ = ["camera_strip_figure", "topdown_figure", "write_camera_strip", "write_topdown"]
+
+_SDF_RANGE = (-1.0, 3.0)
+"""Signed distances shown, m (clipped beyond)."""
+
+
+def _extent(m: LocalMap) -> tuple[float, float, float, float]:
+    xs, ys = m.cell_centers()
+    h = m.resolution / 2
+    return (float(xs[0] - h), float(xs[-1] + h), float(ys[0] - h), float(ys[-1] + h))
+
+
+def _bounds(points: FloatArray, margin: float, half: float) -> tuple[float, float, float, float]:
+    """Square view ``(x0, x1, y0, y1)`` around finite ``points`` ``(N, 2)``, within the world."""
+    p = points[np.all(np.isfinite(points), axis=1)]
+    lo, hi = p.min(axis=0) - margin, p.max(axis=0) + margin
+    side = float(max(hi - lo))
+    c = (lo + hi) / 2
+    x0, y0 = np.clip(c - side / 2, -half, half)
+    x1, y1 = np.clip(c + side / 2, -half, half)
+    return float(x0), float(x1), float(y0), float(y1)
+
+
+def _tracks(ax: Axes, loop: NavLoop, demo: FloatArray) -> None:
+    traj = np.asarray(loop.trajectory)
+    if len(demo) > 1:
+        ax.plot(demo[:, 0], demo[:, 1], color="0.3", lw=0.8, ls="--", label="demonstration")
+    ax.plot(traj[:, 0], traj[:, 1], color="red", lw=1.4, label="driven by the planner")
+    s = traj[0]
+    ax.plot(s[0], s[1], "o", color="white", mec="black", ms=6, label="start of the task")
+
+
+def _events(
+    ax: Axes,
+    loop: NavLoop,
+    goals: Sequence[Goal],
+    reached: Sequence[bool],
+    interventions: Sequence[Intervention],
+) -> None:
+    for k, (g, ok) in enumerate(zip(goals, reached, strict=True)):
+        ax.plot(
+            *g.xy,
+            marker="*",
+            ms=14,
+            color="lime" if ok else "magenta",
+            mec="black",
+            label=("goal reached" if ok else "goal missed") if k == [*reached].index(ok) else None,
+        )
+        ax.annotate(
+            str(k + 1),
+            (float(g.xy[0]), float(g.xy[1])),
+            xytext=(5, 5),
+            textcoords="offset points",
+            fontsize=9,
+            color="white",
+            weight="bold",
+        )
+    if loop.collision_xy:
+        c = np.asarray(loop.collision_xy)
+        ax.plot(c[:, 0], c[:, 1], "X", color="orange", mec="black", ms=9, label="collision")
+    if interventions:
+        p = np.asarray([i.xy for i in interventions])
+        ax.plot(p[:, 0], p[:, 1], "P", color="cyan", mec="black", ms=9, label="intervention")
+
+
+def _world_panel(
+    ax: Axes,
+    loop: NavLoop,
+    goals: Sequence[Goal],
+    reached: Sequence[bool],
+    interventions: Sequence[Intervention],
+    demo: FloatArray,
+) -> None:
+    world = loop.sim.world
+    half = world.size / 2
+    ax.imshow(ground_image(world, 1024), extent=(-half, half, -half, half), interpolation="nearest")
+    draw_objects(ax, world)
+    path = world.layout.path
+    if len(path):
+        closed = np.vstack([path, path[:1]])
+        ax.plot(closed[:, 0], closed[:, 1], color="white", lw=0.8, ls=":", label="dirt path axis")
+    _tracks(ax, loop, demo)
+    _events(ax, loop, goals, reached, interventions)
+    ax.set_title("world (ground truth)")
+
+
+def _layer_panel(ax: Axes, fig: Figure, loop: NavLoop, layer: str) -> None:
+    m = loop.overview
+    assert m is not None
+    values = loop.overview_layers()[layer]
+    cmap = colormaps["RdYlGn"].with_extremes(bad="0.55")
+    im = ax.imshow(
+        values.T,
+        origin="lower",
+        extent=_extent(m),
+        cmap=cmap,
+        vmin=0.0,
+        vmax=1.0,
+        interpolation="nearest",
+    )
+    fig.colorbar(im, ax=ax, shrink=0.7, label=f"{layer} (grey: never seen)")
+    traj = np.asarray(loop.trajectory)
+    ax.plot(traj[:, 0], traj[:, 1], color="black", lw=0.8)
+    ax.set_title(f"fused map layer the planner used: {layer}")
+
+
+def _sdf_panel(ax: Axes, fig: Figure, loop: NavLoop) -> None:
+    m, sdf = loop.overview, loop.overview_sdf()
+    assert m is not None and sdf is not None
+    values = np.where(np.isnan(m.layers[loop.layer]), np.nan, np.clip(sdf.values, *_SDF_RANGE))
+    im = ax.imshow(
+        values.T,
+        origin="lower",
+        extent=_extent(m),
+        cmap=colormaps["coolwarm_r"].with_extremes(bad="0.55"),
+        vmin=_SDF_RANGE[0],
+        vmax=_SDF_RANGE[1],
+        interpolation="nearest",
+    )
+    fig.colorbar(im, ax=ax, shrink=0.7, label="signed distance, m (clipped; grey: never seen, an obstacle)")
+    xs, ys = sdf.cell_centers()
+    r = loop.planner.cfg.robot_radius
+    ax.contour(xs, ys, sdf.values.T, levels=[r], colors="black", linewidths=0.6)
+    traj = np.asarray(loop.trajectory)
+    ax.plot(traj[:, 0], traj[:, 1], color="red", lw=0.8)
+    ax.set_title(f"SDF of that layer (black: robot radius {r:g} m)")
+
+
+def _title(metrics: dict[str, Any]) -> str:
+    head = (
+        f"{metrics['world']} seed {metrics['seed']}, {metrics['method']}, task {metrics['task']}: "
+    )
+    if metrics["task"] == "goals":
+        body = (
+            f"{metrics['goals_reached']}/{metrics['goals']} goals reached, "
+            f"{metrics['collisions']} collisions"
+        )
+    else:
+        body = (
+            f"{metrics['distance_m']:.0f} m, {metrics['interventions']} interventions, "
+            f"{metrics['collisions']} collisions"
+        )
+    return head + body + f", {metrics['nav_sim_seconds']:.0f} s simulated"
+
+
+def topdown_figure(
+    loop: NavLoop,
+    metrics: dict[str, Any],
+    goals: Sequence[Goal],
+    interventions: Sequence[Intervention],
+    demo: FloatArray,
+) -> Figure:
+    """The three panels of the module's docstring, titled with the run's results."""
+    reached = [bool(o["reached"]) for o in metrics.get("per_goal", [])]
+    fig = Figure(figsize=(19.5, 6.6), dpi=90, layout="constrained")
+    axes = fig.subplots(1, 3)
+    _world_panel(axes[0], loop, goals, reached, interventions, demo)
+    _layer_panel(axes[1], fig, loop, loop.layer)
+    _sdf_panel(axes[2], fig, loop)
+    pts = np.vstack([np.asarray(loop.trajectory), *[g.xy[None] for g in goals]])
+    x0, x1, y0, y1 = _bounds(pts, 3.0, loop.sim.world.size / 2)
+    for ax in axes:
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m, east)")
+    axes[0].set_ylabel("y (m, north)")
+    axes[0].legend(loc="upper left", fontsize=7, framealpha=0.85)
+    fig.suptitle(_title(metrics))
+    return fig
+
+
+def write_topdown(
+    path: str | Path,
+    loop: NavLoop,
+    metrics: dict[str, Any],
+    goals: Sequence[Goal],
+    interventions: Sequence[Intervention],
+    demo: FloatArray,
+) -> None:
+    """Write :func:`topdown_figure` as a PNG."""
+    save_figure(topdown_figure(loop, metrics, goals, interventions, demo), path)
+
+
+def _pick(frames: Sequence[NavFrame], n: int) -> list[NavFrame]:
+    if not frames or n <= 0:
+        return []
+    idx = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
+    return [frames[i] for i in idx]
+
+
+def camera_strip_figure(frames: Sequence[NavFrame], n: int) -> Figure:
+    """``n`` frames spread over ``frames``: camera image above predicted traversability."""
+    picked = _pick(frames, n)
+    cols = max(1, len(picked))
+    fig = Figure(figsize=(2.4 * cols + 1.2, 5.2), dpi=90, layout="constrained")
+    axes: NDArray[Any] = np.asarray(fig.subplots(2, cols, squeeze=False))
+    im = None
+    for k, f in enumerate(picked):
+        axes[0, k].imshow(f.rgb)
+        axes[0, k].set_title(f"t = {f.t:.0f} s", fontsize=9)
+        im = axes[1, k].imshow(f.traversability, cmap="RdYlGn", vmin=0.0, vmax=1.0)
+        axes[1, k].contour(f.traversability, levels=[f.threshold], colors="white", linewidths=0.7)
+        axes[1, k].set_title(f"threshold {f.threshold:.3g}", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes[0, 0].set_ylabel("camera")
+    axes[1, 0].set_ylabel("predicted traversability")
+    if im is not None:
+        fig.colorbar(im, ax=axes[1, :].tolist(), shrink=0.8, label="traversability")
+    fig.suptitle("closed loop: camera frames and WVN's prediction (white: learner's threshold)")
+    return fig
+
+
+def write_camera_strip(path: str | Path, frames: Sequence[NavFrame], n: int) -> None:
+    """Write :func:`camera_strip_figure` as a PNG."""
+    save_figure(camera_strip_figure(frames, n), path)

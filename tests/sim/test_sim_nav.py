@@ -1,0 +1,222 @@
+"""The closed loop (``wvn nav``) in real MuJoCo worlds, and its pieces on hand-made inputs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
+
+from wvn.cli import main
+from wvn.config import NavConfig, SimConfig, WVNConfig, load_config_dict
+from wvn.errors import ConfigError, InputError
+from wvn.pipeline import WVNPipeline
+from wvn.sim import Simulator, WorldObject, build_world, sim_camera
+from wvn.sim.demo import teach
+from wvn.sim.nav import EventMonitor, NavLoop, calibrated, without_overhangs
+from wvn.sim.nav_tasks import (
+    Goal,
+    PathTracker,
+    drive_to_goals,
+    footprint_radius,
+    place_goals,
+)
+
+pytestmark = pytest.mark.sim
+
+TREE = WorldObject("tree", 3.0, 0.0, 0.2)
+"""A trunk on the straight line from the flat world's start (0, 0) to the goal (6, 0)."""
+
+
+def _small(**extra: dict) -> dict:
+    """Frames, backbone input and demonstration small enough for a test."""
+    data: dict = {
+        "sim": {
+            "demo_duration": 3.0,
+            "image_height": 96,
+            "image_width": 96,
+            "texture_size": 256,
+            "n_held_out": 2,
+            "twist_noise": 0.0,
+        },
+        "demo": {"input_size": [128, 128], "steps_per_frame": 4, "eval_every": 10},
+        "segmentation": {"n_segments": 60},
+        "nav": {"steps_per_frame": 2, "strip_frames": 3},
+    }
+    for k, v in extra.items():
+        data.setdefault(k, {}).update(v)
+    return data
+
+
+def _pose(x: float, y: float, yaw: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    T[:2, 3] = x, y
+    return T
+
+
+# --------------------------------------------------------------------------- pieces
+def test_calibration_sends_the_learner_threshold_to_the_planner_threshold() -> None:
+    t = np.array([0.0, 0.01, 0.02, 0.5, 1.0])
+    out = calibrated(t, threshold=0.02, planner_threshold=0.5)
+    assert out == pytest.approx([0.0, 0.25, 0.5, 0.5 + 0.48 / 0.98 * 0.5, 1.0])
+    grid = np.linspace(0, 1, 101)
+    assert np.all(np.diff(calibrated(grid, 0.3, 0.6)) >= 0)  # monotone
+    with pytest.raises(InputError, match="threshold must lie in"):
+        calibrated(t, 0.0, 0.5)
+
+
+def test_points_above_the_height_limit_are_dropped_from_the_depth() -> None:
+    cfg = SimConfig(image_height=32, image_width=32)
+    cam = sim_camera(cfg)
+    T_world_cam = np.eye(4)
+    T_world_cam[:3, :3] = cam.T_base_cam[:3, :3]  # level base at the origin, camera height 0
+    depth = np.full((32, 32), 3.0)
+    out = without_overhangs(depth, cam, T_world_cam, ground_z=0.0, max_height=0.5)
+    # the height of each pixel's point, computed the long way
+    u, v = np.meshgrid(np.arange(32) + 0.5, np.arange(32) + 0.5)
+    rays = np.stack([(u - cam.K[0, 2]) / cam.K[0, 0], (v - cam.K[1, 2]) / cam.K[1, 1],
+                     np.ones_like(u)], axis=-1)  # fmt: skip
+    z = (rays * 3.0) @ T_world_cam[:3, :3].T[:, 2]
+    assert np.array_equal(np.isinf(out), z > 0.5)
+    assert 0 < np.isinf(out).sum() < out.size
+    assert np.all(out[~np.isinf(out)] == 3.0)
+
+
+def test_event_monitor_counts_collisions_with_a_gap_and_stalls_after_their_time() -> None:
+    m = EventMonitor(NavConfig(collision_gap=1.0, stall_speed=0.1, stall_time=2.0))
+    contact = [True, True, False, False, True] + [False] * 10 + [True]
+    hits = [m.update(0.1 * k, c, 0.0, 0.0).collision for k, c in enumerate(contact)]
+    # the contact at 0.4 s is less than 1 s after the one at 0.1 s: the same collision
+    assert hits.count(True) == 2 and hits[0] and hits[-1]
+    m = EventMonitor(NavConfig(stall_speed=0.1, stall_time=2.0))
+    stalls = [m.update(0.1 * k, False, 0.5, 0.02).stall for k in range(41)]
+    assert stalls.index(True) == 20 and m.stalls == 2
+    m = EventMonitor(NavConfig(stall_speed=0.1, stall_time=2.0))
+    assert not any(m.update(0.1 * k, False, 0.15, 0.0).stall for k in range(50))  # slow command
+
+
+def test_path_tracker_follows_a_circle_forward_and_places_off_obstacles() -> None:
+    theta = np.linspace(0, 2 * np.pi, 629, endpoint=False)
+    path = 10.0 * np.stack([np.cos(theta), np.sin(theta)], axis=1)  # counter-clockwise
+    blocking = np.array([[0.0, 10.0, 0.3]])  # a trunk on the path at 90 deg
+    tr = PathTracker(path, blocking)
+    assert tr.update(np.array([11.5, 0.0])) == pytest.approx(1.5, abs=1e-6)
+    assert tr.bearing(np.array([10.0, 0.0]), 3.0) == pytest.approx(math.pi / 2, abs=0.1)
+    for a in np.linspace(0.0, 1.5, 16):  # drive around toward the trunk
+        tr.update(10.0 * np.array([math.cos(a), math.sin(a)]))
+    T = tr.pose_ahead(0.0, clearance=0.7)
+    assert math.hypot(T[0, 3], T[1, 3] - 10.0) - 0.3 >= 0.7  # not on the trunk
+    assert T[0, 3] < 0.0  # beyond it, in the direction of travel
+    with pytest.raises(InputError, match="dirt path"):
+        PathTracker(np.zeros((0, 2)))
+
+
+def test_goals_hide_behind_obstacles_and_are_reproducible() -> None:
+    world = build_world("forest", 0, SimConfig(texture_size=256, n_held_out=0))
+    cfg = NavConfig()
+    start = world.start[:2, 3]
+    goals = place_goals(world, start, cfg, seed=0)
+    assert len(goals) == cfg.n_goals
+    p = start
+    for g in goals:
+        c, r = np.array(g.obstacle[:2]), g.obstacle[2]
+        # the object lies across the straight line, the goal is behind it at the set distance
+        d = g.xy - p
+        s = float(np.clip((c - p) @ d / (d @ d), 0.0, 1.0))
+        assert np.hypot(*(p + s * d - c)) <= r + 1e-9 and 0.0 < s < 1.0
+        assert cfg.goal_distance[0] <= np.hypot(*d) <= cfg.goal_distance[1] + 1e-9
+        assert g.hidden_by in cfg.goal_kinds
+        for o in world.objects:
+            if o.kind in ("tree", "fir", "bush", "rock"):
+                assert np.hypot(o.x - g.xy[0], o.y - g.xy[1]) - footprint_radius(o) >= 1.2 - 1e-9
+        p = g.xy
+    again = place_goals(world, start, cfg, seed=0)
+    assert all(np.array_equal(a.xy, b.xy) for a, b in zip(goals, again, strict=True))
+    other = place_goals(world, start, cfg, seed=1)
+    assert not all(np.array_equal(a.xy, b.xy) for a, b in zip(goals, other, strict=True))
+    with pytest.raises(InputError, match="no chain of 8 goals"):
+        place_goals(world, start, NavConfig(goal_distance=(0.5, 1.0)), seed=0)
+
+
+def test_nav_config_names_a_bad_value() -> None:
+    with pytest.raises(ConfigError, match=r"nav\.goal_kinds"):
+        load_config_dict({"nav": {"goal_kinds": ["lake"]}})
+    with pytest.raises(ConfigError, match=r"nav\.method"):
+        load_config_dict({"nav": {"method": "lidar"}})
+
+
+# --------------------------------------------------------------------------- physics
+def test_contact_with_a_trunk_is_a_collision_and_place_keeps_the_clock() -> None:
+    cfg = WVNConfig(sim=SimConfig(texture_size=256, twist_noise=0.0, n_held_out=0))
+    sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=[TREE]), cfg)
+    monitor = EventMonitor(cfg.nav)
+    events = []
+    for _ in range(60):  # 6 s at 1 m/s into the trunk 3 m ahead
+        sim.step(np.array([1.0, 0.0, 0.0]), 0.1)
+        speed = float(np.hypot(*sim.twist()[:2]))
+        events.append(monitor.update(sim.time, sim.in_contact(), 1.0, speed))
+    first = [e.collision for e in events].index(True)
+    assert 1.5 < 0.1 * (first + 1) < 3.0  # it reaches the trunk after ~2.4 m
+    assert monitor.collisions == 1 and monitor.stalls == 1
+    t = sim.time
+    sim.place(_pose(-2.0, 0.0))
+    assert sim.time == t and not sim.in_contact()
+    assert np.allclose(sim.pose()[:2, 3], [-2.0, 0.0]) and np.allclose(sim.twist(), 0.0)
+
+
+# --------------------------------------------------------------------------- the loop
+@pytest.mark.parametrize("method", ["geometric-step", "geometric-slope"])
+def test_geometric_loop_drives_around_a_trunk_to_a_goal_behind_it(method: str) -> None:
+    cfg = load_config_dict(_small(nav={"method": method, "strip_frames": 3}))
+    sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=[TREE]), cfg)
+    loop = NavLoop(sim, WVNPipeline(cfg), overview=False)
+    goal = np.array([6.0, 0.0])
+    ys = []
+    for _ in range(200):
+        loop.step(goal=goal)
+        ys.append(sim.pose()[1, 3])
+        if np.hypot(*(loop.pose2d()[:2] - goal)) <= cfg.planner.goal_tolerance:
+            break
+    assert np.hypot(*(sim.pose()[:2, 3] - goal)) < 0.45
+    assert loop.monitor.collisions == 0
+    assert max(np.abs(ys)) > TREE.radius + 0.4  # it went around the trunk
+    assert loop.local_map.layers[loop.layer].shape == (80, 80)
+
+
+def test_closed_loop_after_a_demonstration_learns_on_and_reaches_a_free_goal() -> None:
+    cfg = load_config_dict(_small())
+    sim = Simulator(build_world("flat", 0, cfg.sim), cfg)
+    pipe = WVNPipeline(cfg)
+    taught = teach(sim, pipe, progress=False)
+    nodes, steps = len(pipe.mission_graph), pipe.learner.steps
+    assert taught.frames == 6 and steps > 0
+    loop = NavLoop(sim, pipe)
+    p = loop.pose2d()
+    goal = p[:2] + 3.0 * np.array([math.cos(p[2]), math.sin(p[2])])  # open meadow ahead
+    [out] = drive_to_goals(loop, [Goal(goal, "none", (0.0, 0.0, 0.0))])
+    assert out.reached and out.collisions == 0 and out.seconds < 10.0
+    assert pipe.learner.steps > steps and len(pipe.mission_graph) > nodes  # it learns on
+    trav = loop.local_map.layers["traversability"]
+    assert np.isfinite(trav).sum() > 200  # the map got the predictions
+    assert loop.frames.items and loop.ground_seconds["short_grass"] == pytest.approx(out.seconds)
+
+
+def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path) -> None:
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(json.dumps(_small(nav={"path_length": 4.0, "strip_frames": 2})))
+    out = tmp_path / "nav"
+    args = ["nav", "--config", str(cfg), "--task", "path", "--method", "geometric-step"]
+    assert main([*args, "--world", "forest", "--seed", "1", "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["task"] == "path" and m["method"] == "geometric-step" and m["world"] == "forest"
+    assert m["distance_m"] >= 4.0 and m["layer"] == "geometric_step"
+    assert m["interventions"] == len(m["per_intervention"])
+    assert (out / "topdown.png").stat().st_size > 10_000
+    assert (out / "camera_strip.png").stat().st_size > 10_000
+    assert main(["nav", "--config", str(cfg), "--task", "path", "--world", "flat", "--out",
+                 str(tmp_path / "flat"), "--quiet"]) == 2  # fmt: skip
