@@ -861,6 +861,10 @@ class NavConfig:
     """Map layer the planner uses: WVN's fused traversability, or a geometric baseline."""
     steps_per_frame: int = 8
     """Learning steps after each camera frame while the robot drives itself (in this thread)."""
+    teach_baselines: bool = False
+    """Run the demonstration with its online learning for the geometric methods too. They plan on
+    geometry alone, so by default they only drive the demonstration's route (no camera, no
+    learning: the same physics, so they start the task where ``wvn`` does) and run no pipeline."""
     max_point_height: float = 2.0
     """Depth points more than this above the ground under the robot are not fused, m: overhangs
     (tree crowns) a ground robot passes under (the height filter of elevation mapping)."""

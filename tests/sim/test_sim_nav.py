@@ -106,7 +106,8 @@ def test_path_tracker_follows_a_circle_forward_and_places_off_obstacles() -> Non
     blocking = np.array([[0.0, 10.0, 0.3]])  # a trunk on the path at 90 deg
     tr = PathTracker(path, blocking)
     assert tr.update(np.array([11.5, 0.0])) == pytest.approx(1.5, abs=1e-6)
-    assert tr.bearing(np.array([10.0, 0.0]), 3.0) == pytest.approx(math.pi / 2, abs=0.1)
+    # the chord to the point 3 m (0.3 rad) ahead on the circle turns by half that angle
+    assert tr.bearing(np.array([10.0, 0.0]), 3.0) == pytest.approx(math.pi / 2 + 0.15, abs=0.01)
     for a in np.linspace(0.0, 1.5, 16):  # drive around toward the trunk
         tr.update(10.0 * np.array([math.cos(a), math.sin(a)]))
     T = tr.pose_ahead(0.0, clearance=0.7)
@@ -156,7 +157,7 @@ def test_contact_with_a_trunk_is_a_collision_and_place_keeps_the_clock() -> None
     sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=[TREE]), cfg)
     monitor = EventMonitor(cfg.nav)
     events = []
-    for _ in range(60):  # 6 s at 1 m/s into the trunk 3 m ahead
+    for _ in range(70):  # 7 s at 1 m/s into the trunk 3 m ahead (a 4 s stall from ~2.6 s)
         sim.step(np.array([1.0, 0.0, 0.0]), 0.1)
         speed = float(np.hypot(*sim.twist()[:2]))
         events.append(monitor.update(sim.time, sim.in_contact(), 1.0, speed))
@@ -174,7 +175,7 @@ def test_contact_with_a_trunk_is_a_collision_and_place_keeps_the_clock() -> None
 def test_geometric_loop_drives_around_a_trunk_to_a_goal_behind_it(method: str) -> None:
     cfg = load_config_dict(_small(nav={"method": method, "strip_frames": 3}))
     sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=[TREE]), cfg)
-    loop = NavLoop(sim, WVNPipeline(cfg), overview=False)
+    loop = NavLoop(sim, None, overview=False)  # geometry alone: no pipeline
     goal = np.array([6.0, 0.0])
     ys = []
     for _ in range(200):

@@ -28,10 +28,10 @@ from wvn.config import NavConfig, WVNConfig
 from wvn.errors import InputError
 from wvn.geometry import CameraInfo, FloatArray, yaw_of
 from wvn.mapping import LocalMap, add_geometric_layers
-from wvn.pipeline import WVNPipeline
+from wvn.pipeline import Prediction, WVNPipeline
 from wvn.planning import LocalPlanner, SignedDistanceField, carrot_goal
 from wvn.sim.diagnostics import CLASS_NAMES
-from wvn.sim.simulator import Simulator
+from wvn.sim.simulator import Frame, Simulator
 
 __all__ = [
     "METHOD_LAYERS",
@@ -128,7 +128,7 @@ class EventMonitor:
         elif t - self._stalled_since >= self.cfg.stall_time:
             stall = True
             self.stalls += 1
-            self._stalled_since = None
+            self._stalled_since = t  # a stall going on counts again after stall_time
         return TickEvents(collision=collision, stall=stall)
 
     def clear(self) -> None:
@@ -142,9 +142,11 @@ class NavFrame:
 
     t: float
     rgb: NDArray[np.uint8]
-    traversability: NDArray[np.float32]
-    """``(H, W)`` predicted traversability (uncalibrated)."""
-    threshold: float
+    traversability: NDArray[np.float32] | None
+    """``(H, W)`` predicted traversability (uncalibrated); ``None`` without a pipeline."""
+    threshold: float | None
+    depth: NDArray[np.float32] | None = None
+    """``(H, W)`` the depth fused (overhangs dropped), kept where there is no prediction, m."""
 
 
 @dataclass
@@ -170,11 +172,12 @@ class NavLoop:
 
     Args:
         sim: the simulator (its ``cfg`` is the loop's configuration).
-        pipe: the pipeline, taught or not.
+        pipe: the pipeline, taught or not; ``None``: no prediction and no learning (the geometric
+            baselines need only the depth), the map's traversability layer stays unknown.
         overview: also fuse into a map of the whole world (for the top-down plot).
     """
 
-    def __init__(self, sim: Simulator, pipe: WVNPipeline, overview: bool = True) -> None:
+    def __init__(self, sim: Simulator, pipe: WVNPipeline | None, overview: bool = True) -> None:
         cfg: WVNConfig = sim.cfg
         self.sim, self.pipe, self.cfg = sim, pipe, cfg
         xy = sim.pose()[:2, 3]
@@ -217,7 +220,8 @@ class NavLoop:
         sim = self.sim
         t = sim.time
         T, twist = sim.odometry()
-        self.pipe.add_proprioception(t, T, twist, self.command)
+        if self.pipe is not None:
+            self.pipe.add_proprioception(t, T, twist, self.command)
         self.local_map.move_to(T[:2, 3])
         if self._tick % self._every == 0:
             self._on_frame(t, T)
@@ -256,14 +260,7 @@ class NavLoop:
     def _on_frame(self, t: float, T_world_base: FloatArray) -> None:
         """Predict and store the frame, learn, and fuse its depth and traversability."""
         frame = self.sim.render()
-        res = self.pipe.add_image(t, frame.rgb, frame.camera, T_world_base, depth=frame.depth)
-        self.pipe.train(self.cfg.nav.steps_per_frame)
-        pred = res.prediction
-        trav = calibrated(
-            pred.traversability,
-            float(np.clip(pred.threshold, 1e-6, 1 - 1e-6)),
-            self.cfg.planner.threshold,
-        )
+        pred, trav = self._predict(t, frame, T_world_base)
         T_world_cam = T_world_base @ frame.camera.T_base_cam
         ground = float(T_world_base[2, 3]) - self.cfg.robot.base_to_ground
         depth = without_overhangs(
@@ -273,7 +270,31 @@ class NavLoop:
             if m is not None:
                 m.fuse_depth(depth, frame.camera.K, T_world_cam, traversability=trav)
         add_geometric_layers(self.local_map)
-        self.frames.offer(NavFrame(t, frame.rgb, pred.traversability, pred.threshold))
+        if pred is None:
+            self.frames.offer(
+                NavFrame(
+                    t,
+                    frame.rgb,
+                    None,
+                    None,
+                    np.where(np.isfinite(depth), depth, np.nan).astype(np.float32),
+                )
+            )
+        else:
+            self.frames.offer(NavFrame(t, frame.rgb, pred.traversability, pred.threshold, None))
+
+    def _predict(
+        self, t: float, frame: Frame, T_world_base: FloatArray
+    ) -> tuple[Prediction | None, FloatArray | None]:
+        """The pipeline's prediction of ``frame`` (stored, then learned from) and its calibrated
+        traversability; ``(None, None)`` without a pipeline."""
+        if self.pipe is None:
+            return None, None
+        res = self.pipe.add_image(t, frame.rgb, frame.camera, T_world_base, depth=frame.depth)
+        self.pipe.train(self.cfg.nav.steps_per_frame)
+        pred = res.prediction
+        threshold = float(np.clip(pred.threshold, 1e-6, 1 - 1e-6))
+        return pred, calibrated(pred.traversability, threshold, self.cfg.planner.threshold)
 
     def place(self, T_world_base: FloatArray) -> None:
         """Carry the robot to ``T_world_base`` (an intervention): it stands there, the planner
@@ -281,7 +302,8 @@ class NavLoop:
         self.sim.place(T_world_base)
         self.planner.reset()
         self.command = np.zeros(3)
-        self.pipe.supervision_graph.reset()
+        if self.pipe is not None:
+            self.pipe.supervision_graph.reset()
         self.monitor.clear()
         self.trajectory.append(np.full(2, np.nan))
         self.trajectory.append(self.sim.pose()[:2, 3].copy())

@@ -25,7 +25,7 @@ from wvn.geometry import FloatArray
 from wvn.mapping import LocalMap
 from wvn.sim.nav import NavFrame, NavLoop
 from wvn.sim.nav_tasks import Goal, Intervention
-from wvn.sim.overview import draw_objects, ground_image
+from wvn.sim.overview import draw_objects, ground_image, ground_legend
 
 __all__ = ["camera_strip_figure", "topdown_figure", "write_camera_strip", "write_topdown"]
 
@@ -146,7 +146,9 @@ def _sdf_panel(ax: Axes, fig: Figure, loop: NavLoop) -> None:
         vmax=_SDF_RANGE[1],
         interpolation="nearest",
     )
-    fig.colorbar(im, ax=ax, shrink=0.7, label="signed distance, m (clipped; grey: never seen, an obstacle)")
+    fig.colorbar(
+        im, ax=ax, shrink=0.7, label="signed distance, m (clipped; grey: never seen, an obstacle)"
+    )
     xs, ys = sdf.cell_centers()
     r = loop.planner.cfg.robot_radius
     ax.contour(xs, ys, sdf.values.T, levels=[r], colors="black", linewidths=0.6)
@@ -194,7 +196,11 @@ def topdown_figure(
         ax.set_aspect("equal")
         ax.set_xlabel("x (m, east)")
     axes[0].set_ylabel("y (m, north)")
-    axes[0].legend(loc="upper left", fontsize=7, framealpha=0.85)
+    handles, _ = axes[0].get_legend_handles_labels()
+    handles += ground_legend(loop.sim.world)
+    axes[0].legend(
+        handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=3, fontsize=8
+    )
     fig.suptitle(_title(metrics))
     return fig
 
@@ -224,10 +230,14 @@ def camera_strip_figure(frames: Sequence[NavFrame], n: int) -> Figure:
     cols = max(1, len(picked))
     fig = Figure(figsize=(2.4 * cols + 1.2, 5.2), dpi=90, layout="constrained")
     axes: NDArray[Any] = np.asarray(fig.subplots(2, cols, squeeze=False))
-    im = None
+    im = shown = None
     for k, f in enumerate(picked):
         axes[0, k].imshow(f.rgb)
         axes[0, k].set_title(f"t = {f.t:.0f} s", fontsize=9)
+        if f.traversability is None or f.threshold is None:
+            shown = axes[1, k].imshow(f.depth, cmap="viridis_r", vmin=0.0, vmax=8.0)
+            axes[1, k].set_title("no prediction: the depth fused", fontsize=8)
+            continue
         im = axes[1, k].imshow(f.traversability, cmap="RdYlGn", vmin=0.0, vmax=1.0)
         axes[1, k].contour(f.traversability, levels=[f.threshold], colors="white", linewidths=0.7)
         axes[1, k].set_title(f"threshold {f.threshold:.3g}", fontsize=8)
@@ -238,7 +248,13 @@ def camera_strip_figure(frames: Sequence[NavFrame], n: int) -> Figure:
     axes[1, 0].set_ylabel("predicted traversability")
     if im is not None:
         fig.colorbar(im, ax=axes[1, :].tolist(), shrink=0.8, label="traversability")
-    fig.suptitle("closed loop: camera frames and WVN's prediction (white: learner's threshold)")
+    elif shown is not None:
+        fig.colorbar(shown, ax=axes[1, :].tolist(), shrink=0.8, label="depth, m (overhangs cut)")
+    fig.suptitle(
+        "closed loop: camera frames and WVN's prediction (white: learner's threshold)"
+        if im is not None
+        else "closed loop: camera frames and the depth the map fused"
+    )
     return fig
 
 

@@ -12,6 +12,10 @@ Tasks (``nav.task``), each after ``wvn demo``'s demonstration (:func:`~wvn.sim.d
   ``nav.max_path_deviation``, a collision or a stall is an *intervention*: the robot is put back
   on the path ahead and the count goes up. Reported: interventions per 500 m.
 
+The geometric baselines need no learning: unless ``nav.teach_baselines``, they drive the
+demonstration's route without camera or pipeline (the same physics: they start where ``wvn``
+does) and plan on the depth alone.
+
 Outputs in ``out_dir``: ``metrics.json``, ``topdown.png`` (:mod:`wvn.sim.nav_plots`) and
 ``camera_strip.png``.
 """
@@ -33,10 +37,11 @@ from wvn.config import NavConfig, WVNConfig
 from wvn.errors import InputError
 from wvn.geometry import FloatArray
 from wvn.pipeline import WVNPipeline
-from wvn.sim.demo import Teaching, demo_config, teach
+from wvn.sim.demo import Teaching, demo_config, demonstration_route, teach
 from wvn.sim.diagnostics import finite_or_none
 from wvn.sim.layout import BLOCKING_KINDS, WorldObject
 from wvn.sim.nav import NavLoop
+from wvn.sim.operator import DemonstrationOperator, demonstrate
 from wvn.sim.simulator import Simulator
 from wvn.sim.terrain import TerrainClass
 from wvn.sim.worlds import World, build_world
@@ -369,9 +374,10 @@ def _path_metrics(loop: NavLoop, interventions: list[Intervention]) -> dict[str,
 
 
 def _common_metrics(
-    cfg: WVNConfig, loop: NavLoop, taught: Teaching, walls: tuple[float, float]
+    cfg: WVNConfig, loop: NavLoop, taught: Teaching | None, walls: tuple[float, float]
 ) -> dict[str, Any]:
     demo_wall, nav_wall = walls
+    acc = taught.held_out.pixel_accuracy if taught is not None else math.nan
     return {
         "task": cfg.nav.task,
         "method": cfg.nav.method,
@@ -379,9 +385,9 @@ def _common_metrics(
         "world": cfg.sim.world,
         "seed": cfg.sim.seed,
         "demo_seconds": cfg.sim.demo_duration,
-        "held_out_pixel_accuracy": finite_or_none(taught.held_out.pixel_accuracy),
-        "learning_steps_demo": taught.learning_steps,
-        "learning_steps_total": loop.pipe.learner.steps,
+        "held_out_pixel_accuracy": finite_or_none(acc),
+        "learning_steps_demo": taught.learning_steps if taught is not None else 0,
+        "learning_steps_total": loop.pipe.learner.steps if loop.pipe is not None else 0,
         "nav_sim_seconds": loop.sim_time,
         "distance_m": loop.distance,
         "stalls": loop.monitor.stalls,
@@ -404,6 +410,24 @@ def _run_task(
     tracker.update(loop.sim.pose()[:2, 3])
     interventions = follow_path(loop, tracker, progress)
     return _path_metrics(loop, interventions), [], interventions
+
+
+def _demonstration(
+    sim: Simulator, progress: bool
+) -> tuple[WVNPipeline | None, Teaching | None, FloatArray]:
+    """The demonstration: taught into a new pipeline for ``wvn`` (and with
+    ``nav.teach_baselines``), else its route driven without camera or pipeline; returns the
+    pipeline, what it was taught and the ``(N, 2)`` demonstration's odometry positions."""
+    cfg = sim.cfg
+    if cfg.nav.method == "wvn" or cfg.nav.teach_baselines:
+        pipe = WVNPipeline(cfg)
+        taught = teach(sim, pipe, progress)
+        return pipe, taught, taught.trajectory
+    sc = cfg.sim
+    route = demonstration_route(sim.world, cfg.demo)
+    operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
+    trajectory = [s.T_world_base[:2, 3] for s in demonstrate(sim, operator, render=False)]
+    return None, None, np.asarray(trajectory, dtype=np.float64).reshape(-1, 2)
 
 
 def _check_out(out: Path) -> None:
@@ -435,16 +459,15 @@ def run_nav(
         PathTracker(wld.layout.path)  # fails before the demonstration, not after
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulator(wld, cfg)
-    pipe = WVNPipeline(cfg)
     try:
         wall0 = time.perf_counter()
-        taught = teach(sim, pipe, progress)
+        pipe, taught, demo = _demonstration(sim, progress)
         wall1 = time.perf_counter()
         loop = NavLoop(sim, pipe)
         metrics, goals, interventions = _run_task(cfg, loop, progress)
         walls = (wall1 - wall0, time.perf_counter() - wall1)
         metrics = {**_common_metrics(cfg, loop, taught, walls), **metrics}
-        write_topdown(out / "topdown.png", loop, metrics, goals, interventions, taught.trajectory)
+        write_topdown(out / "topdown.png", loop, metrics, goals, interventions, demo)
         write_camera_strip(out / "camera_strip.png", loop.frames.items, cfg.nav.strip_frames)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         return metrics

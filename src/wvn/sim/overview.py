@@ -110,7 +110,7 @@ def _disc(xy: tuple[float, float], r: float, colour: tuple[float, ...], label: s
     return Circle(xy, r, facecolor=colour, edgecolor="black", lw=0.3, label=label or None)
 
 
-def _ground_key(world: World) -> list[Patch]:
+def ground_legend(world: World) -> list[Patch]:
     present = np.unique(world.layout.class_map)
     return [
         Patch(color=rgb, label=f"ground: {TerrainClass(c).name.lower().replace('_', ' ')}")
@@ -150,7 +150,7 @@ def world_map_figure(
     ax.set_xlabel("x (m, east)")
     ax.set_ylabel("y (m, north)")
     handles, _ = ax.get_legend_handles_labels()
-    fig.legend(handles=handles + _ground_key(world), loc="outside right upper", fontsize=8,
+    fig.legend(handles=handles + ground_legend(world), loc="outside right upper", fontsize=8,
                facecolor="0.8", framealpha=1.0)  # fmt: skip
     ax.set_title(title or f"{world.preset} world, {world.size:g} m x {world.size:g} m, north up")
     return fig
