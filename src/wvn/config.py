@@ -895,8 +895,8 @@ class NavConfig:
     stall_speed: float = 0.1
     """Measured speed below which the robot stalls while commanded at least twice as fast, m/s."""
     stall_time: float = 4.0
-    """A stall lasting this long is counted (goals: the goal is given up; path: an
-    intervention), s."""
+    """A stall lasting this long is counted (goals: the goal is given up and the robot carried
+    back to where it set out toward it; path: an intervention), s."""
     strip_frames: int = 6
     """Camera frames, spread over the run, in the strip of frames with their prediction."""
 

@@ -5,7 +5,8 @@ Tasks (``nav.task``), each after ``wvn demo``'s demonstration (:func:`~wvn.sim.d
 - ``goals``: ``nav.n_goals`` point-to-point goals, visited in turn, each hidden behind an object
   of ``nav.goal_kinds`` seen from the previous goal (:func:`place_goals`). A goal is reached when
   the odometry is within ``planner.goal_tolerance`` of it, given up after ``nav.goal_timeout`` s
-  or a stall. Reported: goals reached, collisions, stalls, time per goal.
+  or a stall (the robot is then carried back to where it set out toward it). Reported: goals
+  reached, collisions, stalls, time per goal.
 - ``path``: follow the world's dirt path for ``nav.path_length`` m with the smart carrot
   (:func:`follow_path`): the carrot's arc is centred on the bearing to the path point
   ``nav.path_lookahead`` m ahead, the SDF picks the goal inside it. Leaving the path by more than
@@ -198,8 +199,12 @@ class GoalOutcome:
 
 
 def _drive_to(loop: NavLoop, goal: Goal) -> GoalOutcome:
+    """Drive toward ``goal`` until it is reached, the robot stalls (it is then carried back to
+    where it set out, facing the goal: stuck in mud or water it could attempt nothing more) or
+    ``nav.goal_timeout`` passes."""
     t0, d0, c0 = loop.sim_time, loop.distance, loop.monitor.collisions
     start = loop.sim.pose()[:2, 3].copy()
+    back = _facing(start, goal.xy)
     tol, timeout = loop.planner.cfg.goal_tolerance, loop.cfg.nav.goal_timeout
     end = ""
     while not end:
@@ -208,6 +213,7 @@ def _drive_to(loop: NavLoop, goal: Goal) -> GoalOutcome:
             end = "reached"
         elif events.stall:
             end = "stall"
+            loop.place(back)
         elif loop.sim_time - t0 >= timeout:
             end = "timeout"
     return GoalOutcome(
@@ -220,6 +226,15 @@ def _drive_to(loop: NavLoop, goal: Goal) -> GoalOutcome:
         straight_line=float(np.hypot(*(goal.xy - start))),
         collisions=loop.monitor.collisions - c0,
     )
+
+
+def _facing(xy: FloatArray, target: FloatArray) -> FloatArray:
+    """Ground pose ``(4, 4)`` at ``xy`` facing ``target``."""
+    yaw = math.atan2(target[1] - xy[1], target[0] - xy[0])
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    T[:2, 3] = xy[:2]
+    return T
 
 
 def drive_to_goals(loop: NavLoop, goals: list[Goal], progress: bool = False) -> list[GoalOutcome]:
