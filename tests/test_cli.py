@@ -130,7 +130,7 @@ def test_version(capsys) -> None:
 def test_every_option_of_every_command_has_help() -> None:
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    assert set(sub.choices) == {"demo", "record", "run", "bench", "config"}
+    assert set(sub.choices) == {"demo", "nav", "record", "run", "bench", "config"}
     for name, p in sub.choices.items():
         for action in p._actions:
             assert action.help and action.help != argparse.SUPPRESS, (name, action.dest)
