@@ -183,7 +183,7 @@ def topdown_figure(
 ) -> Figure:
     """The three panels of the module's docstring, titled with the run's results."""
     reached = [bool(o["reached"]) for o in metrics.get("per_goal", [])]
-    fig = Figure(figsize=(19.5, 6.6), dpi=90, layout="constrained")
+    fig = Figure(figsize=(19.5, 7.4), dpi=90, layout="constrained")
     axes = fig.subplots(1, 3)
     _world_panel(axes[0], loop, goals, reached, interventions, demo)
     _layer_panel(axes[1], fig, loop, loop.layer)
