@@ -85,3 +85,17 @@ def test_bench_rejects_bad_arguments() -> None:
         run_bench(frames=3)
     with pytest.raises(ConfigError, match="presets must be among"):
         run_bench(presets=("fast",))
+
+
+def test_wvn_bench_quiet_prints_only_the_table(tmp_path: Path, capsys) -> None:
+    """``wvn bench --quiet``: no progress on stderr; the table on stdout, every number in --json."""
+    from wvn.cli import main
+
+    out = tmp_path / "bench.json"
+    rc = main(["bench", "--backbone", "classical", "--frames", "10", "--quiet", "--json", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0
+    assert captured.err == ""
+    saved = json.loads(out.read_text())
+    assert captured.out.strip() == saved["markdown"].strip()
+    assert captured.out.startswith("| stage") and "realtime 224x224" in captured.out
