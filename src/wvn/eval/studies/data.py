@@ -36,7 +36,7 @@ import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -45,6 +45,9 @@ from numpy.typing import NDArray
 
 from wvn.config import WVNConfig, config_to_dict
 from wvn.errors import InputError
+
+if TYPE_CHECKING:
+    from wvn.features.extractor import ExtractedFeatures
 
 __all__ = [
     "FRAME_NODE",
@@ -415,7 +418,7 @@ def _features_of_world(rec: Recording, cfg: WVNConfig, random_init: bool) -> Seg
     from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN
 
     ex = _extractor(cfg, random_init)
-    feats, labels, area, counts, frame, kind, rp, rn = [], [], [], [], [], [], [], []
+    rows, kind = _Rows(), []
     offsets = np.concatenate([[0], np.cumsum(rec.node_n_segments)])
     images = [
         (FRAME_NODE, i, rgb, g)
@@ -436,31 +439,67 @@ def _features_of_world(rec: Recording, cfg: WVNConfig, random_init: bool) -> Seg
                         f"node {i}: the segments differ from the recording's (segmentation not "
                         "deterministic, or the recording was made with other settings)"
                     )
-                labels.append(rec.node_labels[offsets[i] : offsets[i + 1]])
+                label = rec.node_labels[offsets[i] : offsets[i + 1]]
             else:
-                labels.append(np.zeros(n, np.float32))
-            trav, valid = g == GT_TRAVERSABLE, g != GT_UNKNOWN
-            feats.append(out.features.numpy().astype(np.float16))
-            area.append(np.bincount(seg.ravel(), minlength=n)[:n].astype(np.float32))
-            counts.append(segment_counts(seg, n, trav, valid))
-            frame.append(np.full(n, f, np.int32))
+                label = np.zeros(n, np.float32)
+            rows.add(out, label, g == GT_TRAVERSABLE, g != GT_UNKNOWN, f)
             kind.append(k)
-            pos, neg = _row_counts(trav, valid)
-            rp.append(pos)
-            rn.append(neg)
-    return SegmentData(
-        features=np.concatenate(feats),
-        labels=np.concatenate(labels),
-        area=np.concatenate(area),
-        counts=np.concatenate(counts),
-        frame=np.concatenate(frame),
-        kind=np.asarray(kind, np.int8),
-        group=np.zeros(len(kind), np.int16),
-        row_pos=np.stack(rp),
-        row_neg=np.stack(rn),
-        group_names=("all",),
-        horizon_row=int(rec.horizon_row),
+    return rows.data(
+        np.asarray(kind, np.int8), np.zeros(len(kind), np.int16), ("all",), int(rec.horizon_row)
     )
+
+
+class _Rows:
+    """Per-segment and per-frame arrays of :class:`SegmentData`, gathered one frame at a time."""
+
+    def __init__(self) -> None:
+        self.feats: list[NDArray[Any]] = []
+        self.labels: list[NDArray[Any]] = []
+        self.area: list[NDArray[Any]] = []
+        self.counts: list[NDArray[Any]] = []
+        self.frame: list[NDArray[Any]] = []
+        self.pos: list[NDArray[Any]] = []
+        self.neg: list[NDArray[Any]] = []
+
+    def add(
+        self,
+        out: ExtractedFeatures,
+        labels: NDArray[Any],
+        trav: NDArray[np.bool_],
+        valid: NDArray[np.bool_],
+        index: int,
+    ) -> None:
+        """One frame: its extracted segments, their labels, and its pixel ground truth."""
+        seg, n = out.segments.numpy(), out.n_segments
+        self.feats.append(out.features.numpy().astype(np.float16))
+        self.labels.append(labels)
+        self.area.append(np.bincount(seg.ravel(), minlength=n)[:n].astype(np.float32))
+        self.counts.append(segment_counts(seg, n, trav, valid))
+        self.frame.append(np.full(n, index, np.int32))
+        pos, neg = _row_counts(trav, valid)
+        self.pos.append(pos)
+        self.neg.append(neg)
+
+    def data(
+        self,
+        kind: NDArray[np.int8],
+        group: NDArray[np.int16],
+        group_names: tuple[str, ...],
+        horizon_row: int,
+    ) -> SegmentData:
+        return SegmentData(
+            features=np.concatenate(self.feats),
+            labels=np.concatenate(self.labels),
+            area=np.concatenate(self.area),
+            counts=np.concatenate(self.counts),
+            frame=np.concatenate(self.frame),
+            kind=kind,
+            group=group,
+            row_pos=np.stack(self.pos),
+            row_neg=np.stack(self.neg),
+            group_names=group_names,
+            horizon_row=horizon_row,
+        )
 
 
 def featurize_world(
@@ -491,34 +530,21 @@ def _features_of_rugd(root: Path, cfg: WVNConfig, random_init: bool) -> SegmentD
     ex = _extractor(cfg, random_init)
     groups = list(dict.fromkeys(f.group for f in frames))
     h, w = cfg.backbone.input_size
-    feats, labels, area, counts, frame, rp, rn = [], [], [], [], [], [], []
+    rows = _Rows()
     with torch.inference_mode():
         for i, f in enumerate(frames):
             out = ex(f.image)
             seg, n = out.segments.numpy(), out.n_segments
             S = (f.traversable & path_trapezoid(*f.traversable.shape)).astype(np.float32)
             S_small = cv2.resize(S, (w, h), interpolation=cv2.INTER_NEAREST)
-            labels.append(segment_labels(S_small, S_small > 0, seg, n))
-            trav, valid = f.traversable[::2, ::2], f.valid[::2, ::2]  # half size: offline.py's
-            feats.append(out.features.numpy().astype(np.float16))
-            area.append(np.bincount(seg.ravel(), minlength=n)[:n].astype(np.float32))
-            counts.append(segment_counts(seg, n, trav, valid))
-            frame.append(np.full(n, i, np.int32))
-            pos, neg = _row_counts(trav, valid)
-            rp.append(pos)
-            rn.append(neg)
-    return SegmentData(
-        features=np.concatenate(feats),
-        labels=np.concatenate(labels),
-        area=np.concatenate(area),
-        counts=np.concatenate(counts),
-        frame=np.concatenate(frame),
-        kind=np.full(len(frames), FRAME_VIEW, np.int8),
-        group=np.array([groups.index(f.group) for f in frames], np.int16),
-        row_pos=np.stack(rp),
-        row_neg=np.stack(rn),
-        group_names=tuple(groups),
-        horizon_row=-1,
+            label = segment_labels(S_small, S_small > 0, seg, n)
+            # half size: offline.py's
+            rows.add(out, label, f.traversable[::2, ::2], f.valid[::2, ::2], i)
+    return rows.data(
+        np.full(len(frames), FRAME_VIEW, np.int8),
+        np.array([groups.index(f.group) for f in frames], np.int16),
+        tuple(groups),
+        -1,
     )
 
 
