@@ -36,6 +36,7 @@ from wvn.config import (
     read_config_file,
 )
 from wvn.errors import ConfigError, InputError, WVNError
+from wvn.paths import check_output_folder
 
 __all__ = ["EXIT_EMPTY", "EXIT_ERROR", "build_parser", "main", "parse_overrides"]
 
@@ -114,6 +115,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
         raise InputError(f"--duration must be > 0 s, got {duration}")
     if args.out.exists():
         raise InputError(f"--out {args.out} exists already; wvn record only creates new bags")
+    check_output_folder(args.out, "--out")  # its parents: before the world is built
     from wvn.sim import build_world, record_demonstration
 
     world = build_world(cfg.sim.world, cfg.sim.seed, cfg.sim)

@@ -35,6 +35,7 @@ from wvn.io import (
 )
 from wvn.io.bag import DEFAULT_REQUIRED, LogReader
 from wvn.io.messages import Event
+from wvn.paths import prepare_output
 
 if TYPE_CHECKING:
     from wvn.pipeline import WVNPipeline
@@ -134,18 +135,6 @@ def open_log(
     """
     required = tuple(role for role in DEFAULT_REQUIRED if getattr(topics, role))
     return read_log(log, topics, required=required, on_error="skip", limits=limits)
-
-
-def prepare_output(out_dir: str | Path) -> Path:
-    """Create the output folder (parents too); raise :class:`InputError` if that is impossible."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"the output folder {out} exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"cannot create the output folder {out}: {exc}") from exc
-    return out
 
 
 def empty_reason(metrics: dict[str, Any], cfg: ReplayConfig) -> str | None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from wvn.errors import ConfigError
+from wvn.errors import ConfigError, InputError
 from wvn.eval.bench import BENCH_STAGES, MISSION_NODES, TARGETS, run_bench
 
 TINY = {
@@ -85,6 +85,21 @@ def test_bench_rejects_bad_arguments() -> None:
         run_bench(frames=3)
     with pytest.raises(ConfigError, match="presets must be among"):
         run_bench(presets=("fast",))
+
+
+def test_a_json_path_that_cannot_be_written_fails_before_measuring(tmp_path: Path, capsys) -> None:
+    from wvn.cli import EXIT_ERROR, main
+
+    (tmp_path / "file").write_text("")
+    bad = str(tmp_path / "file" / "bench.json")
+    for extra in ([], ["--runtime", "torch"]):
+        args = ["bench", "--backbone", "classical", "--frames", "10", "--json", bad, *extra]
+        assert main(args) == EXIT_ERROR
+        captured = capsys.readouterr()
+        assert f"cannot create --json {bad}" in captured.err and "is not a folder" in captured.err
+        assert "wvn bench:" not in captured.err and captured.out == ""  # no stage was run
+    with pytest.raises(InputError, match="is a folder, not a file"):
+        run_bench(backbone="classical", frames=10, json_path=tmp_path)
 
 
 def test_wvn_bench_quiet_prints_only_the_table(tmp_path: Path, capsys) -> None:

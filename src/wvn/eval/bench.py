@@ -50,6 +50,7 @@ from wvn.features.pooling import segment_mean
 from wvn.features.segmentation import segment
 from wvn.geometry import CameraInfo
 from wvn.graphs import MissionGraph, MissionNode
+from wvn.paths import check_output_file
 from wvn.pipeline import WVNPipeline
 
 __all__ = ["CAMERA_SIZE", "MISSION_NODES", "TARGETS", "run_bench"]
@@ -733,6 +734,7 @@ def run_bench(
         names, plus ``machine``, ``backbone``, ``device``, ``targets`` and ``markdown``.
 
     Raises:
+        InputError: ``json_path`` is a folder or cannot be written.
         ConfigError: an unknown backbone or preset, ``frames < 10``, or a device torch cannot
             use here.
     """
@@ -742,6 +744,7 @@ def run_bench(
     if unknown or not presets:
         raise ConfigError(f"presets must be among {sorted(PRESETS)}, got {list(presets)}")
     check_device(device)  # before a minute of work on the CPU presets' warm-up
+    json_file = None if json_path is None else check_output_file(json_path, "--json")
     machine = _machine()
     bb, random_init = _backbone_overrides(backbone, device)
     jpegs = _frames(min(frames, 40))
@@ -776,6 +779,7 @@ def run_bench(
     out["device"] = device
     out["targets"] = _targets(out)
     out["markdown"] = _markdown(out)
-    if json_path is not None:
-        Path(json_path).write_text(json.dumps(out, indent=2))
+    if json_file is not None:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps(out, indent=2))
     return out

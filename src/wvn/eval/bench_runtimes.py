@@ -42,6 +42,7 @@ from wvn.eval.bench import (
 )
 from wvn.features.backbones import check_device
 from wvn.features.extractor import FeatureExtractor, resize_image
+from wvn.paths import check_output_file
 from wvn.pipeline import WVNPipeline
 
 __all__ = ["RUNTIMES", "RUNTIME_STAGES", "run_runtime_bench"]
@@ -202,6 +203,7 @@ def run_runtime_bench(
     ``presets``, ``machine``, ``backbone``, ``device`` and ``markdown``.
 
     Raises:
+        InputError: ``json_path`` is a folder or cannot be written.
         ConfigError: an unknown runtime, backbone or preset, ``frames < 10``, or a device torch
             cannot use here.
     """
@@ -211,6 +213,7 @@ def run_runtime_bench(
     if not presets or any(p not in PRESETS for p in presets):
         raise ConfigError(f"presets must be among {sorted(PRESETS)}, got {list(presets)}")
     check_device(device)
+    json_file = None if json_path is None else check_output_file(json_path, "--json")
     bb, random_init = _backbone_overrides(backbone, device)
     out: dict[str, Any] = {"presets": list(presets), "machine": _machine()}
     jpegs = _frames(min(frames, 40))
@@ -229,6 +232,7 @@ def run_runtime_bench(
         out["machine"]["load_average_1min_end"] = round(os.getloadavg()[0], 2)
     out.update(backbone=backbone, device=device)
     out["markdown"] = _markdown(out)
-    if json_path is not None:
-        Path(json_path).write_text(json.dumps(out, indent=2))
+    if json_file is not None:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps(out, indent=2))
     return out

@@ -44,7 +44,6 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from wvn.config import DemoConfig, WVNConfig
-from wvn.errors import InputError
 from wvn.eval.metrics import auroc, best_threshold_accuracy
 from wvn.eval.visualize import (
     OverlayView,
@@ -56,6 +55,7 @@ from wvn.eval.visualize import (
 from wvn.features.extractor import ExtractedFeatures
 from wvn.features.pooling import segments_to_pixels
 from wvn.learning import StepResult
+from wvn.paths import check_output_folder, prepare_output
 from wvn.pipeline import WVNPipeline
 from wvn.sim.diagnostics import (
     GroundScoreLog,
@@ -604,6 +604,13 @@ def _on_frame(
         evaluate(rec.t)
 
 
+_BAR = (
+    "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} simulated s "
+    "[{elapsed}<{remaining}{postfix}]"
+)
+"""Progress bar layout of the demonstration: simulated seconds (the bar counts control ticks)."""
+
+
 def _demonstrate(
     sim: Simulator,
     pipe: WVNPipeline,
@@ -624,8 +631,8 @@ def _demonstrate(
         total=round(sc.demo_duration * sc.control_rate),
         disable=not progress,
         desc=f"wvn demo {sc.world}/{sc.seed}",
-        unit=" sim s",
         unit_scale=1.0 / sc.control_rate,
+        bar_format=_BAR,
         dynamic_ncols=True,
     )
     if dc.learning == "thread":
@@ -821,17 +828,15 @@ def run_demo(
         while the robot stood on each class).
 
     Raises:
-        InputError: unknown world preset.
+        InputError: unknown world preset; ``out_dir`` is a file or cannot be created.
         RenderError: no offscreen OpenGL backend.
     """
     wall0 = time.perf_counter()
     cfg = demo_config(cfg or WVNConfig(), world, seed)
     sc = cfg.sim
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"the output folder {out} exists and is not a folder")
+    out = check_output_folder(out_dir)
     wld = build_world(sc.world, sc.seed, sc)
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_output(out)
     sim = Simulator(wld, cfg)
     pipe = WVNPipeline(cfg)
     try:

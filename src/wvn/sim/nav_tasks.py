@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from wvn.config import NavConfig, WVNConfig
 from wvn.errors import InputError
 from wvn.geometry import FloatArray
+from wvn.paths import check_output_folder, prepare_output
 from wvn.pipeline import WVNPipeline
 from wvn.sim.demo import Teaching, demo_config, demonstration_route, teach
 from wvn.sim.diagnostics import finite_or_none
@@ -237,19 +238,46 @@ def _facing(xy: FloatArray, target: FloatArray) -> FloatArray:
     return T
 
 
+def _bar(total: float, desc: str, bar_format: str, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, desc=desc, bar_format=bar_format, disable=not enabled, dynamic_ncols=True
+    )
+
+
+_GOALS_BAR = "{desc}: {percentage:3.0f}%|{bar}| {n}/{total} goals [{elapsed}<{remaining}{postfix}]"
+"""Progress bar layout of :func:`drive_to_goals`: goals attempted."""
+_PATH_BAR = (
+    "{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} m driven [{elapsed}<{remaining}"
+    "{postfix}]"
+)
+"""Progress bar layout of :func:`follow_path`: metres driven along the path."""
+
+
 def drive_to_goals(loop: NavLoop, goals: list[Goal], progress: bool = False) -> list[GoalOutcome]:
-    """Drive to each goal in turn (the next one from wherever the last attempt ended)."""
-    outcomes = []
-    for k, goal in enumerate(goals):
-        out = _drive_to(loop, goal)
-        outcomes.append(out)
-        if progress:
-            print(
-                f"wvn nav: goal {k + 1}/{len(goals)} behind a {goal.hidden_by}: {out.end} after "
-                f"{out.seconds:.1f} s, {out.collisions} collisions",
-                file=sys.stderr,
-                flush=True,
+    """Drive to each goal in turn (the next one from wherever the last attempt ended); with
+    ``progress``, a bar of the goals attempted on stderr and one line per goal."""
+    outcomes: list[GoalOutcome] = []
+    bar = _bar(len(goals), "wvn nav goals", _GOALS_BAR, progress)
+    try:
+        for k, goal in enumerate(goals):
+            out = _drive_to(loop, goal)
+            outcomes.append(out)
+            if progress:
+                bar.write(
+                    f"wvn nav: goal {k + 1}/{len(goals)} behind a {goal.hidden_by}: {out.end} "
+                    f"after {out.seconds:.1f} simulated s, {out.collisions} collisions",
+                    file=sys.stderr,
+                )
+            reached = sum(o.reached for o in outcomes)
+            bar.set_postfix_str(
+                f"reached={reached}, collisions={sum(o.collisions for o in outcomes)}",
+                refresh=False,
             )
+            bar.update(1)
+    finally:
+        bar.close()
     return outcomes
 
 
@@ -334,29 +362,30 @@ class Intervention:
 
 def follow_path(loop: NavLoop, tracker: PathTracker, progress: bool = False) -> list[Intervention]:
     """Follow ``tracker``'s path with the smart carrot for ``nav.path_length`` m (or at most
-    ``path_length / path_speed`` s), putting the robot back on the path at each intervention."""
+    ``path_length / path_speed`` s), putting the robot back on the path at each intervention;
+    with ``progress``, a bar of the metres driven on stderr."""
     nav = loop.cfg.nav
     clearance = loop.planner.cfg.robot_radius + 0.3
     loop.place(tracker.pose_ahead(0.0, clearance))
     out: list[Intervention] = []
-    next_report = 50.0
-    while loop.distance < nav.path_length and loop.sim_time < nav.path_length / nav.path_speed:
-        xy = loop.pose2d()[:2]
-        events = loop.step(heading=tracker.bearing(xy, nav.path_lookahead))
-        true_xy = loop.sim.pose()[:2, 3]
-        off = tracker.update(true_xy) > nav.max_path_deviation
-        reason = "collision" if events.collision else "stall" if events.stall else ""
-        reason = reason or ("left the path" if off else "")
-        if reason:
-            out.append(Intervention((float(true_xy[0]), float(true_xy[1])), loop.sim_time, reason))
-            loop.place(tracker.pose_ahead(1.0, clearance))
-        if progress and loop.distance >= next_report:
-            next_report += 50.0
-            print(
-                f"wvn nav: {loop.distance:.0f} m along the path, {len(out)} interventions",
-                file=sys.stderr,
-                flush=True,
-            )
+    bar = _bar(nav.path_length, "wvn nav path", _PATH_BAR, progress)
+    try:
+        while loop.distance < nav.path_length and loop.sim_time < nav.path_length / nav.path_speed:
+            xy = loop.pose2d()[:2]
+            events = loop.step(heading=tracker.bearing(xy, nav.path_lookahead))
+            true_xy = loop.sim.pose()[:2, 3]
+            off = tracker.update(true_xy) > nav.max_path_deviation
+            reason = "collision" if events.collision else "stall" if events.stall else ""
+            reason = reason or ("left the path" if off else "")
+            if reason:
+                out.append(
+                    Intervention((float(true_xy[0]), float(true_xy[1])), loop.sim_time, reason)
+                )
+                loop.place(tracker.pose_ahead(1.0, clearance))
+                bar.set_postfix_str(f"interventions={len(out)}", refresh=False)
+            bar.update(min(loop.distance, nav.path_length) - bar.n)
+    finally:
+        bar.close()
     return out
 
 
@@ -445,11 +474,6 @@ def _demonstration(
     return None, None, np.asarray(trajectory, dtype=np.float64).reshape(-1, 2)
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise InputError(f"the output folder {out} exists and is not a folder")
-
-
 def run_nav(
     cfg: WVNConfig | None = None,
     world: str | None = None,
@@ -461,18 +485,18 @@ def run_nav(
     writes ``metrics.json``, ``topdown.png`` and ``camera_strip.png`` under ``out_dir``.
 
     Raises:
-        InputError: unknown world, no dirt path (``path`` task in ``flat``), no goal fits.
+        InputError: unknown world, no dirt path (``path`` task in ``flat``), no goal fits,
+            ``out_dir`` is a file or cannot be created.
         RenderError: no offscreen OpenGL backend.
     """
     from wvn.sim.nav_plots import write_camera_strip, write_topdown
 
     cfg = demo_config(cfg or WVNConfig(), world, seed)
-    out = Path(out_dir)
-    _check_out(out)
+    out = check_output_folder(out_dir)
     wld = build_world(cfg.sim.world, cfg.sim.seed, cfg.sim)
     if cfg.nav.task == "path":
         PathTracker(wld.layout.path)  # fails before the demonstration, not after
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_output(out)
     sim = Simulator(wld, cfg)
     try:
         wall0 = time.perf_counter()

@@ -42,6 +42,7 @@ from wvn.eval.studies.jobs import (
     uses_rugd,
 )
 from wvn.eval.studies.report import aggregate, figure, markdown
+from wvn.paths import check_output_folder
 
 __all__ = ["RESERVED_SEEDS", "WORLDS", "add_arguments", "params_from_args", "run", "run_study"]
 
@@ -319,6 +320,8 @@ def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
     cfg = load_config_dict(merge_dicts(QUICK_CONFIG, layers) if args.quick else layers)
     p = params_from_args(args)
     studies = _studies(args.study, args.worlds, p)
+    check_output_folder(args.out, "--out")  # before the jobs, not after them
+    check_output_folder(p.cache_dir, "--cache-dir")
     pool = _pool(args.jobs)
     try:
         for study in studies:
