@@ -220,6 +220,8 @@ def test_cli_demo_picks_the_world_and_reports_errors(
     (tmp_path / "file").write_text("")
     assert main([*args, "--world", "flat", "--out", str(tmp_path / "file")]) == 2
     assert "exists and is not a folder" in capsys.readouterr().err
+    assert main([*args, "--world", "flat", "--out", str(tmp_path / "file" / "run")]) == 2
+    assert "file exists and is not a folder" in capsys.readouterr().err
 
 
 def test_score_views_pools_known_pixels() -> None:
@@ -287,7 +289,8 @@ def test_demo_progress_names_its_units_and_the_evaluation(
     cfg = load_config_dict(small(sim={"demo_duration": 2.0, "n_held_out": 2}))
     run_demo(cfg, world="forest", seed=3, out_dir=tmp_path / "loud", progress=True)
     err = capsys.readouterr().err
-    assert "sim s" in err and "held-out pixel acc=" in err
+    assert "wvn demo forest/3: 100%" in err and "2.0/2.0 simulated s" in err
+    assert "held-out pixel acc=" in err
     assert "evaluating on 2 held-out views" in err
     run_demo(cfg, world="forest", seed=3, out_dir=tmp_path / "quiet", progress=False)
     assert capsys.readouterr().err == ""

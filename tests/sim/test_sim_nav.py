@@ -207,12 +207,14 @@ def test_closed_loop_after_a_demonstration_learns_on_and_reaches_a_free_goal() -
     assert loop.frames.items and loop.ground_seconds["short_grass"] == pytest.approx(out.seconds)
 
 
-def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path) -> None:
+def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path, capsys) -> None:
     cfg = tmp_path / "cfg.yaml"
     cfg.write_text(json.dumps(_small(nav={"path_length": 4.0, "strip_frames": 2})))
     out = tmp_path / "nav"
     args = ["nav", "--config", str(cfg), "--task", "path", "--method", "geometric-step"]
-    assert main([*args, "--world", "forest", "--seed", "1", "--out", str(out), "--quiet"]) == 0
+    assert main([*args, "--world", "forest", "--seed", "1", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "wvn nav path: 100%" in err and "4/4 m driven" in err  # the bar, in metres
     m = json.loads((out / "metrics.json").read_text())
     assert m["task"] == "path" and m["method"] == "geometric-step" and m["world"] == "forest"
     assert m["distance_m"] >= 4.0 and m["layer"] == "geometric_step"
@@ -221,3 +223,25 @@ def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path) -> None:
     assert (out / "camera_strip.png").stat().st_size > 10_000
     assert main(["nav", "--config", str(cfg), "--task", "path", "--world", "flat", "--out",
                  str(tmp_path / "flat"), "--quiet"]) == 2  # fmt: skip
+
+
+def test_wvn_nav_progress_names_its_units_and_quiet_hides_it(tmp_path: Path, capsys) -> None:
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(json.dumps(_small(nav={"n_goals": 1, "goal_timeout": 4.0, "strip_frames": 2})))
+    args = ["nav", "--config", str(cfg), "--task", "goals", "--world", "forest", "--seed", "1"]
+    assert main([*args, "--out", str(tmp_path / "loud")]) == 0
+    captured = capsys.readouterr()
+    err = captured.err
+    # the demonstration in simulated seconds, then the goals attempted, one line per goal
+    assert "wvn demo forest/1: 100%" in err and "3.0/3.0 simulated s" in err
+    assert "held-out pixel acc=" in err
+    assert "wvn nav goals: 100%" in err and "1/1 goals" in err
+    assert "wvn nav: goal 1/1 behind a " in err and "simulated s" in err
+    assert json.loads(captured.out)["goals"] == 1
+    quiet = ["--method", "geometric-step", "--quiet"]  # no demonstration to learn: quick
+    assert main([*args, *quiet, "--out", str(tmp_path / "quiet")]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out)["goals"] == 1
+    (tmp_path / "file").write_text("")
+    assert main([*args, *quiet, "--out", str(tmp_path / "file" / "nav")]) == 2
+    assert "file exists and is not a folder" in capsys.readouterr().err

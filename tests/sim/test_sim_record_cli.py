@@ -71,3 +71,6 @@ def test_record_quiet_and_errors(tmp_path: Path, cfg_path: Path, capsys) -> None
     assert _record(tmp_path / "b3", cfg_path, "--duration", "0") == EXIT_ERROR
     assert "--duration" in capsys.readouterr().err
     assert not (tmp_path / "b2").exists() and not (tmp_path / "b3").exists()
+    (tmp_path / "file").write_text("")
+    assert _record(tmp_path / "file" / "bag", cfg_path) == EXIT_ERROR
+    assert "cannot create --out" in capsys.readouterr().err
