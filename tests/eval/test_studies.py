@@ -106,6 +106,30 @@ def test_reserved_report_seeds_are_refused(capsys: pytest.CaptureFixture[str]) -
     assert "reserved report seed" in capsys.readouterr().err
 
 
+@pytest.mark.sim
+def test_eval_progress_names_its_phases_and_quiet_hides_it(tmp_path: Path, capsys) -> None:
+    pytest.importorskip("wvn.sim")
+    args = ["eval", "speed", "--quick", "--worlds", "hilly", "--no-rugd"]
+    args += ["--cache-dir", str(tmp_path / "cache")]
+    assert main([*args, "--out", str(tmp_path / "loud")]) == 0
+    err = capsys.readouterr().err
+    for phase in ("recording", "features", "jobs"):  # a bar per phase, counting its jobs
+        assert f"speed: {phase}: 100%" in err, phase
+    assert "2/2 [" in err and "job" in err and "speed hilly seed 1" in err
+    assert main([*args, "--quiet", "--out", str(tmp_path / "quiet")]) == 0
+    captured = capsys.readouterr()
+    assert "%|" not in captured.err and "speed: jobs" not in captured.err
+    assert "| 100 % |" in captured.out  # the table still comes
+    # an output path that cannot be written fails before any job
+    (tmp_path / "file").write_text("")
+    bad = str(tmp_path / "file")
+    for extra in (["--out", bad], ["--out", str(tmp_path / "o"), "--cache-dir", bad]):
+        assert main([*args, *extra]) == 2  # the last --cache-dir wins
+        err = capsys.readouterr().err
+        assert f"{extra[-2]} {bad} exists and is not a folder" in err
+        assert "speed: recording" not in err
+
+
 # --- one quick run of every study (renders two tiny worlds) -------------------------------------
 
 QUICK = ["--quick", "--worlds", "hilly", "forest", "--no-rugd", "--quiet"]
