@@ -11,7 +11,10 @@ from matplotlib.colorbar import Colorbar
 from matplotlib.text import Text
 
 from wvn.eval.visualize import (
+    FIGURE_WIDTH,
+    MAX_DPI,
     OverlayView,
+    figure_to_rgb,
     format_threshold,
     gt_from_mono8,
     overlay_figure,
@@ -90,3 +93,16 @@ def test_overlay_panel_is_rgb_and_saves_as_png(tmp_path: Path) -> None:
     save_figure(overlay_figure([_view()]), path)
     img = cv2.imread(str(path))
     assert img is not None and img.shape[0] > H and img.shape[1] > 4 * W
+
+
+def test_a_large_image_keeps_its_detail_and_its_text_readable_at_page_width() -> None:
+    h, w = 480, 640
+    yy, xx = np.mgrid[0:h, 0:w]
+    v = OverlayView(np.zeros((h, w, 3), np.uint8), yy / h, xx / w, (yy > h // 2).astype(np.uint8))
+    fig = overlay_figure([v])
+    # at most FIGURE_WIDTH inches wide: shown ~900 px wide, 8 pt text is still ~10 px tall ...
+    assert fig.get_size_inches()[0] == pytest.approx(FIGURE_WIDTH)
+    # ... while the panels keep more of the image's pixels than at 100 dpi
+    assert figure_to_rgb(fig).shape[1] == round(FIGURE_WIDTH * MAX_DPI)
+    small = overlay_figure([_view()])  # 64 px wide: panels of 2.2 in at 100 dpi
+    assert small.dpi == 100 and small.get_size_inches()[0] == pytest.approx(4 * 2.2)

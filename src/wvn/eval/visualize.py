@@ -22,7 +22,9 @@ from matplotlib.patches import Patch
 from numpy.typing import NDArray
 
 __all__ = [
+    "FIGURE_WIDTH",
     "GT_KEY",
+    "MAX_DPI",
     "OverlayView",
     "colorize",
     "figure_to_rgb",
@@ -95,7 +97,7 @@ def _draw_row(axes: Sequence[Axes], v: OverlayView, first: bool) -> None:
         ax.set_xticks([])
         ax.set_yticks([])
         if first:
-            ax.set_title(title, fontsize=9)
+            ax.set_title(title, fontsize=10)
     axes[0].imshow(v.image)
     axes[1].imshow(v.image)
     axes[1].imshow(v.traversability, cmap=TRAV_CMAP, vmin=0.0, vmax=1.0, alpha=0.55)
@@ -116,8 +118,8 @@ def _bar(ax: Axes, cmap: str, label: str, marks: Sequence[float] = ()) -> None:
                              orientation="horizontal")  # fmt: skip
     for t in marks:
         cax.axvline(t, color="black", lw=2.0)
-    bar.ax.tick_params(labelsize=7)
-    bar.set_label(label, fontsize=7)
+    bar.ax.tick_params(labelsize=8)
+    bar.set_label(label, fontsize=8)
 
 
 def _keys(axes: Sequence[Axes], views: Sequence[OverlayView]) -> None:
@@ -133,8 +135,22 @@ def _keys(axes: Sequence[Axes], views: Sequence[OverlayView]) -> None:
     if len(axes) > 3:
         axes[3].set_axis_off()
         handles = [Patch(color=_unit(c), label=k) for k, c in GT_KEY.items()]
-        axes[3].legend(handles=handles, loc="upper center", fontsize=7, frameon=False,
-                       title="ground truth", title_fontsize=7)  # fmt: skip
+        axes[3].legend(handles=handles, loc="upper center", fontsize=8, frameon=False,
+                       title="ground truth", title_fontsize=8)  # fmt: skip
+
+
+FIGURE_WIDTH = 9.0
+"""Widest overlay figure, in: text stays readable where a page shows it ~900 px wide."""
+MAX_DPI = 150.0
+"""Highest overlay resolution, dots per inch: large images keep detail up to this."""
+
+
+def _panel_size(image_width: int, cols: int) -> tuple[float, float]:
+    """Panel width (in) and figure dpi for images ``image_width`` px wide in ``cols`` columns:
+    panels of 2.2 in up to :data:`FIGURE_WIDTH` over all columns, and a dpi (100 to
+    :data:`MAX_DPI`) that gives a panel about the image's own pixels."""
+    pw = float(np.clip(image_width / 100.0, 2.2, max(2.2, FIGURE_WIDTH / cols)))
+    return pw, float(np.clip(image_width / pw, 100.0, MAX_DPI))
 
 
 def overlay_figure(views: Sequence[OverlayView], title: str = "") -> Figure:
@@ -144,10 +160,10 @@ def overlay_figure(views: Sequence[OverlayView], title: str = "") -> Figure:
         raise ValueError("overlay_figure needs at least one view")
     cols = 4 if any(v.ground_truth is not None for v in views) else 3
     h, w = views[0].image.shape[:2]
-    pw = float(np.clip(w / 100.0, 2.2, 3.2))
+    pw, dpi = _panel_size(w, cols)
     ph, key = pw * h / w, 1.0
     size = (cols * pw, len(views) * ph + key + (0.3 if title else 0.0))
-    fig = Figure(figsize=size, dpi=100, layout="constrained")
+    fig = Figure(figsize=size, dpi=dpi, layout="constrained")
     grid = fig.add_gridspec(len(views) + 1, cols, height_ratios=[ph] * len(views) + [key])
     for i, v in enumerate(views):
         row = [fig.add_subplot(grid[i, j]) for j in range(cols)]
@@ -156,7 +172,7 @@ def overlay_figure(views: Sequence[OverlayView], title: str = "") -> Figure:
             row[3].set_axis_off()
     _keys([fig.add_subplot(grid[-1, j]) for j in range(cols)], views)
     if title:
-        fig.suptitle(title, fontsize=10)
+        fig.suptitle(title, fontsize=11)
     return fig
 
 
