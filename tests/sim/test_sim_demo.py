@@ -16,6 +16,7 @@ from wvn.cli import main
 from wvn.config import load_config_dict
 from wvn.errors import ConfigError, InputError
 from wvn.eval.metrics import best_threshold_accuracy
+from wvn.eval.visualize import figure_to_rgb
 from wvn.sim import TerrainClass, build_world
 from wvn.sim.demo import (
     EvalPoint,
@@ -280,6 +281,10 @@ def test_learning_curve_shows_total_apart_and_names_the_baseline() -> None:
     for ax in fig.axes:
         assert ax.get_xlabel() and ax.get_ylabel() and ax.get_title()
     assert "(" in ax_total.get_xlabel()  # units
+    figure_to_rgb(fig)  # draw: the tick labels are made
+    ticks = [t.get_text() for t in ax_total.get_yticklabels(minor=True) if t.get_text()]
+    assert ticks and all("10^" not in t and "times" not in t for t in ticks)  # 0.5, not 5x10^-1
+    assert {"0.3", "0.5"} <= set(ticks)
     assert len(learning_curve_figure([1, 2], {"total": [1.0, 0.5]}, evals).axes) == 2
 
 

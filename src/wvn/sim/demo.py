@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 from numpy.typing import NDArray
 
 from wvn.config import DemoConfig, WVNConfig
@@ -399,6 +400,18 @@ def _plot_loss(ax: Axes, x: NDArray[Any], values: Sequence[float], **style: Any)
     ax.plot(x[k - 1 : len(v)], smooth, lw=1.6, **style)
 
 
+def _plain_log_labels(ax: Axes) -> None:
+    """Log-axis tick labels as plain numbers (0.5, not 5 x 10^-1); the minor ticks are labelled
+    only when the axis spans less than about a decade (else they would crowd)."""
+
+    def minor(v: float, _pos: int | None) -> str:
+        lo, hi = ax.get_ylim()
+        return f"{v:.2g}" if lo > 0 and hi / lo < 10**1.2 else ""
+
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(FuncFormatter(minor))
+
+
 def learning_curve_figure(
     steps: Sequence[int],
     losses: Mapping[str, Sequence[float]],
@@ -421,6 +434,7 @@ def learning_curve_figure(
         ax.set_xlabel("learning step (optimiser updates)")
         ax.set_ylabel("loss (unitless, log scale)")
         ax.set_yscale("log")
+        _plain_log_labels(ax)
         ax.grid(alpha=0.3, which="both")
     if terms:
         for (name, v), ls in zip(terms.items(), ["-", "--", ":", "-."], strict=False):

@@ -128,7 +128,7 @@ def world_map_figure(
     """A titled top-down map in metres: ground classes, objects by kind, the route, the driven
     ``trajectory`` and the held-out ``views`` (default: the world's), with a legend of each."""
     half = world.size / 2
-    fig = Figure(figsize=(8.2, 6.0), dpi=100, layout="constrained")
+    fig = Figure(figsize=(8.6, 5.4), dpi=100, layout="constrained")  # the map fills the height
     ax = fig.subplots()
     ax.imshow(ground_image(world, 512), extent=(-half, half, -half, half), interpolation="nearest")
     draw_objects(ax, world)
