@@ -194,4 +194,4 @@ def test_world_map_figure_has_title_legend_and_units(tmp_path) -> None:  # type:
     path = tmp_path / "m.png"
     write_world_map(path, world, trajectory=traj)
     img = cv2.imread(str(path))
-    assert img is not None and img.shape == (600, 820, 3)
+    assert img is not None and img.shape == (540, 860, 3)
