@@ -131,6 +131,11 @@ def test_every_option_of_every_command_has_help() -> None:
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     assert set(sub.choices) == {"demo", "nav", "record", "run", "bench", "config", "eval"}
+    for action in parser._actions:  # wvn's own: -h, --version
+        if action is not sub:
+            assert action.help and action.help != argparse.SUPPRESS, action.dest
+    for choice in sub._choices_actions:  # each command is described in `wvn --help`
+        assert choice.help, choice.dest
     for name, p in sub.choices.items():
         for action in p._actions:
             assert action.help and action.help != argparse.SUPPRESS, (name, action.dest)
