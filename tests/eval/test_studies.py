@@ -106,6 +106,11 @@ def test_reserved_report_seeds_are_refused(capsys: pytest.CaptureFixture[str]) -
     assert "reserved report seed" in capsys.readouterr().err
 
 
+def test_a_rugd_root_given_must_exist(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["eval", "methods", "--rugd-root", str(tmp_path / "nope"), "--quiet"]) == 2
+    assert f"--rugd-root {tmp_path / 'nope'} is not a folder" in capsys.readouterr().err
+
+
 @pytest.mark.sim
 def test_eval_progress_names_its_phases_and_quiet_hides_it(tmp_path: Path, capsys) -> None:
     pytest.importorskip("wvn.sim")

@@ -234,7 +234,8 @@ _FLAGS: dict[str, str] = {
     "backbones": "feature-study backbones, NAME or NAME:random",
     "feature_objectives": "objectives of the feature study (trav: the paper's; also wvn ...)",
     "rugd_studies": "studies with a RUGD row (of methods, objective, features)",
-    "rugd_root": "RUGD folder (rows of Tab. II-IV); skipped when missing",
+    "rugd_root": "RUGD folder (rows of Tab. II-IV); the default's rows are skipped when it is "
+    "missing, a folder given must exist",
     "cache_dir": "cache of recordings and features",
 }
 
@@ -285,6 +286,11 @@ def params_from_args(args: argparse.Namespace) -> StudyParams:
             values[f.name] = tuple(v) if isinstance(v, list) else v
     if args.no_rugd:
         values["rugd_root"] = None
+    elif args.rugd_root is not None and not Path(args.rugd_root).is_dir():
+        raise InputError(
+            f"--rugd-root {args.rugd_root} is not a folder (leave it out for the default, whose "
+            "rows are skipped when it is missing, or give --no-rugd)"
+        )
     p = StudyParams(**values)
     if p.world_seed in RESERVED_SEEDS and not args.report_seeds:
         raise InputError(
