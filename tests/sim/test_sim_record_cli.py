@@ -74,3 +74,13 @@ def test_record_quiet_and_errors(tmp_path: Path, cfg_path: Path, capsys) -> None
     (tmp_path / "file").write_text("")
     assert _record(tmp_path / "file" / "bag", cfg_path) == EXIT_ERROR
     assert "cannot create --out" in capsys.readouterr().err
+
+
+def test_own_flags_win_over_set(tmp_path: Path, cfg_path: Path, capsys) -> None:
+    # --set names a world that does not exist and 99 s: --world and --duration override both
+    sets = ["--set", "sim.world=moon", "--set", "sim.demo_duration=99", "--quiet"]
+    assert _record(tmp_path / "bag", cfg_path, *sets) == 0  # --world flat --duration 3
+    assert json.loads(capsys.readouterr().out)["messages"]["/wvn/camera/image"] == 15
+    # and --set wins over --config: the file's 5 Hz camera becomes 2 Hz
+    assert _record(tmp_path / "b2", cfg_path, "--set", "sim.camera_rate=2.0", "--quiet") == 0
+    assert json.loads(capsys.readouterr().out)["messages"]["/wvn/camera/image"] == 6
