@@ -170,11 +170,22 @@ class ScoreConfig:
     Reference: 10 per update at 10 Hz."""
     kf_initial_variance: float = 0.1
     """Variance of the filter's initial state (error 0). Reference: 0.1."""
+    smoother_lag: float = 0.0
+    """Fixed-lag smoothing of the score in hindsight, s (0: off, the paper's causal filter). The
+    causal filter lags the ground by about its time constant, so the low score of a patch the
+    robot struggled through lands on the footprints after it. With a lag, each supervision node's
+    score is revised by a Rauch-Tung-Striebel pass over the next ``smoother_lag`` seconds of
+    proprioception; footprints are labelled after the robot walked on anyway."""
 
     def __post_init__(self) -> None:
         if not self.kf_initial_variance >= 0.0:
             raise ConfigError(
                 f"score.kf_initial_variance must be >= 0, got {self.kf_initial_variance}"
+            )
+        if not (math.isfinite(self.smoother_lag) and self.smoother_lag >= 0.0):
+            raise ConfigError(
+                f"score.smoother_lag must be a finite number of seconds >= 0, got "
+                f"{self.smoother_lag}"
             )
 
 
@@ -354,14 +365,15 @@ class LearningConfig:
     """``wvn``: the full method; ``trav``: plain MSE regression (every unsupervised segment to 0 at
     full weight, the paper's "c = 1"), no reconstruction, fixed threshold; ``anomaly``: only the
     reconstruction is learned, traversable where confidence > 0.5 (the paper's Study 2)."""
-    threshold: Literal["midpoint", "adaptive", "youden", "pu", "fixed"] = "midpoint"
+    threshold: Literal["midpoint", "adaptive", "youden", "pu", "lower", "fixed"] = "midpoint"
     """How the traversability threshold is set. ``midpoint``: halfway in log-odds between the
     median score of the batch's supervised segments and that of its unsupervised ones
     (:func:`wvn.learning.threshold.log_odds_midpoint`); ``adaptive``: the paper's rule, read off
     the self-supervised ROC where the false-positive rate reaches ``fpr``; ``youden``: the point
     of the same ROC that maximises TPR - FPR; ``pu``: half the mean
     score of the supervised segments (Elkan-Noto, :func:`wvn.learning.threshold.pu_threshold`);
-    ``fixed``:
+    ``lower``: the lower of ``midpoint`` and ``pu`` (each errs high in a different regime of
+    supervision, :func:`wvn.learning.threshold.lower_threshold`); ``fixed``:
     ``fixed_threshold``. Measured on unseen sequences in docs/QUALITY.md."""
     midpoint_negatives: Literal["all", "unconfident"] = "all"
     """Negatives of the ``midpoint`` rule: ``all`` segments that are not positives, or

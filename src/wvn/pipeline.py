@@ -231,8 +231,11 @@ class WVNPipeline:
         t = self._clock.check(t)
         score = self.scorer.update(t, v_cmd, v_meas)
         self._restart_track_after_jump(pose)
-        self.supervision_graph.add(t, pose, score)
+        added = self.supervision_graph.add(t, pose, score)
         self._clock.commit(t)
+        smoother = self.scorer.smoother
+        if smoother is not None and (added or smoother.span > 2.0 * smoother.lag):
+            self.supervision_graph.revise(*self.scorer.smoothed_scores())
         return score
 
     def add_image(

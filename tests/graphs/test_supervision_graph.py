@@ -76,3 +76,31 @@ def test_track_is_a_copy_and_reset() -> None:
     g.reset()
     assert len(g) == 0 and g.track()[0].shape == (0, 4, 4)
     assert g.add(-1.0, _at(0.0), 1.0)  # time restarts after reset
+
+
+def test_revise_rescores_each_node_from_its_own_samples() -> None:
+    g = SupervisionGraph(GraphConfig(n_sup=10, d_sup=0.1))
+    for i in range(4):  # nodes at t = 0, 1, 2, 3 with the causal scores
+        g.add(float(i), _at(0.1 * i), 0.5)
+    t = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+    # samples 0.5 and 1.0 final; the rest provisional
+    assert g.revise(t, [0.9, 0.2, 0.6, 0.95, 0.9, 0.8], n_final=2) == 4
+    np.testing.assert_allclose(g.track()[1], [0.9, 0.2, 0.9, 0.8])
+    # a later pass raises a provisional score, never below a final one
+    assert g.revise(t[2:], [0.99, 0.99, 0.99, 0.99], n_final=4) == 3
+    np.testing.assert_allclose(g.track()[1], [0.9, 0.2, 0.99, 0.99])
+    assert g.revise(np.array([3.5]), [1.0], n_final=0) == 1
+    np.testing.assert_allclose(g.track()[1], [0.9, 0.2, 0.99, 0.99])  # node 3's final is 0.99
+
+
+def test_revise_ignores_samples_older_than_the_track_and_checks_input() -> None:
+    g = SupervisionGraph(GraphConfig(n_sup=2, d_sup=0.1))
+    for i in range(3):  # the node at t = 0 is evicted
+        g.add(float(i), _at(0.1 * i), 0.5)
+    assert g.revise(np.array([0.5]), [0.0], n_final=1) == 0
+    np.testing.assert_allclose(g.track()[1], [0.5, 0.5])
+    with pytest.raises(InputError, match="one length"):
+        g.revise(np.array([1.0, 2.0]), [0.5], n_final=0)
+    with pytest.raises(InputError, match=r"\[0, 1\]"):
+        g.revise(np.array([1.0]), [1.5], n_final=0)
+    np.testing.assert_allclose(g.track()[1], [0.5, 0.5])

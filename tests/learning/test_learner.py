@@ -89,6 +89,19 @@ def test_adaptive_threshold_is_read_at_the_fpr(one_torch_thread: None) -> None:
     assert paper.threshold != 0.5 and 0.05 < fpr < 0.3
 
 
+def test_lower_threshold_rule_runs_in_the_learner(one_torch_thread: None) -> None:
+    lower = Learner(
+        cfg_with(threshold="lower", threshold_momentum=0.0, dropout=0.0), E, two_clusters
+    )
+    for _ in range(100):
+        lower.step()
+    batch = two_clusters(8, np.random.default_rng(5))
+    pred = lower.predict(batch.features)
+    labels = torch.as_tensor(batch.labels)
+    assert lower.threshold != 0.5
+    assert float(pred.traversable[labels != 0].float().mean()) > 0.9
+
+
 def test_midpoint_threshold_sits_halfway_in_log_odds(trained: Learner) -> None:
     batch = two_clusters(8, np.random.default_rng(5))
     pred = trained.predict(batch.features)

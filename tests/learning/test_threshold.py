@@ -11,6 +11,7 @@ from wvn.learning.threshold import (
     adaptive_threshold,
     calibration_mask,
     log_odds_midpoint,
+    lower_threshold,
     midpoint_threshold,
     pu_threshold,
     roc_samples,
@@ -116,6 +117,25 @@ def test_pu_threshold_is_half_the_mean_positive_score() -> None:
     # the slowed segment (label 0.2) is no positive at positive_label 0.5
     assert pu_threshold(trav, labels, positive_label=0.5) == pytest.approx(0.4)
     assert pu_threshold(trav, torch.zeros(4)) is None
+
+
+def test_lower_threshold_takes_whichever_rule_is_lower() -> None:
+    # dense supervision: the unsupervised segments are obstacles; the positives sit near 1, so
+    # half their mean (PU) is high and the midpoint is the lower
+    trav = torch.tensor([0.99, 0.99, 0.98, 0.01, 0.001, 0.001])
+    labels = torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    mid, pu = midpoint_threshold(trav, labels), pu_threshold(trav, labels)
+    assert mid is not None and pu is not None and mid < pu
+    assert lower_threshold(trav, labels) == pytest.approx(mid)
+    # footprints only: most unsupervised segments are traversable ground at mid scores, which
+    # lifts the midpoint above half the positives' mean
+    trav = torch.tensor([0.9, 0.8, 0.5, 0.45, 0.4, 0.05])
+    labels = torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    mid, pu = midpoint_threshold(trav, labels), pu_threshold(trav, labels)
+    assert mid is not None and pu is not None and pu < mid
+    assert lower_threshold(trav, labels) == pytest.approx(pu)
+    assert lower_threshold(trav, torch.ones(6)) is None  # no negatives: no midpoint
+    assert lower_threshold(trav, torch.zeros(6)) is None
 
 
 def test_unconfident_midpoint_weighs_negatives_by_one_minus_confidence() -> None:

@@ -270,3 +270,22 @@ def test_a_depth_image_of_the_wrong_size_is_rejected() -> None:
     with pytest.raises(InputError, match="depth must have the image's shape"):
         pipe.add_image(0.0, img, CAMERA, pose(0.0), depth=np.ones((H, W + 1)))
     assert len(pipe.mission_graph) == 0
+
+
+@pytest.mark.parametrize("lag", [0.0, 3.0])
+def test_hindsight_smoothing_keeps_a_slow_stretch_on_its_own_footprints(lag: float) -> None:
+    # The robot crawls at 0.1 m/s between x = 2 and 2.5 m; commanded 0.8 m/s throughout.
+    pipe = WVNPipeline(small_config(score={"smoother_lag": lag}, graph={"n_sup": 100}))
+    t, x = 0.0, 0.0
+    while x < 6.0:
+        v = 0.1 if 2.0 <= x < 2.5 else 0.8
+        pipe.add_proprioception(t, pose(x), [v, 0.0, 0.0], [0.8, 0.0, 0.0])
+        t, x = t + 0.02, x + 0.02 * v
+    poses, scores = pipe.supervision_graph.track()
+    at = poses[:, 0, 3]
+    slow, after = scores[(at >= 2.1) & (at < 2.45)], scores[(at >= 2.5) & (at < 3.0)]
+    assert slow.mean() < 0.7
+    if lag:  # in hindsight the good ground after the slow stretch scores as good ground
+        assert after.mean() > 0.9
+    else:  # the causal filter's ~1 s lag puts the low score on the next half metre
+        assert after.mean() < 0.85

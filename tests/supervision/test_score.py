@@ -137,3 +137,85 @@ def test_real_anymal_twists(shared_data: Path) -> None:
     assert np.all(scores >= 0.0) and np.all(scores <= 1.0)
     # the filter smooths: far less variance than the raw Eq. 1 error while stuck
     assert smoothed[stuck].var() < 0.1 * raw[stuck].var()
+
+
+def _drive(
+    scorer: TraversabilityScorer, times: np.ndarray, stuck: tuple[float, float]
+) -> np.ndarray:
+    """Command 0.8 m/s throughout; the robot stands still inside ``stuck``. Filtered scores."""
+    out = []
+    for t in times:
+        v = 0.0 if stuck[0] <= t < stuck[1] else 0.8
+        out.append(scorer.update(float(t), [0.8, 0.0, 0.0], [v, 0.0, 0.0]))
+    return np.array(out)
+
+
+def test_fixed_lag_smoother_is_the_least_squares_solution_of_the_random_walk() -> None:
+    # The RTS pass must give the posterior means of the whole linear-Gaussian model, which an
+    # independent dense solve of its normal equations gives too.
+    cfg = ScoreConfig(smoother_lag=100.0)
+    scorer = TraversabilityScorer(cfg)
+    rng = np.random.default_rng(0)
+    times = np.cumsum(rng.uniform(0.01, 0.05, 120))
+    meas = rng.uniform(0.0, 1.0, (120, 3))
+    for t, m in zip(times, meas, strict=True):
+        scorer.update(float(t), [0.8, 0.0, 0.0], m)
+    t_s, _, n_final = scorer.smoothed_scores()
+    assert n_final == 0 and np.array_equal(t_s, times)
+    assert scorer.smoother is not None
+    _, xs, _ = scorer.smoother.smooth()  # nothing was final, so the buffer is whole
+    z = velocity_error(np.array([[0.8, 0.0]]), meas[:, :2])
+    dt = np.diff(np.concatenate([[times[0] - 0.1], times]))  # the first step is 0.1 s
+    n = len(times)
+    H = np.zeros((n, n))
+    b = np.zeros(n)
+    H[0, 0] += 1.0 / (cfg.kf_initial_variance + cfg.kf_process_noise * dt[0])
+    for k in range(1, n):
+        w = 1.0 / (cfg.kf_process_noise * dt[k])
+        H[k, k] += w
+        H[k - 1, k - 1] += w
+        H[k, k - 1] -= w
+        H[k - 1, k] -= w
+    w_meas = dt / cfg.kf_measurement_noise
+    H[np.arange(n), np.arange(n)] += w_meas
+    b += w_meas * z
+    np.testing.assert_allclose(xs, np.linalg.solve(H, b), atol=1e-10)
+
+
+def test_fixed_lag_smoother_puts_a_stall_back_where_it_happened() -> None:
+    times = np.arange(0.0, 12.0, 0.02)
+    causal = _drive(TraversabilityScorer(ScoreConfig()), times, (4.0, 8.0))
+    scorer = TraversabilityScorer(ScoreConfig(smoother_lag=20.0))
+    assert np.array_equal(_drive(scorer, times, (4.0, 8.0)), causal)  # the live score is causal
+    t, smoothed, _ = scorer.smoothed_scores()
+    # the causal filter is lowest when the stall ends; in hindsight, in the middle of it
+    assert 7.9 <= times[np.argmin(causal)] <= 8.1
+    assert 5.8 <= t[np.argmin(smoothed)] <= 6.2
+    stall, after = (times >= 4.0) & (times < 8.0), (times >= 8.0) & (times < 9.0)
+    assert causal[after].mean() < 0.75  # the causal lag paints the good ground after it
+    assert smoothed[after].mean() > 0.9
+    assert smoothed[stall].mean() < 0.6
+
+
+def test_fixed_lag_smoother_finalises_samples_older_than_the_lag() -> None:
+    scorer = TraversabilityScorer(ScoreConfig(smoother_lag=0.5))
+    assert scorer.smoother is not None
+    for t in np.arange(0.0, 2.0, 0.1):
+        scorer.update(float(t), [0.5, 0.0, 0.0], [0.5, 0.0, 0.0])
+    t1, s1, n1 = scorer.smoothed_scores()
+    assert n1 == int(np.sum(t1 < t1[-1] - 0.5)) and n1 > 0
+    t2, _, n2 = scorer.smoothed_scores()  # the final ones left the buffer
+    assert np.array_equal(t2, t1[n1:]) and n2 == 0
+    assert np.all((s1 >= 0.0) & (s1 <= 1.0))
+    scorer.reset()
+    assert scorer.smoother.span == 0.0
+
+
+def test_smoothing_off_by_default_and_bad_lags_rejected() -> None:
+    assert TraversabilityScorer(ScoreConfig()).smoother is None
+    assert TraversabilityScorer(ScoreConfig()).smoothed_scores()[2] == 0
+    from wvn.errors import ConfigError
+
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="smoother_lag"):
+            ScoreConfig(smoother_lag=bad)

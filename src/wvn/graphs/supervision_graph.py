@@ -44,11 +44,14 @@ class SupervisionNode:
         t: time, s.
         T_world_base: ``(4, 4)`` base pose.
         score: traversability score in ``[0, 1]`` (the lowest seen while within ``d_sup``).
+        final: with hindsight smoothing (:meth:`SupervisionGraph.revise`), the lowest final
+            smoothed score of the node's samples so far (1 before any).
     """
 
     t: float
     T_world_base: NDArray[np.float64]
     score: float
+    final: float = 1.0
 
 
 def _check_score(score: float) -> float:
@@ -108,6 +111,49 @@ class SupervisionGraph:
             self._nodes.append(SupervisionNode(t=tf, T_world_base=pose.copy(), score=s))
             return True
 
+    def revise(self, t: ArrayLike, scores: ArrayLike, n_final: int) -> int:
+        """Rescore the nodes from smoothed samples (:meth:`TraversabilityScorer.smoothed_scores`).
+
+        A sample belongs to the last node created at or before its time. A node's score becomes
+        the lowest of its final samples' scores so far and of its provisional ones (the samples
+        from ``n_final`` on, which a later call revises again). Samples older than the oldest node
+        (evicted, or before a restart of the track) are ignored.
+
+        Args:
+            t: ``(M,)`` sample times, non-decreasing.
+            scores: ``(M,)`` smoothed scores in ``[0, 1]``.
+            n_final: how many of the first samples are final.
+
+        Returns:
+            The number of nodes rescored.
+
+        Raises:
+            InputError: mismatched or non-finite arrays, scores outside ``[0, 1]``.
+        """
+        ts = np.asarray(t, np.float64).reshape(-1)
+        ss = np.asarray(scores, np.float64).reshape(-1)
+        if ts.shape != ss.shape or not (0 <= n_final <= len(ts)):
+            raise InputError(f"revise needs t and scores of one length, got {ts.shape}, {ss.shape}")
+        if not (np.all(np.isfinite(ts)) and np.all((ss >= 0.0) & (ss <= 1.0))):
+            raise InputError("revise needs finite times and scores in [0, 1]")
+        with self._lock:
+            nodes = list(self._nodes)
+            if not nodes or not len(ts):
+                return 0
+            owner = np.searchsorted([n.t for n in nodes], ts, side="right") - 1
+            final = np.arange(len(ts)) < n_final
+            rescored = 0
+            for i in np.unique(owner[owner >= 0]):
+                node, mine = nodes[i], owner == i
+                if np.any(mine & final):
+                    node.final = min(node.final, float(ss[mine & final].min()))
+                provisional = ss[mine & ~final]
+                node.score = (
+                    min(node.final, float(provisional.min())) if len(provisional) else node.final
+                )
+                rescored += 1
+        return rescored
+
     def track(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The footprint track, oldest first: poses ``(N, 4, 4)`` and scores ``(N,)``."""
         with self._lock:
@@ -166,9 +212,10 @@ class SupervisionGraph:
             )
         if len(t) > self.cfg.n_sup or len(t_last) > 1 or not np.all(np.isfinite(t)):
             raise InputError(f"malformed supervision graph state: {len(t)} nodes, t_last {t_last}")
-        nodes = [
-            SupervisionNode(float(ti), check_pose(T, "T_world_base").copy(), _check_score(si))
-            for ti, T, si in zip(t, poses, scores, strict=True)
+        checked = [_check_score(si) for si in scores]
+        nodes = [  # a restored score is final: the samples that made it are gone
+            SupervisionNode(float(ti), check_pose(T, "T_world_base").copy(), si, final=si)
+            for ti, T, si in zip(t, poses, checked, strict=True)
         ]
         with self._lock:
             self._nodes = deque(nodes, maxlen=self.cfg.n_sup)

@@ -60,6 +60,7 @@ from wvn.learning.model import NetWeights, TraversabilityNet, check_features, ne
 from wvn.learning.threshold import (
     adaptive_threshold,
     log_odds,
+    lower_threshold,
     midpoint_threshold,
     pu_threshold,
     sigmoid,
@@ -398,6 +399,8 @@ class Learner:
             new = youden_threshold(trav, labels, conf, lc.positive_label)
         elif lc.threshold == "pu":
             new = pu_threshold(trav, labels, lc.positive_label)
+        elif lc.threshold == "lower":
+            new = lower_threshold(trav, labels, lc.positive_label)
         else:
             new = adaptive_threshold(trav, labels, conf, lc.fpr, lc.positive_label)
         if new is None:

@@ -35,6 +35,7 @@ __all__ = [
     "calibration_mask",
     "log_odds",
     "log_odds_midpoint",
+    "lower_threshold",
     "midpoint_threshold",
     "pu_threshold",
     "roc_samples",
@@ -265,6 +266,33 @@ def pu_threshold(
     if not bool(positive.any()):
         return None
     return 0.5 * float(traversability.detach()[positive].double().mean())
+
+
+def lower_threshold(
+    traversability: Tensor, labels: Tensor, positive_label: float = 0.0
+) -> float | None:
+    """The lower of :func:`midpoint_threshold` and :func:`pu_threshold`; ``None`` when the
+    midpoint has no negatives or positives (the PU rule alone is then too blunt to trust).
+
+    Both rules err high, each where its assumption fails. The midpoint takes the unsupervised
+    segments for obstacles; where the supervision is only a thin strip of footprints they are
+    mostly traversable ground the robot did not walk on, their median is high and so is the
+    midpoint. The PU rule takes the supervised segments for a random sample of the traversable
+    ones; where the supervision is dense, training drives their scores to 1 while unseen
+    traversable ground scores lower and lower, and half their mean stays near 0.5. The lower of
+    the two follows the rule whose assumption holds (docs/QUALITY.md).
+
+    Example:
+        >>> import torch
+        >>> t, y = torch.tensor([0.9, 0.8, 0.7, 0.2, 0.1]), torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0])
+        >>> round(lower_threshold(t, y), 3)  # midpoint 0.551, PU 0.425
+        0.425
+    """
+    midpoint = midpoint_threshold(traversability, labels, positive_label)
+    if midpoint is None:
+        return None
+    pu = pu_threshold(traversability, labels, positive_label)
+    return midpoint if pu is None else min(midpoint, pu)
 
 
 def calibration_mask(node_id: int, n_segments: int, fraction: float) -> np.ndarray:

@@ -14,6 +14,9 @@ Example:
 
 from __future__ import annotations
 
+import threading
+from collections import deque
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -22,6 +25,7 @@ from wvn.errors import InputError
 from wvn.geometry import check_vector
 
 __all__ = [
+    "FixedLagSmoother",
     "KalmanFilter1D",
     "TraversabilityScorer",
     "traversability_from_error",
@@ -108,6 +112,69 @@ class KalmanFilter1D:
         self.x, self.P = self._x0, self._P0
 
 
+class FixedLagSmoother:
+    """Rauch-Tung-Striebel smoothing of the scorer's random-walk Kalman filter, in hindsight.
+
+    The causal filter lags the ground by about its time constant: after a patch of mud the score
+    stays low for ~1 s of good ground, and before the next one it is still high on the mud's
+    edge. Footprints are labelled after the robot has walked on, so the score of a sample can use
+    the samples after it. :meth:`push` buffers each filtered sample in O(1); :meth:`smooth` runs
+    the backward pass over the buffer and hands back every buffered sample's smoothed error,
+    the ones at least ``lag`` seconds older than the newest marked final (they leave the buffer;
+    the others are revised by later calls).
+
+    Thread-safe: one lock guards the buffer.
+
+    Args:
+        lag: seconds of later proprioception a sample's smoothed value waits for, > 0.
+    """
+
+    def __init__(self, lag: float) -> None:
+        if not (np.isfinite(lag) and lag > 0.0):
+            raise InputError(f"smoother lag must be a finite number of seconds > 0, got {lag}")
+        self.lag = float(lag)
+        self._buf: deque[tuple[float, float, float, float]] = deque()  # t, x, P, P_prior
+        self._lock = threading.Lock()
+
+    def push(self, t: float, x: float, P: float, P_prior: float) -> None:
+        """Buffer one filtered sample: time, posterior state and variance, and the variance of
+        the prediction it was corrected from (``P_prior >= P``)."""
+        with self._lock:
+            self._buf.append((float(t), float(x), float(P), float(P_prior)))
+
+    @property
+    def span(self) -> float:
+        """Seconds between the oldest and the newest buffered sample."""
+        with self._lock:
+            return self._buf[-1][0] - self._buf[0][0] if self._buf else 0.0
+
+    def smooth(self) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+        """The backward pass over the buffer.
+
+        Returns:
+            ``(t, x_smoothed, n_final)``: times and smoothed errors of every buffered sample,
+            oldest first; the first ``n_final`` are final and were dropped from the buffer.
+        """
+        with self._lock:
+            if not self._buf:
+                return np.zeros(0), np.zeros(0), 0
+            t, x, P, P_prior = (np.array(a, np.float64) for a in zip(*self._buf, strict=True))
+            xs = x.copy()
+            # gain C_k = P_k|k / P_k+1|k; the random walk predicts x_k+1|k = x_k|k
+            gain = P[:-1] / np.maximum(P_prior[1:], np.finfo(np.float64).tiny)
+            for k in range(len(xs) - 2, -1, -1):
+                xs[k] = x[k] + gain[k] * (xs[k + 1] - x[k])
+            n_final = int(np.searchsorted(t, t[-1] - self.lag, side="left"))
+            for _ in range(n_final):
+                self._buf.popleft()
+        return t, xs, n_final
+
+    def clear(self) -> None:
+        """Drop the buffer."""
+        with self._lock:
+            self._buf.clear()
+
+
 class TraversabilityScorer:
     """Velocity error -> Kalman filter -> sigmoid, fed one proprioceptive sample at a time.
 
@@ -124,6 +191,7 @@ class TraversabilityScorer:
     def __init__(self, cfg: ScoreConfig) -> None:
         self.cfg = cfg
         self._kf = KalmanFilter1D(0.0, cfg.kf_initial_variance)
+        self.smoother = FixedLagSmoother(cfg.smoother_lag) if cfg.smoother_lag > 0.0 else None
         self._t_last: float | None = None
         self.raw_error = 0.0
         self.score = self._score(0.0)
@@ -166,14 +234,26 @@ class TraversabilityScorer:
             )
         x, P = self._kf.x, self._kf.P
         self._kf.predict(self.cfg.kf_process_noise * dt)
+        P_prior = self._kf.P
         self._kf.update(e, self.cfg.kf_measurement_noise / dt)
         if not (np.isfinite(self._kf.x) and np.isfinite(self._kf.P)):  # never keep a NaN state
             self._kf.x, self._kf.P = x, P
             raise InputError(f"velocity error {e} makes the filter non-finite; it was not updated")
+        if self.smoother is not None:
+            self.smoother.push(tf, self._kf.x, self._kf.P, P_prior)
         self._t_last = tf
         self.raw_error = e
         self.score = self._score(self._kf.x)
         return self.score
+
+    def smoothed_scores(self) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+        """Scores of the samples buffered by the fixed-lag smoother (``score.smoother_lag``),
+        in hindsight: ``(t, score, n_final)`` as :meth:`FixedLagSmoother.smooth`; empty arrays
+        when smoothing is off."""
+        if self.smoother is None:
+            return np.zeros(0), np.zeros(0), 0
+        t, x, n_final = self.smoother.smooth()
+        return t, traversability_from_error(x, self.cfg.k, self.cfg.v_thr), n_final
 
     def state(self) -> dict[str, float | None]:
         """The filter state as plain numbers (mission persistence)."""
@@ -203,8 +283,10 @@ class TraversabilityScorer:
         self.raw_error, self.score = raw, score
 
     def reset(self) -> None:
-        """Forget the filter state and the last timestamp."""
+        """Forget the filter state, the smoother's buffer and the last timestamp."""
         self._kf.reset()
+        if self.smoother is not None:
+            self.smoother.clear()
         self._t_last = None
         self.raw_error = 0.0
         self.score = self._score(0.0)
