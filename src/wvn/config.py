@@ -701,6 +701,15 @@ class PersistenceConfig:
     durable: bool = True
     """Each snapshot is flushed to the disk before the run goes on (SQLite ``synchronous=FULL``),
     so it also survives a power loss; ``False`` survives a killed process only, and is cheaper."""
+    directory: str = ""
+    """ROS node (``wvn-ros2``): folder of the mission store (``mission.db``); the node snapshots
+    its mission there at start, every ``snapshot_every`` s of image time and at shutdown, so a
+    restarted node continues it (``resume``). Empty: the mission is not persisted. ``wvn run``
+    persists in its ``--out`` instead."""
+    resume: bool = True
+    """ROS node: a mission found in ``directory`` at start is continued from its last snapshot
+    (its configuration must agree with the node's, ``topics``, ``view`` and ``persistence``
+    aside); ``False``: such a mission stops the node at start (nothing is overwritten)."""
 
     def __post_init__(self) -> None:
         if not (self.snapshot_every >= 0.0 and self.snapshot_every < float("inf")):

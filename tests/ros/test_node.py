@@ -715,3 +715,64 @@ def test_save_then_load_into_a_fresh_node_predicts_the_same(
         np.testing.assert_array_equal(image_array(fresh.out["trav"][-1]), before)
     finally:
         fresh.close()
+
+
+def persisted_node(context: Any, tmp_path: Path, name: str, **persistence: Any) -> WVNNode:
+    """A node keeping its mission in ``tmp_path/mission`` on its own topics."""
+    config = write_config(
+        tmp_path / f"{name}.yaml",
+        topics=private_topics("/persist"),
+        persistence={"directory": str(tmp_path / "mission"), **persistence},
+    )
+    return make_node(context, config, tmp_path / "p.pt", learn=False, name=name)
+
+
+def test_a_stopped_node_resumes_its_mission(context: Any, tmp_path: Path) -> None:
+    first = Robot(context, persisted_node(context, tmp_path, "wvn_persist"), "robot_p1")
+    try:
+        assert not first.wvn.resumed
+        assert (tmp_path / "mission" / "mission.db").is_file()  # snapshotted at start
+        first.walk(48)
+        with first.wvn._pipe_lock:
+            assert len(first.wvn.pipeline.train(20)) > 0
+        t = 50 / RATE
+        probe = image_msg(t, render(1.25, seed=7))
+        first.publish_odometry(t, 1.25)
+        first.publish_image(probe)  # may become a mission node: updates statistics
+        first.publish_image(probe)
+        before = image_array(first.out["trav"][-1])
+        nodes, steps = len(first.wvn.pipeline.mission_graph), first.wvn.steps
+        threshold = first.wvn.pipeline.learner.threshold
+        assert nodes >= 3 and steps > 0
+    finally:
+        first.close()  # the last snapshot
+
+    second = Robot(context, persisted_node(context, tmp_path, "wvn_persist2"), "robot_p2")
+    try:
+        assert second.wvn.resumed
+        assert len(second.wvn.pipeline.mission_graph) == nodes
+        assert second.wvn.steps == steps
+        assert second.wvn.pipeline.learner.threshold == threshold
+        t2 = 52 / RATE  # the mission's clock goes on: later stamps only
+        second.publish_odometry(t2, 1.25)
+        second.publish_image(image_msg(t2, render(1.25, seed=7)))
+        np.testing.assert_array_equal(image_array(second.out["trav"][-1]), before)
+        res = second.call(Trigger, "snapshot", Trigger.Request())
+        assert res.success and f"{nodes} mission nodes" in res.message, res.message
+    finally:
+        second.close()
+
+
+def test_a_persisted_mission_is_not_resumed_against_the_configuration(
+    context: Any, tmp_path: Path
+) -> None:
+    persisted_node(context, tmp_path, "wvn_keep").destroy_node()
+    with pytest.raises(ConfigError, match=r"persistence\.resume is false"):
+        persisted_node(context, tmp_path, "wvn_keep2", resume=False)
+    other = write_config(
+        tmp_path / "other.yaml",
+        graph={"d_mis": 0.5},
+        persistence={"directory": str(tmp_path / "mission")},
+    )
+    with pytest.raises(ConfigError, match=r"differs in graph\.d_mis"):
+        make_node(context, other, tmp_path / "p.pt", learn=False, name="wvn_keep3")

@@ -33,8 +33,8 @@ from std_msgs.msg import Float32, Header
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
-from wvn.config import TopicsConfig, WVNConfig
-from wvn.errors import CheckpointError, ConfigError, InputError
+from wvn.config import TopicsConfig, WVNConfig, config_to_dict
+from wvn.errors import CheckpointError, ConfigError, InputError, WVNError
 from wvn.geometry import CameraInfo
 from wvn.io.messages import camera_info_from_msg, image_from_msg, odometry_from_msg, twist_from_msg
 from wvn.mapping.ground import fuse_on_ground_plane
@@ -54,7 +54,14 @@ from wvn.ros.convert import (
 from wvn.ros.params import declare_config
 from wvn.supervision.footprint import footprint_track
 
-__all__ = ["CameraTopics", "NodeStats", "WVNNode", "camera_extrinsics", "camera_topics"]
+__all__ = [
+    "CameraTopics",
+    "NodeStats",
+    "WVNNode",
+    "camera_extrinsics",
+    "camera_topics",
+    "mission_pipeline",
+]
 
 THROTTLE_S = 5.0
 """Seconds between two warnings about dropped messages of one kind."""
@@ -179,10 +186,10 @@ class WVNNode(Node):
         learn = bool(self.declare_parameter("learn", True).value)
         try:
             self.cfg: WVNConfig = declare_config(self, config_path)
-        except ConfigError:
+            self.pipeline, self.resumed = mission_pipeline(self.cfg)
+        except WVNError:
             super().destroy_node()  # no half-built node left in the graph
             raise
-        self.pipeline = WVNPipeline(self.cfg)
         self.stats = NodeStats()
         self.local_map = LocalMap(self.cfg.map) if self.cfg.topics.local_map else None
         self._command: NDArray[np.float64] | None = None
@@ -242,6 +249,7 @@ class WVNNode(Node):
         self.create_service(Trigger, "~/load_checkpoint", self._srv_load)
         self.create_service(SetBool, "~/set_learning", self._srv_set_learning)
         self.create_service(Trigger, "~/reset", self._srv_reset)
+        self.create_service(Trigger, "~/snapshot", self._srv_snapshot)
         self.create_timer(topics.publish_period, self._publish_status)
 
     def _drop(self, kind: str, reason: str) -> None:
@@ -502,6 +510,20 @@ class WVNNode(Node):
         res.success, res.message = True, "mission and model reset"
         return res
 
+    def _srv_snapshot(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        if self.pipeline.store is None:
+            res.success, res.message = False, "parameter persistence.directory is empty"
+            return res
+        try:
+            with self._pipe_lock:
+                info = self.pipeline.snapshot(mission_t=self.pipeline.mission_time)
+        except WVNError as exc:
+            res.success, res.message = False, f"cannot snapshot the mission: {exc}"
+            return res
+        res.success = True
+        res.message = f"snapshot of {info.nodes} mission nodes in {self.cfg.persistence.directory}"
+        return res
+
     # ------------------------------------------------------------------ life cycle
     @property
     def steps(self) -> int:
@@ -523,5 +545,70 @@ class WVNNode(Node):
             self._cv.notify_all()
         self._worker.join(timeout=10.0)
         self.pipeline.stop_learning()
+        self._final_snapshot()
         self.pipeline.close()
         super().destroy_node()
+
+    def _final_snapshot(self) -> None:
+        """The mission's last snapshot, at shutdown (a failure is logged: the previous stays)."""
+        store = self.pipeline.store
+        if store is None:
+            return
+        try:
+            self.pipeline.snapshot(mission_t=self.pipeline.mission_time)
+        except WVNError as exc:
+            self.get_logger().error(f"cannot write the last snapshot of the mission: {exc}")
+        finally:
+            store.close()
+            self.pipeline.store = None
+
+
+_RESUME_FREE = ("topics", "view", "persistence.resume")
+"""Configuration sections and keys in which a resumed mission may differ from the node's."""
+
+
+def _differing_keys(a: WVNConfig, b: WVNConfig) -> list[str]:
+    """Dotted keys whose values differ between ``a`` and ``b``, :data:`_RESUME_FREE` aside."""
+    da, db = config_to_dict(a), config_to_dict(b)
+    keys = [f"{sec}.{k}" for sec in da for k in da[sec] if da[sec][k] != db.get(sec, {}).get(k)]
+    return [k for k in keys if k.split(".")[0] not in _RESUME_FREE and k not in _RESUME_FREE]
+
+
+def mission_pipeline(cfg: WVNConfig) -> tuple[WVNPipeline, bool]:
+    """The node's pipeline and whether it continues a persisted mission.
+
+    Without ``persistence.directory`` a fresh pipeline; with it, the mission stored there
+    (``persistence.resume``) or a new one persisted there, snapshotted at once so that a node
+    killed before its first image still restarts.
+
+    Raises:
+        ConfigError: the folder holds a mission and ``persistence.resume`` is false, or the
+            mission's configuration differs from ``cfg`` (the keys named).
+        MissionStoreError: the store cannot be created, or the mission not read back.
+    """
+    from wvn.mission_store import STORE_NAME, has_mission
+
+    folder = cfg.persistence.directory
+    if not folder:
+        return WVNPipeline(cfg), False
+    if not has_mission(folder):
+        pipe = WVNPipeline(cfg)
+        pipe.persist(folder, auto=True)
+        pipe.snapshot()
+        return pipe, False
+    if not cfg.persistence.resume:
+        raise ConfigError(
+            f"persistence.directory {folder} holds a mission ({STORE_NAME}) and "
+            "persistence.resume is false: set it true to continue it, or choose another folder"
+        )
+    pipe = WVNPipeline.resume(folder, auto=True)
+    differ = _differing_keys(cfg, pipe.cfg)
+    if differ:
+        assert pipe.store is not None
+        pipe.store.close()
+        raise ConfigError(
+            f"the mission in persistence.directory {folder} was learned with another "
+            f"configuration: it differs in {', '.join(differ[:8])} (use the mission's values, or "
+            "another folder)"
+        )
+    return pipe, True
