@@ -18,6 +18,7 @@ accepts such a run).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -29,6 +30,7 @@ import yaml
 from wvn import __version__
 from wvn.config import (
     PRESETS,
+    ViewConfig,
     WVNConfig,
     config_to_dict,
     load_config_dict,
@@ -97,7 +99,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     given = bool(args.preset or args.config is not None or args.set)
     # a resumed mission keeps its configuration: options given must agree with it
     cfg = mission_config(args.out) if args.resume and not given else _config(args)
-    metrics = replay(args.log, args.out, cfg, progress=not args.quiet, resume=args.resume)
+    metrics = replay(
+        args.log, args.out, cfg, progress=not args.quiet, resume=args.resume, view=_view(args, cfg)
+    )
     print(json.dumps({k: v for k, v in metrics.items() if k != "overlays"}, indent=2))
     reason = empty_reason(metrics, cfg.replay)
     if reason is not None and not args.allow_empty:
@@ -128,6 +132,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from wvn.sim.demo import run_demo
 
     cfg = _config(args)
+    cfg = dataclasses.replace(cfg, view=_view(args, cfg))
     metrics = run_demo(
         cfg, world=args.world, seed=args.seed, out_dir=Path(args.out), progress=not args.quiet
     )
@@ -217,6 +222,37 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_view(p: argparse.ArgumentParser, mcap: bool = False) -> None:
+    """The live view's flags (docs/VIEW.md); they override the ``view`` section."""
+    g = p.add_argument_group("live view", "rerun view and exported outputs (docs/VIEW.md)")
+    g.add_argument(
+        "--view",
+        choices=("none", "rerun"),
+        default=None,
+        help="rerun: log images, predictions, graphs and footprints to rerun, live to the viewer "
+        "at view.url or to --view-rrd (pip install -e '.[view]'; default: view.backend)",
+    )
+    g.add_argument("--view-rrd", metavar="FILE", default=None, help="write the view to FILE.rrd")
+    if mcap:
+        g.add_argument(
+            "--mcap",
+            action="store_true",
+            help="also write the outputs as an MCAP bag OUT/outputs (Foxglove, ros2 bag play)",
+        )
+
+
+def _view(args: argparse.Namespace, cfg: WVNConfig) -> ViewConfig:
+    """``cfg.view`` with the flags of :func:`_add_view` applied."""
+    v = cfg.view
+    if args.view is not None:
+        v = dataclasses.replace(v, backend=args.view)
+    if args.view_rrd is not None:
+        v = dataclasses.replace(v, rrd=args.view_rrd, backend="rerun")
+    if getattr(args, "mcap", False):
+        v = dataclasses.replace(v, mcap=True)
+    return v
+
+
 def _quiet(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
 
@@ -231,6 +267,7 @@ def _add_demo(sub: Any) -> None:
     )
     demo.add_argument("--seed", type=int, default=None, help="world seed (default: sim.seed, 0)")
     demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    _add_view(demo)
     _quiet(demo)
     demo.set_defaults(func=_cmd_demo)
 
@@ -328,6 +365,7 @@ def _add_run(sub: Any) -> None:
         action="store_true",
         help="exit 0 even when nothing was learned or most images were skipped",
     )
+    _add_view(run, mcap=True)
     _quiet(run)
     run.set_defaults(func=_cmd_run)
 

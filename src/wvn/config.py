@@ -43,6 +43,7 @@ __all__ = [
     "SegmentationConfig",
     "SimConfig",
     "TopicsConfig",
+    "ViewConfig",
     "WVNConfig",
     "config_to_dict",
     "load_config",
@@ -719,6 +720,33 @@ class PersistenceConfig:
 
 
 @dataclass
+class ViewConfig:
+    """Live view and exported outputs (docs/VIEW.md): what ``wvn run``, ``wvn demo`` and the
+    ROS node log to rerun, and the MCAP of ``wvn run``'s outputs. The core never imports rerun."""
+
+    backend: Literal["none", "rerun"] = "none"
+    """``rerun``: log each camera's image, traversability, confidence, mask and overlay, the
+    graphs as paths, the footprints and the local map (when one exists) to rerun (``rerun-sdk``,
+    ``pip install -e '.[view]'``); ``none``: no live view. ``--view rerun`` sets it."""
+    rrd: str = ""
+    """With ``backend: rerun``, write the recording to this ``.rrd`` file (open it later with
+    ``rerun FILE``); empty: stream it live to the viewer at ``url``."""
+    url: str = "rerun+http://127.0.0.1:9876/proxy"
+    """gRPC address of a running rerun viewer (started with ``rerun``), used while ``rrd`` is
+    empty."""
+    image_every: int = 1
+    """Log every this many predicted images of a camera to the view (1: all of them)."""
+    mcap: bool = False
+    """``wvn run``: also write its outputs as a ROS 2 bag with MCAP storage, ``OUT/outputs``
+    (``OUT/outputs_2`` ... for each resumed run), with standard messages that Foxglove and
+    ``ros2 bag play`` open. ``--mcap`` sets it."""
+
+    def __post_init__(self) -> None:
+        if self.image_every < 1:
+            raise ConfigError(f"view.image_every must be >= 1, got {self.image_every}")
+
+
+@dataclass
 class LimitsConfig:
     """Bounds on inputs (docs/RELIABILITY.md): beyond them an input is refused with
     :class:`~wvn.errors.InputError` (Python API) or dropped and counted (log replay), before it
@@ -1022,6 +1050,7 @@ class WVNConfig:
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     persistence: PersistenceConfig = field(default_factory=PersistenceConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
     map: MapConfig = field(default_factory=MapConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     nav: NavConfig = field(default_factory=NavConfig)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from wvn.config import LimitsConfig, ReplayConfig, TopicsConfig, WVNConfig
+from wvn.config import LimitsConfig, ReplayConfig, TopicsConfig, ViewConfig, WVNConfig
 from wvn.errors import InputError
 from wvn.geometry import CameraInfo
 from wvn.io import (
@@ -38,6 +38,7 @@ from wvn.io.messages import Event
 
 if TYPE_CHECKING:
     from wvn.pipeline import WVNPipeline
+    from wvn.view import Outputs
 
 __all__ = [
     "ReplayStats",
@@ -299,6 +300,8 @@ class _Replayer:
         self.log_counts: dict[str, int] = {}
         self.wall_before = 0.0
         """Wall seconds of the earlier runs of a resumed mission."""
+        self.outputs: Outputs | None = None
+        """The live view and the MCAP of the outputs (``view``), when asked for."""
 
     def handle(self, ev: Event) -> None:
         if isinstance(ev, ImageEvent):
@@ -329,11 +332,16 @@ class _Replayer:
 
     def _odometry(self, ev: OdometryEvent) -> None:
         try:
-            self.pipe.add_proprioception(ev.t, ev.T_world_base, ev.twist, self.stream.command)
+            score = self.pipe.add_proprioception(
+                ev.t, ev.T_world_base, ev.twist, self.stream.command
+            )
             self.stream.pose = ev.T_world_base
             self.stats.odometry += 1
         except InputError as exc:
             self.stats.reject(type(exc).__name__ + ": " + str(exc).split(":")[0])
+            return
+        if self.outputs:
+            self.outputs.score(ev.t, score)
 
     def _ground_truth(self, ev: GroundTruthEvent) -> None:
         last = self.last_pred
@@ -369,6 +377,8 @@ class _Replayer:
             stats.learning_steps += len(self.pipe.train(rc.steps_per_image))
         pred = result.prediction
         self.last_pred = (ev.t, pred)
+        if self.outputs:
+            self._send(ev, pred)
         gt = st.pending_gt.pop(ev.t, None)
         if gt is not None:
             acc, roc = _gt_metrics(pred.traversability, pred.traversable, gt)
@@ -381,6 +391,16 @@ class _Replayer:
             self.overlay.flush()
             self.overlay.hold(ev.t, f"overlay_{stats.images:05d}.png", ev.image, pred, gt)
             stats.overlays.append(self.overlay.name)
+
+    def _send(self, ev: ImageEvent, pred: Any) -> None:
+        """The prediction to the view and the MCAP, with the graphs when they are due."""
+        from wvn.view import graph_view
+
+        out, st = self.outputs, self.stream
+        assert out is not None and st.camera is not None and st.pose is not None
+        out.image(ev.t, 0, ev.image, pred, st.camera, st.pose)
+        if out.graphs_due(ev.t):
+            out.graphs(ev.t, graph_view(self.pipe, self.cfg))
 
     def snapshot(self, t: float | None, wall: float = 0.0, done: bool = False) -> None:
         """Persist the mission with the position in the log (the held overlay is written first:
@@ -437,7 +457,13 @@ def _check_same_config(cfg: WVNConfig, stored: WVNConfig, out: Path) -> None:
     from wvn.config import config_to_dict
 
     a, b = config_to_dict(cfg), config_to_dict(stored)
-    keys = [f"{sec}.{k}" for sec in a for k in a[sec] if a[sec][k] != b.get(sec, {}).get(k)]
+    keys = [
+        f"{sec}.{k}"
+        for sec in a
+        if sec != "view"  # where the outputs are shown is not the mission's
+        for k in a[sec]
+        if a[sec][k] != b.get(sec, {}).get(k)
+    ]
     if keys:
         raise InputError(
             f"--resume continues the mission in {out} with its own configuration; the one given "
@@ -477,6 +503,7 @@ def replay(
     pipeline: WVNPipeline | None = None,
     progress: bool = False,
     resume: bool = False,
+    view: ViewConfig | None = None,
 ) -> dict[str, Any]:
     """Replay ``log`` through a fresh pipeline (or ``pipeline``), writing results under ``out_dir``.
 
@@ -489,7 +516,12 @@ def replay(
     before the first image, then every ``persistence.snapshot_every`` s of log time, and one at
     the end. With ``resume`` the mission persisted there continues from its last snapshot: the
     log is read from the event that snapshot was taken at, with the mission's configuration
-    (``cfg``, if given, must equal it), so the result is that of an uninterrupted run.
+    (``cfg``, if given, must equal it, ``view`` aside), so the result is that of an
+    uninterrupted run.
+
+    ``view`` (default: the configuration's) sends the predictions, the score and the graphs
+    to rerun (``view.backend``) and, with ``view.mcap``, writes them as an MCAP bag in
+    ``out_dir/outputs`` (``outputs_2``, ... for each resumed run): :mod:`wvn.view`.
 
     Returns the metrics dictionary that is also written to ``out_dir/metrics.json``; it counts
     the inputs that were refused (``rejected_inputs``, ``skipped_images``), the undecodable
@@ -517,6 +549,7 @@ def replay(
         _check_same_log(pipe.resumed_progress, reader, out)
         skip = run.restore(pipe.resumed_progress, pipe.resumed_arrays)
     t0 = time.perf_counter()
+    run.outputs = _open_outputs(cfg, view, out)
     if cfg.replay.learning == "thread":
         pipe.start_learning()
     try:
@@ -531,6 +564,7 @@ def replay(
     finally:
         bar.close()
         reader.close()
+        run.outputs.close()
         if cfg.replay.learning == "thread":
             pipe.stop_learning()
             run.stats.learning_steps = pipe.learner.steps
@@ -542,6 +576,17 @@ def replay(
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     pipe.save(out / "checkpoint.pt")
     return metrics
+
+
+def _open_outputs(cfg: WVNConfig, view: ViewConfig | None, out: Path) -> Outputs:
+    """The view and MCAP sinks of a replay; the MCAP goes to the first free ``out/outputs*``."""
+    from wvn.view import open_outputs
+
+    mcap = out / "outputs"
+    k = 2
+    while mcap.exists():
+        mcap, k = out / f"outputs_{k}", k + 1
+    return open_outputs(cfg, "wvn_run", mcap, view)
 
 
 def _metrics(

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import array
 
-import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
@@ -20,6 +19,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from wvn.errors import InputError
 from wvn.io.messages import pose_to_ros
+from wvn.view.arrays import footprint_triangles, occupancy_values, overlay_rgb
 
 __all__ = [
     "diagnostic_array",
@@ -33,9 +33,6 @@ __all__ = [
     "rgb8_image",
     "stamp_seconds",
 ]
-
-OVERLAY_ALPHA = 0.5
-"""Weight of the traversability colours in the overlay image."""
 
 
 def stamp_seconds(header: Header) -> float:
@@ -102,22 +99,6 @@ def rgb8_image(header: Header, rgb: NDArray[np.uint8]) -> Image:
     )  # fmt: skip
 
 
-def overlay_rgb(
-    rgb: NDArray[np.uint8], traversability: NDArray[np.float32], traversable: NDArray[np.bool_]
-) -> NDArray[np.uint8]:
-    """The image with its traversability blended in (turbo: blue 0 to red 1), and the boundary
-    of the thresholded mask drawn in white."""
-    v = np.clip(np.nan_to_num(traversability, nan=0.0), 0.0, 1.0)
-    bgr = cv2.applyColorMap((v * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
-    colours = np.ascontiguousarray(bgr[..., ::-1])
-    blend = cv2.addWeighted(rgb, 1.0 - OVERLAY_ALPHA, colours, OVERLAY_ALPHA, 0.0)
-    out: NDArray[np.uint8] = np.asarray(blend, dtype=np.uint8)
-    mask = traversable.astype(np.uint8)
-    edge = cv2.morphologyEx(mask, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
-    out[edge] = 255
-    return out
-
-
 def pose_stamped(header: Header, T: NDArray[np.float64]) -> PoseStamped:
     """A ``(4, 4)`` pose as ``geometry_msgs/PoseStamped``."""
     p, q = pose_to_ros(T)
@@ -152,12 +133,10 @@ def footprint_markers(
     marker.action = Marker.ADD if len(polygons) else Marker.DELETE
     marker.pose.orientation.w = 1.0
     marker.scale.x = marker.scale.y = marker.scale.z = 1.0
-    for quad, score in zip(polygons, scores, strict=True):
-        colour = ColorRGBA(r=float(1.0 - score), g=float(score), b=0.0, a=0.8)
-        for k in (0, 1, 2, 0, 2, 3):
-            x, y, z = (float(c) for c in quad[k])
-            marker.points.append(Point(x=x, y=y, z=z))
-            marker.colors.append(colour)
+    points, colours = footprint_triangles(polygons, scores)
+    marker.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points]
+    marker.colors = [ColorRGBA(r=float(r), g=float(g), b=float(b), a=float(a))
+                     for r, g, b, a in colours]  # fmt: skip
     return MarkerArray(markers=[marker])
 
 
@@ -167,15 +146,14 @@ def occupancy_grid(
 ) -> OccupancyGrid:  # fmt: skip
     """A local map's traversability layer ``(n, n)`` (axis 0 along world x, NaN unknown) as
     ``nav_msgs/OccupancyGrid``: occupancy ``round(100 (1 - traversability))``, -1 unknown."""
-    trav = np.asarray(traversability, dtype=np.float64)
-    occ = np.where(np.isnan(trav), -1, np.rint(100.0 * (1.0 - np.clip(trav, 0.0, 1.0))))
+    occ = occupancy_values(traversability)
     grid = OccupancyGrid(header=header)
     grid.info.resolution = float(resolution)
-    grid.info.width, grid.info.height = int(trav.shape[0]), int(trav.shape[1])
+    grid.info.width, grid.info.height = int(occ.shape[0]), int(occ.shape[1])
     grid.info.origin.position.x, grid.info.origin.position.y = (float(v) for v in origin_xy)
     grid.info.origin.orientation.w = 1.0
     # OccupancyGrid is row-major with x fastest: row = y index, column = x index
-    grid.data = array.array("b", occ.T.astype(np.int8).tobytes())
+    grid.data = array.array("b", np.ascontiguousarray(occ.T).tobytes())
     return grid
 
 
