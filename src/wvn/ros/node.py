@@ -53,6 +53,7 @@ from wvn.ros.convert import (
 )
 from wvn.ros.params import declare_config
 from wvn.supervision.footprint import footprint_track
+from wvn.view import MapView, graph_view, open_outputs
 
 __all__ = [
     "CameraTopics",
@@ -186,6 +187,7 @@ class WVNNode(Node):
         learn = bool(self.declare_parameter("learn", True).value)
         try:
             self.cfg: WVNConfig = declare_config(self, config_path)
+            self.outputs = open_outputs(self.cfg, "wvn_ros2")  # the rerun view, if asked for
             self.pipeline, self.resumed = mission_pipeline(self.cfg)
         except WVNError:
             super().destroy_node()  # no half-built node left in the graph
@@ -339,6 +341,8 @@ class WVNNode(Node):
         self._pose = s.T_world_base
         self.stats.odometry_processed += 1
         self.pub_score.publish(Float32(data=float(score)))
+        if self.outputs:
+            self.outputs.score(s.t, float(score))
 
     def _decode(self, cam: _Camera, msg: Image | CompressedImage) -> NDArray[np.uint8]:
         """The RGB image of ``msg``, checked against the stamp and the camera info."""
@@ -363,6 +367,8 @@ class WVNNode(Node):
             return
         pred = result.prediction
         self._publish_prediction(cam, msg.header, rgb, pred)
+        if self.outputs and pose is not None and cam.info is not None:
+            self.outputs.image(stamp_seconds(msg.header), cam.index, rgb, pred, cam.info, pose)
         self.stats.latencies.append(time.monotonic() - frame.received)
         self.stats.images_processed += 1
         cam.processed += 1
@@ -396,13 +402,24 @@ class WVNNode(Node):
         self.pub_map.publish(
             occupancy_grid(grid_header, m.layers["traversability"], origin, m.resolution)
         )
+        if self.outputs:
+            z = float(pose[2, 3]) - self.cfg.robot.base_to_ground
+            view = MapView(m.layers["traversability"].copy(), origin, m.resolution, z)
+            self.outputs.local_map(stamp_seconds(header), view)
 
     # ------------------------------------------------------------------ status
     def _publish_status(self) -> None:
         header = Header(frame_id=self.cfg.topics.world_frame)
         header.stamp = self.get_clock().now().to_msg()
         self._publish_graphs(header)
+        self._view_graphs()
         self.pub_diagnostics.publish(self._diagnostics(header))
+
+    def _view_graphs(self) -> None:
+        """The graphs to the rerun view, at the mission time (the stamp of the newest image)."""
+        t = self.pipeline.mission_time
+        if self.outputs and t is not None:
+            self.outputs.graphs(t, graph_view(self.pipeline, self.cfg))
 
     def _publish_graphs(self, header: Header) -> None:
         """The graphs and footprints, each only while someone subscribes (the mission graph can
@@ -547,6 +564,7 @@ class WVNNode(Node):
         self.pipeline.stop_learning()
         self._final_snapshot()
         self.pipeline.close()
+        self.outputs.close()
         super().destroy_node()
 
     def _final_snapshot(self) -> None:
