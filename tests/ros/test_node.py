@@ -776,3 +776,48 @@ def test_a_persisted_mission_is_not_resumed_against_the_configuration(
     )
     with pytest.raises(ConfigError, match=r"differs in graph\.d_mis"):
         make_node(context, other, tmp_path / "p.pt", learn=False, name="wvn_keep3")
+
+
+def test_the_node_logs_its_view_to_a_rerun_recording(context: Any, tmp_path: Path) -> None:
+    pytest.importorskip("rerun", reason="rerun-sdk absent: pip install -e '.[view]'")
+    from rerun.chunk import RrdReader
+
+    from wvn.view.rerun_sink import TIMELINE, entity_paths
+
+    rrd = tmp_path / "node.rrd"
+    config = write_config(
+        tmp_path / "view.yaml",
+        topics=private_topics("/view"),
+        view={"backend": "rerun", "rrd": str(rrd)},
+    )
+    r = Robot(context, make_node(context, config, tmp_path / "v.pt", name="wvn_view"), "robot_v")
+    try:
+        r.walk(24)
+        t_last = 20 / RATE
+        r.spin_until(lambda: len(r.out["map"]) > 0, "the local map")
+        deadline = time.monotonic() + 3 * r.wvn.cfg.topics.publish_period
+        r.spin_until(lambda: time.monotonic() > deadline, "graphs to be logged")
+        n = r.wvn.stats.images_processed
+        scores = r.wvn.stats.odometry_processed
+        mask = image_array(r.out["mask"][-1])
+    finally:
+        r.close()  # flushes and closes the recording
+    rows: dict[str, int] = {}
+    times: dict[str, list[int]] = {}
+    last_mask: np.ndarray | None = None
+    for chunk in RrdReader(rrd).stream().collect().stream():
+        path = chunk.entity_path.lstrip("/")
+        rows[path] = rows.get(path, 0) + chunk.num_rows
+        batch = chunk.to_record_batch()
+        if TIMELINE in chunk.timeline_names:
+            times.setdefault(path, []).extend(batch.column(TIMELINE).cast("int64").to_pylist())
+        if path == "camera0/mask":
+            buf = batch.column("SegmentationImage:buffer").to_pylist()[-1][0]
+            last_mask = np.frombuffer(bytes(buf), np.uint8).reshape(H, W)
+    assert set(entity_paths(1, local_map=True)) <= set(rows)
+    assert rows["camera0/traversability"] == rows["world/camera0/image"] == n == 6
+    assert rows["plots/score"] == scores
+    assert rows["world/local_map"] >= 1 and rows["world/mission_graph"] >= 1
+    assert max(times["camera0/traversability"]) == round(t_last * 1e9)  # image stamps
+    assert last_mask is not None
+    np.testing.assert_array_equal(last_mask * 255, mask)  # what the node published
