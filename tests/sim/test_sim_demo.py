@@ -291,3 +291,26 @@ def test_demo_progress_names_its_units_and_the_evaluation(
     assert "evaluating on 2 held-out views" in err
     run_demo(cfg, world="forest", seed=3, out_dir=tmp_path / "quiet", progress=False)
     assert capsys.readouterr().err == ""
+
+
+def test_cli_demo_writes_a_rerun_recording(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("rerun", reason="rerun-sdk absent: pip install -e '.[view]'")
+    from rerun.chunk import RrdReader
+
+    from wvn.view.rerun_sink import entity_paths
+
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(small(sim={"demo_duration": 2.0, "n_held_out": 2})))
+    rrd = tmp_path / "demo.rrd"
+    args = ["demo", "--config", str(cfg), "--quiet", "--out", str(tmp_path / "out")]
+    assert main([*args, "--view", "rerun", "--view-rrd", str(rrd)]) == 0
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    capsys.readouterr()
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(rrd).stream().collect().stream():
+        path = chunk.entity_path.lstrip("/")
+        rows[path] = rows.get(path, 0) + chunk.num_rows
+    assert set(entity_paths(1, local_map=False)) <= set(rows)
+    assert rows["camera0/traversability"] == rows["camera0/mask"] == m["frames"] > 0

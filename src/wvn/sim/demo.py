@@ -76,6 +76,7 @@ from wvn.sim.overview import write_world_map
 from wvn.sim.simulator import Frame, Simulator
 from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN, TerrainClass
 from wvn.sim.worlds import World, build_world
+from wvn.view import Outputs, graph_view, open_outputs
 
 __all__ = [
     "EvalPoint",
@@ -591,9 +592,15 @@ def _on_frame(
     evaluate: _Evaluator,
     frame: Frame,
     T_world_base: NDArray[np.float64],
+    outputs: Outputs | None = None,
 ) -> None:
-    """Feed one camera frame (odometry pose ``T_world_base``), then learn or evaluate."""
+    """Feed one camera frame (odometry pose ``T_world_base``), then learn or evaluate; the
+    prediction and the graphs go to the live view (``outputs``)."""
     res = pipe.add_image(rec.t, frame.rgb, frame.camera, T_world_base, depth=frame.depth)
+    if outputs:
+        outputs.image(rec.t, 0, frame.rgb, res.prediction, frame.camera, T_world_base)
+        if outputs.graphs_due(rec.t):
+            outputs.graphs(rec.t, graph_view(pipe, pipe.cfg))
     if res.mission_node is not None and res.mission_node.segments is not None:
         rec.supervision.add(res.mission_node, frame.classes)
     rec.demo_gts.append(frame.gt)
@@ -610,9 +617,10 @@ def _demonstrate(
     route: NDArray[np.float64],
     evaluate: _Evaluator,
     progress: bool,
+    outputs: Outputs | None = None,
 ) -> _Record:
     """Drive the demonstration, feeding the pipeline and learning beside it (``demo.learning``);
-    the untrained model is evaluated first, the final one is not."""
+    the untrained model is evaluated first, the final one is not. ``outputs``: the live view."""
     from tqdm import tqdm
 
     cfg = sim.cfg
@@ -634,6 +642,8 @@ def _demonstrate(
     for sample in demonstrate(sim, operator, sc.demo_duration):
         rec.t = t = sample.t
         score = pipe.add_proprioception(t, sample.T_world_base, sample.twist, command)
+        if outputs:
+            outputs.score(t, score)
         xy = sim.pose()[:2, 3]
         rec.ground.add(
             int(sim.world.class_at(xy[0], xy[1])),
@@ -644,7 +654,7 @@ def _demonstrate(
         command = sample.command
         rec.trajectory.append(sample.T_world_base[:2, 3].copy())
         if sample.frame is not None:
-            _on_frame(pipe, dc, rec, evaluate, sample.frame, sample.T_world_base)
+            _on_frame(pipe, dc, rec, evaluate, sample.frame, sample.T_world_base, outputs)
             if evaluate.last is not None:
                 bar.set_postfix_str(
                     f"learning steps={pipe.learner.steps}, held-out pixel acc="
@@ -834,10 +844,12 @@ def run_demo(
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulator(wld, cfg)
     pipe = WVNPipeline(cfg)
+    outputs = Outputs()
     try:
         evaluate = _Evaluator(pipe, _held_out(sim, wld, pipe), cfg.demo.overlay_views)
         route = demonstration_route(wld, cfg.demo)
-        rec = _demonstrate(sim, pipe, route, evaluate, progress)
+        outputs = open_outputs(cfg, "wvn_demo")
+        rec = _demonstrate(sim, pipe, route, evaluate, progress, outputs)
         if progress:
             print(
                 f"wvn demo: evaluating on {len(evaluate.views)} held-out views, writing {out}",
@@ -854,6 +866,7 @@ def run_demo(
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         return metrics
     finally:
+        outputs.close()
         if pipe.learner.running:
             pipe.stop_learning()
         sim.close()
