@@ -139,3 +139,19 @@ def test_rerun_recording_of_a_run(walk: tuple[Path, Path, int], tmp_path: Path) 
     assert ns == [round(t * 1e9) for t in inputs]  # the timeline is the images' log time
     assert rows["plots/score"] == metrics["odometry_samples"]
     assert 2 <= rows["world/mission_graph"] <= n
+
+
+def test_graphs_are_sent_every_period_of_mission_time() -> None:
+    from wvn.view import Outputs
+
+    class Count:
+        def __init__(self) -> None:
+            self.n = 0
+
+        def close(self) -> None:
+            pass
+
+    out = Outputs(sinks=[Count()], graph_period=1.0)  # type: ignore[list-item]
+    due = [t for t in np.arange(0.0, 10.0, 0.1) if out.graphs_due(float(t))]
+    assert np.allclose(due, np.arange(0.0, 10.0, 1.0))  # 0.1 steps add up to 0.9999...
+    assert not Outputs().graphs_due(0.0)  # no sink: never due

@@ -140,7 +140,8 @@ class Outputs:
         """Whether ``graph_period`` s passed since the graphs were last sent (then they are)."""
         if not self.sinks:
             return False
-        if self._last_graphs is not None and t - self._last_graphs < self.graph_period:
+        # a hair's tolerance: images 0.5 s apart are due every 1.0 s despite rounding
+        if self._last_graphs is not None and t - self._last_graphs < self.graph_period - 1e-6:
             return False
         self._last_graphs = t
         return True
