@@ -155,3 +155,18 @@ def test_graphs_are_sent_every_period_of_mission_time() -> None:
     due = [t for t in np.arange(0.0, 10.0, 0.1) if out.graphs_due(float(t))]
     assert np.allclose(due, np.arange(0.0, 10.0, 1.0))  # 0.1 steps add up to 0.9999...
     assert not Outputs().graphs_due(0.0)  # no sink: never due
+
+
+def test_a_live_view_without_a_viewer_does_not_fail_the_run(
+    walk: tuple[Path, Path, int], tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    pytest.importorskip("rerun", reason="rerun-sdk absent: pip install -e '.[view]'")
+    import socket
+
+    with socket.socket() as s:  # a free loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    metrics = run(walk, tmp_path / "out", "--view", "rerun", "--set", f"view.url={url}")
+    assert metrics["images"] == walk[2]
+    assert "rerun view" in caplog.text and "dropped" in caplog.text

@@ -8,6 +8,7 @@ wall-clock times, as on a robot).
 
 from __future__ import annotations
 
+import logging
 import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -36,6 +37,10 @@ TIMELINE = "time"
 
 _WALL_CLOCK_S = 1e8
 """Stamps above this many seconds are wall-clock times (logged as timestamps)."""
+
+_LOG = logging.getLogger(__name__)
+_FLUSH_TIMEOUT_S = 5.0
+"""Seconds :meth:`RerunSink.close` waits for the data to reach the viewer or the file."""
 
 _MASK_CLASSES = [(0, "untraversable", (220, 40, 40)), (1, "traversable", (40, 200, 60))]
 _JPEG_QUALITY = 90
@@ -194,7 +199,10 @@ class RerunSink:
         if self._closed:
             return
         self._closed = True
-        self.rec.flush()
+        try:
+            self.rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:  # no viewer at view.url: the run's own outputs still count
+            _LOG.warning("rerun view: %s; the data not yet sent is dropped", exc)
         self.rec.disconnect()
 
 
