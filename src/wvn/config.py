@@ -43,6 +43,7 @@ __all__ = [
     "SegmentationConfig",
     "SimConfig",
     "TopicsConfig",
+    "ViewConfig",
     "WVNConfig",
     "config_to_dict",
     "load_config",
@@ -713,12 +714,48 @@ class PersistenceConfig:
     durable: bool = True
     """Each snapshot is flushed to the disk before the run goes on (SQLite ``synchronous=FULL``),
     so it also survives a power loss; ``False`` survives a killed process only, and is cheaper."""
+    directory: str = ""
+    """ROS node (``wvn-ros2``): folder of the mission store (``mission.db``); the node snapshots
+    its mission there at start, every ``snapshot_every`` s of image time and at shutdown, so a
+    restarted node continues it (``resume``). Empty: the mission is not persisted. ``wvn run``
+    persists in its ``--out`` instead."""
+    resume: bool = True
+    """ROS node: a mission found in ``directory`` at start is continued from its last snapshot
+    (its configuration must agree with the node's, ``topics``, ``view`` and ``persistence``
+    aside); ``False``: such a mission stops the node at start (nothing is overwritten)."""
 
     def __post_init__(self) -> None:
         if not (self.snapshot_every >= 0.0 and self.snapshot_every < float("inf")):
             raise ConfigError(
                 f"persistence.snapshot_every must be >= 0 s, got {self.snapshot_every}"
             )
+
+
+@dataclass
+class ViewConfig:
+    """Live view and exported outputs (docs/VIEW.md): what ``wvn run``, ``wvn demo`` and the
+    ROS node log to rerun, and the MCAP of ``wvn run``'s outputs. The core never imports rerun."""
+
+    backend: Literal["none", "rerun"] = "none"
+    """``rerun``: log each camera's image, traversability, confidence, mask and overlay, the
+    graphs as paths, the footprints and the local map (when one exists) to rerun (``rerun-sdk``,
+    ``pip install -e '.[view]'``); ``none``: no live view. ``--view rerun`` sets it."""
+    rrd: str = ""
+    """With ``backend: rerun``, write the recording to this ``.rrd`` file (open it later with
+    ``rerun FILE``); empty: stream it live to the viewer at ``url``."""
+    url: str = "rerun+http://127.0.0.1:9876/proxy"
+    """gRPC address of a running rerun viewer (started with ``rerun``), used while ``rrd`` is
+    empty."""
+    image_every: int = 1
+    """Log every this many predicted images of a camera to the view (1: all of them)."""
+    mcap: bool = False
+    """``wvn run``: also write its outputs as a ROS 2 bag with MCAP storage, ``OUT/outputs``
+    (``OUT/outputs_2`` ... for each resumed run), with standard messages that Foxglove and
+    ``ros2 bag play`` open. ``--mcap`` sets it."""
+
+    def __post_init__(self) -> None:
+        if self.image_every < 1:
+            raise ConfigError(f"view.image_every must be >= 1, got {self.image_every}")
 
 
 @dataclass
@@ -1025,6 +1062,7 @@ class WVNConfig:
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     persistence: PersistenceConfig = field(default_factory=PersistenceConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
     map: MapConfig = field(default_factory=MapConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     nav: NavConfig = field(default_factory=NavConfig)
