@@ -43,6 +43,7 @@ __all__ = [
     "SegmentationConfig",
     "SimConfig",
     "TopicsConfig",
+    "ViewConfig",
     "WVNConfig",
     "config_to_dict",
     "load_config",
@@ -170,11 +171,22 @@ class ScoreConfig:
     Reference: 10 per update at 10 Hz."""
     kf_initial_variance: float = 0.1
     """Variance of the filter's initial state (error 0). Reference: 0.1."""
+    smoother_lag: float = 0.0
+    """Fixed-lag smoothing of the score in hindsight, s (0: off, the paper's causal filter). The
+    causal filter lags the ground by about its time constant, so the low score of a patch the
+    robot struggled through lands on the footprints after it. With a lag, each supervision node's
+    score is revised by a Rauch-Tung-Striebel pass over the next ``smoother_lag`` seconds of
+    proprioception; footprints are labelled after the robot walked on anyway."""
 
     def __post_init__(self) -> None:
         if not self.kf_initial_variance >= 0.0:
             raise ConfigError(
                 f"score.kf_initial_variance must be >= 0, got {self.kf_initial_variance}"
+            )
+        if not (math.isfinite(self.smoother_lag) and self.smoother_lag >= 0.0):
+            raise ConfigError(
+                f"score.smoother_lag must be a finite number of seconds >= 0, got "
+                f"{self.smoother_lag}"
             )
 
 
@@ -354,14 +366,15 @@ class LearningConfig:
     """``wvn``: the full method; ``trav``: plain MSE regression (every unsupervised segment to 0 at
     full weight, the paper's "c = 1"), no reconstruction, fixed threshold; ``anomaly``: only the
     reconstruction is learned, traversable where confidence > 0.5 (the paper's Study 2)."""
-    threshold: Literal["midpoint", "adaptive", "youden", "pu", "fixed"] = "midpoint"
+    threshold: Literal["midpoint", "adaptive", "youden", "pu", "lower", "fixed"] = "midpoint"
     """How the traversability threshold is set. ``midpoint``: halfway in log-odds between the
     median score of the batch's supervised segments and that of its unsupervised ones
     (:func:`wvn.learning.threshold.log_odds_midpoint`); ``adaptive``: the paper's rule, read off
     the self-supervised ROC where the false-positive rate reaches ``fpr``; ``youden``: the point
     of the same ROC that maximises TPR - FPR; ``pu``: half the mean
     score of the supervised segments (Elkan-Noto, :func:`wvn.learning.threshold.pu_threshold`);
-    ``fixed``:
+    ``lower``: the lower of ``midpoint`` and ``pu`` (each errs high in a different regime of
+    supervision, :func:`wvn.learning.threshold.lower_threshold`); ``fixed``:
     ``fixed_threshold``. Measured on unseen sequences in docs/QUALITY.md."""
     midpoint_negatives: Literal["all", "unconfident"] = "all"
     """Negatives of the ``midpoint`` rule: ``all`` segments that are not positives, or
@@ -701,12 +714,48 @@ class PersistenceConfig:
     durable: bool = True
     """Each snapshot is flushed to the disk before the run goes on (SQLite ``synchronous=FULL``),
     so it also survives a power loss; ``False`` survives a killed process only, and is cheaper."""
+    directory: str = ""
+    """ROS node (``wvn-ros2``): folder of the mission store (``mission.db``); the node snapshots
+    its mission there at start, every ``snapshot_every`` s of image time and at shutdown, so a
+    restarted node continues it (``resume``). Empty: the mission is not persisted. ``wvn run``
+    persists in its ``--out`` instead."""
+    resume: bool = True
+    """ROS node: a mission found in ``directory`` at start is continued from its last snapshot
+    (its configuration must agree with the node's, ``topics``, ``view`` and ``persistence``
+    aside); ``False``: such a mission stops the node at start (nothing is overwritten)."""
 
     def __post_init__(self) -> None:
         if not (self.snapshot_every >= 0.0 and self.snapshot_every < float("inf")):
             raise ConfigError(
                 f"persistence.snapshot_every must be >= 0 s, got {self.snapshot_every}"
             )
+
+
+@dataclass
+class ViewConfig:
+    """Live view and exported outputs (docs/VIEW.md): what ``wvn run``, ``wvn demo`` and the
+    ROS node log to rerun, and the MCAP of ``wvn run``'s outputs. The core never imports rerun."""
+
+    backend: Literal["none", "rerun"] = "none"
+    """``rerun``: log each camera's image, traversability, confidence, mask and overlay, the
+    graphs as paths, the footprints and the local map (when one exists) to rerun (``rerun-sdk``,
+    ``pip install -e '.[view]'``); ``none``: no live view. ``--view rerun`` sets it."""
+    rrd: str = ""
+    """With ``backend: rerun``, write the recording to this ``.rrd`` file (open it later with
+    ``rerun FILE``); empty: stream it live to the viewer at ``url``."""
+    url: str = "rerun+http://127.0.0.1:9876/proxy"
+    """gRPC address of a running rerun viewer (started with ``rerun``), used while ``rrd`` is
+    empty."""
+    image_every: int = 1
+    """Log every this many predicted images of a camera to the view (1: all of them)."""
+    mcap: bool = False
+    """``wvn run``: also write its outputs as a ROS 2 bag with MCAP storage, ``OUT/outputs``
+    (``OUT/outputs_2`` ... for each resumed run), with standard messages that Foxglove and
+    ``ros2 bag play`` open. ``--mcap`` sets it."""
+
+    def __post_init__(self) -> None:
+        if self.image_every < 1:
+            raise ConfigError(f"view.image_every must be >= 1, got {self.image_every}")
 
 
 @dataclass
@@ -1013,6 +1062,7 @@ class WVNConfig:
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     persistence: PersistenceConfig = field(default_factory=PersistenceConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
     map: MapConfig = field(default_factory=MapConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     nav: NavConfig = field(default_factory=NavConfig)
