@@ -89,6 +89,10 @@ class BackboneConfig:
     (``wvn.eval.feature_study``) but confuses canopy and grass."""
     feature_stride: int | None = None
     """Output stride of EfficientNet-Lite0 / classical features; ``None``: finest layer's / 8."""
+    add_classical: bool = False
+    """Concatenate the classical colour and texture features (54 channels,
+    ``wvn.features.backbones.classical``: Lab mean and spread, gradient orientations, band-pass
+    energy) to the backbone's, at the backbone's stride. Measured in docs/QUALITY.md."""
     padding: Literal["zeros", "replicate", "reflect"] = "replicate"
     """Border padding of the EfficientNet-Lite0 convolutions: ``zeros`` as in its ImageNet
     training, or the edge ``replicate``-d / ``reflect``-ed. Zeros give border cells features of

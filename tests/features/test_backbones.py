@@ -589,3 +589,29 @@ def test_lite_weights_of_another_variant_are_a_checkpoint_error() -> None:
         load_lite_weights(EfficientNetLite("lite1"), default_lite_weights("lite0"))
     with pytest.raises(ConfigError, match=r"one of \['lite0', 'lite1', 'lite2'\], got 'lite3'"):
         EfficientNetLite("lite3")  # type: ignore[arg-type]
+
+
+def test_add_classical_appends_colour_and_texture_at_the_backbone_stride() -> None:
+    cfg = BackboneConfig(name="efficientnet_lite0", layers=(5,), input_size=(70, 94))
+    plain = build_backbone(cfg)
+    both = build_backbone(BackboneConfig(**{**vars(cfg), "add_classical": True}))
+    x = torch.rand(2, 3, 70, 94, generator=torch.Generator().manual_seed(0))
+    f = both(x)
+    assert both.feature_dim == plain.feature_dim + 54 and both.stride == plain.stride == 16
+    assert f.shape == (2, plain.feature_dim + 54, 5, 6)
+    torch.testing.assert_close(f[:, : plain.feature_dim], plain(x))
+    torch.testing.assert_close(f[:, plain.feature_dim :], classical_features(x, 16))
+    # a dark brown patch and a light brown one differ in the appended Lab means
+    dark, light = torch.zeros(1, 3, 64, 64), torch.zeros(1, 3, 64, 64)
+    dark[:, 0], dark[:, 1], dark[:, 2] = 0.25, 0.15, 0.08
+    light[:, 0], light[:, 1], light[:, 2] = 0.55, 0.42, 0.28
+    lum = slice(plain.feature_dim, plain.feature_dim + 1)
+    assert float((both(light)[:, lum] - both(dark)[:, lum]).mean()) > 0.2
+
+
+def test_add_classical_refuses_a_backbone_with_another_grid() -> None:
+    from wvn.features.backbones.classical import WithClassical
+    from wvn.features.backbones.vit import ViTBackbone
+
+    with pytest.raises(ConfigError, match="add_classical"):
+        WithClassical(ViTBackbone("dino_vits16", None, False))

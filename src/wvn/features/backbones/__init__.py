@@ -36,7 +36,7 @@ import torch
 from wvn.config import BackboneConfig
 from wvn.errors import ConfigError
 from wvn.features.backbones.base import Backbone
-from wvn.features.backbones.classical import ClassicalBackbone
+from wvn.features.backbones.classical import ClassicalBackbone, WithClassical
 from wvn.features.backbones.efficientnet_lite import (
     LITE_SPECS,
     EfficientNetLiteBackbone,
@@ -112,5 +112,7 @@ def build_backbone(cfg: BackboneConfig, *, random_init: bool = False) -> Backbon
         raise ConfigError(f"backbone.name must be one of {sorted(BACKBONES)}, got {cfg.name!r}")
     check_device(cfg.device)
     backbone = BACKBONES[cfg.name](cfg, not random_init)
+    if cfg.add_classical:
+        backbone = WithClassical(backbone)
     backbone.to(torch.device(cfg.device))
     return attach_runtime(backbone, cfg)

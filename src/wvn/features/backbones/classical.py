@@ -23,9 +23,16 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from wvn.errors import ConfigError
 from wvn.features.backbones.base import Backbone, freeze
 
-__all__ = ["N_ORIENTATIONS", "ClassicalBackbone", "classical_features", "rgb_to_lab"]
+__all__ = [
+    "N_ORIENTATIONS",
+    "ClassicalBackbone",
+    "WithClassical",
+    "classical_features",
+    "rgb_to_lab",
+]
 
 N_ORIENTATIONS = 8
 """Unsigned gradient-orientation bins over ``[0, pi)``."""
@@ -142,3 +149,33 @@ class ClassicalBackbone(Backbone):
     def extract(self, images: Tensor) -> Tensor:
         """``(B, 3, H, W)`` in ``[0, 1]`` -> ``(B, 54, ceil(H/stride), ceil(W/stride))``."""
         return classical_features(images, self.stride)
+
+
+class WithClassical(Backbone):
+    """A backbone's features with :func:`classical_features` at its stride appended
+    (``backbone.add_classical``): ``feature_dim = backbone.feature_dim + 54``.
+
+    Raises:
+        ConfigError: the backbone's output grid is not ``ceil(H / stride)`` (e.g. a ViT).
+    """
+
+    def __init__(self, backbone: Backbone) -> None:
+        super().__init__()
+        probe = (4 * backbone.stride + 1, 4 * backbone.stride + 3)
+        if backbone.output_size(*probe) != ClassicalBackbone(backbone.stride).output_size(*probe):
+            raise ConfigError(
+                f"backbone.add_classical needs a backbone whose feature grid is ceil(H / stride); "
+                f"{type(backbone).__name__} gives {backbone.output_size(*probe)} for {probe}"
+            )
+        self.backbone = backbone
+        self.classical = ClassicalBackbone(backbone.stride)
+        self.stride = backbone.stride
+        self.feature_dim = backbone.feature_dim + self.classical.feature_dim
+        self.min_input_size = max(backbone.min_input_size, self.classical.min_input_size)
+        freeze(self)
+
+    def extract(self, images: Tensor) -> Tensor:
+        """``(B, 3, H, W)`` -> ``(B, E + 54, ceil(H/stride), ceil(W/stride))``."""
+        return torch.cat(
+            [self.backbone.extract(images).float(), self.classical.extract(images)], dim=1
+        )

@@ -88,6 +88,7 @@ def cache_key(
         "padding": cfg.padding,
         "layers": list(cfg.layers),
         "feature_stride": cfg.feature_stride,
+        "add_classical": cfg.add_classical,
         "runtime": runtime,
         "runtime_version": version,
         "torch": torch.__version__,
