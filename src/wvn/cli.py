@@ -12,7 +12,8 @@ that topic is not read); ``--set key=null`` sets ``None``.
 
 Exit codes: 0 success; 2 an error (bad option, configuration, input or path; the message names
 it); 3 ``wvn run`` finished but learned nothing or skipped most of its input (``--allow-empty``
-accepts such a run).
+accepts such a run); 4 ``wvn run DIR`` (a folder of logs) ran every log and at least one failed
+(named in ``DIR``'s summary).
 """
 
 from __future__ import annotations
@@ -40,12 +41,14 @@ from wvn.config import (
 from wvn.errors import ConfigError, InputError, WVNError
 from wvn.paths import check_output_folder
 
-__all__ = ["EXIT_EMPTY", "EXIT_ERROR", "build_parser", "main", "parse_overrides"]
+__all__ = ["EXIT_EMPTY", "EXIT_ERROR", "EXIT_FAILED", "build_parser", "main", "parse_overrides"]
 
 EXIT_ERROR = 2
 """Exit code of a run stopped by an error (also argparse's for a bad option)."""
 EXIT_EMPTY = 3
 """Exit code of a ``wvn run`` that learned nothing or skipped most of its input."""
+EXIT_FAILED = 4
+"""Exit code of a ``wvn run DIR`` (a folder of logs) where at least one log failed."""
 
 _PRECEDENCE = (
     "Configuration layers, later ones overriding the keys they name: defaults, --preset, "
@@ -95,6 +98,19 @@ def _config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> WV
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from wvn.replay_folder import is_log_folder
+
+    if is_log_folder(args.log):
+        return _cmd_run_folder(args)
+    if args.jobs is not None or args.ray is not None:
+        raise InputError(
+            f"--jobs and --ray spread a folder of logs; {args.log} is one log (run it alone)"
+        )
+    return _cmd_run_one(args)
+
+
+def _cmd_run_one(args: argparse.Namespace) -> int:
+    """``wvn run LOG``: one log."""
     from wvn.replay import empty_reason, mission_config, replay
 
     given = bool(args.preset or args.config is not None or args.set)
@@ -107,6 +123,46 @@ def _cmd_run(args: argparse.Namespace) -> int:
     reason = empty_reason(metrics, cfg.replay)
     if reason is not None and not args.allow_empty:
         print(f"wvn run: {reason} (--allow-empty accepts such a run)", file=sys.stderr)
+        return EXIT_EMPTY
+    return 0
+
+
+def _cmd_run_folder(args: argparse.Namespace) -> int:
+    """``wvn run DIR``: every log of the folder, an independent job each (docs/STUDIES.md)."""
+    from wvn.jobs import default_jobs, runner_from_args
+    from wvn.replay_folder import find_logs, replay_folder, summary_markdown
+
+    if args.resume:
+        raise InputError(
+            f"--resume continues one log's mission; {args.log} is a folder of logs (resume "
+            "each with `wvn run DIR/NAME --out OUT/NAME --resume`)"
+        )
+    cfg = _config(args)
+    cfg = dataclasses.replace(cfg, view=_view(args, cfg))
+    check_output_folder(args.out, "--out")
+    n_logs = len(find_logs(args.log))
+    with runner_from_args(args, min(default_jobs(), n_logs)) as runner:
+        summary = replay_folder(args.log, args.out, cfg, runner, progress=not args.quiet)
+    print(summary_markdown(summary), end="")
+    return _folder_exit(summary, args.allow_empty)
+
+
+def _folder_exit(summary: dict[str, Any], allow_empty: bool) -> int:
+    """Exit code of ``wvn run DIR``: 4 if a log failed, else 3 if one was empty (unless
+    ``allow_empty``), else 0; the failed and empty logs are named on stderr."""
+    for r in summary["rows"]:
+        if r["status"] != "ok":
+            why = r.get("error") or r.get("reason")
+            print(f"wvn run: {r['name']}: {r['status']}: {why}", file=sys.stderr)
+    if summary["error"]:
+        print(f"wvn run: {summary['error']} of {summary['logs']} logs failed", file=sys.stderr)
+        return EXIT_FAILED
+    if summary["empty"] and not allow_empty:
+        print(
+            f"wvn run: {summary['empty']} of {summary['logs']} logs learned nothing or skipped "
+            "most images (--allow-empty accepts such runs)",
+            file=sys.stderr,
+        )
         return EXIT_EMPTY
     return 0
 
@@ -344,17 +400,25 @@ def _add_record(sub: Any) -> None:
 
 
 def _add_run(sub: Any) -> None:
+    from wvn.jobs import add_job_arguments
+
     run = sub.add_parser(
         "run",
-        help="replay a recorded log through the online loop",
+        help="replay a recorded log (or a folder of logs) through the online loop",
         description="Replay a log through the online loop; writes overlays, metrics.json, "
         "checkpoint.pt and the persisted mission (mission.db, snapshots every "
         "persistence.snapshot_every s of log time; --resume continues it) to --out. Exit 3 "
         "when the run learned nothing or skipped more than replay.max_skipped_fraction of its "
-        "images.",
+        "images. LOG a folder of logs (not a bag itself): each log is replayed alone into "
+        "--out/NAME, --jobs at once (or on Ray), with --out/summary.json and summary.md; exit 4 "
+        "when a log failed, 3 when none failed but one was empty (docs/STUDIES.md).",
     )
     _common(run)
-    run.add_argument("log", type=Path, help="ROS 2 bag folder (MCAP/sqlite3) or ROS 1 .bag")
+    run.add_argument(
+        "log",
+        type=Path,
+        help="ROS 2 bag folder (MCAP/sqlite3), ROS 1 .bag, or a folder of such logs",
+    )
     run.add_argument("--out", required=True, type=Path, help="output folder")
     run.add_argument(
         "--resume",
@@ -367,6 +431,7 @@ def _add_run(sub: Any) -> None:
         action="store_true",
         help="exit 0 even when nothing was learned or most images were skipped",
     )
+    add_job_arguments(run, "the CPUs of this machine, at most one per log; a folder of logs only")
     _add_view(run, mcap=True)
     _quiet(run)
     run.set_defaults(func=_cmd_run)
@@ -442,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="wvn",
         description="Wild Visual Navigation: online self-supervised traversability learning",
         epilog="Exit codes: 0 success, 2 error, 3 `wvn run` learned nothing or skipped most of "
-        "its input.",
+        "its input, 4 `wvn run DIR` (a folder of logs): a log failed.",
     )
     parser.add_argument("--version", action="version", version=f"wvn {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

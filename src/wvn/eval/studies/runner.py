@@ -4,9 +4,9 @@ table, numbers and figure.
 Outputs in ``--out`` per study: ``STUDY.md`` (the paper-layout table and every metric),
 ``STUDY.json`` (every row of every job, the aggregate, the sizes, the configuration, the wall
 time) and ``STUDY.png`` (bars for Tab. II-IV, the 3 x 3 matrices of Fig. 9, the heatmaps of
-Fig. 10). Jobs are spread over ``--jobs`` processes (``concurrent.futures``, ``spawn``); each
-job is deterministic given its seed and rows are kept in job order, so the numbers are the same
-as a serial run's.
+Fig. 10). Jobs are spread over ``--jobs`` processes (``concurrent.futures``, ``spawn``) or Ray
+tasks (``--ray``), :mod:`wvn.jobs`; each job is deterministic given its seed and rows are kept
+in job order, so the numbers are the same as a serial run's.
 """
 
 from __future__ import annotations
@@ -14,11 +14,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -42,6 +40,7 @@ from wvn.eval.studies.jobs import (
     uses_rugd,
 )
 from wvn.eval.studies.report import aggregate, figure, markdown
+from wvn.jobs import JobRunner, add_job_arguments, make_runner, run_in_order, runner_from_args
 from wvn.paths import check_output_folder
 
 __all__ = ["RESERVED_SEEDS", "WORLDS", "add_arguments", "params_from_args", "run", "run_study"]
@@ -53,35 +52,20 @@ RESERVED_SEEDS = (20, 21, 22, 23, 24)
 report (``--report-seeds`` allows them)."""
 
 
-def _pool(n_jobs: int) -> ProcessPoolExecutor | None:
-    """A pool of ``n_jobs`` fresh (``spawn``) processes, or ``None`` for ``n_jobs <= 1``."""
-    if n_jobs <= 1:
-        return None
-    return ProcessPoolExecutor(max_workers=n_jobs, mp_context=multiprocessing.get_context("spawn"))
-
-
 def _run_all(
-    jobs: Sequence[Job], pool: ProcessPoolExecutor | None, desc: str, progress: bool
+    jobs: Sequence[Job], runner: JobRunner, desc: str, progress: bool
 ) -> list[list[dict[str, Any]]]:
-    """Every job's rows, in job order (in ``pool``'s processes when given)."""
+    """Every job's rows, in job order (the first job to fail raises its error)."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), desc=desc, disable=not progress, unit="job", dynamic_ncols=True)
-    results: list[list[dict[str, Any]]] = [[] for _ in jobs]
+
+    def done(i: int) -> None:
+        bar.set_postfix_str(describe(jobs[i]), refresh=False)
+        bar.update(1)
+
     try:
-        if pool is None or len(jobs) <= 1:
-            for i, job in enumerate(jobs):
-                bar.set_postfix_str(describe(job), refresh=False)
-                results[i] = run_job(job)
-                bar.update(1)
-            return results
-        futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            results[i] = fut.result()
-            bar.set_postfix_str(describe(jobs[i]), refresh=False)
-            bar.update(1)
-        return results
+        return run_in_order(runner, run_job, jobs, done)
     finally:
         bar.close()
 
@@ -158,18 +142,15 @@ def run_study(
     n_jobs: int = 1,
     progress: bool = True,
     log: Callable[[str], None] | None = None,
-    pool: ProcessPoolExecutor | None = None,
+    runner: JobRunner | None = None,
 ) -> dict[str, Any]:
     """Run ``study`` and write ``STUDY.md``, ``STUDY.json`` and ``STUDY.png`` to ``out_dir``;
-    the JSON's content. Jobs run in ``pool`` if given, else in a pool of ``n_jobs`` processes
+    the JSON's content. Jobs run with ``runner`` if given, else over ``n_jobs`` local processes
     made for this study (``n_jobs <= 1``: in this process)."""
-    own = pool is None and n_jobs > 1
-    pool = _pool(n_jobs) if own else pool
-    try:
-        return _study(study, worlds, cfg, p, out_dir, n_jobs, progress, log, pool)
-    finally:
-        if own and pool is not None:
-            pool.shutdown()
+    if runner is not None:
+        return _study(study, worlds, cfg, p, out_dir, progress, log, runner)
+    with make_runner(max(1, n_jobs)) as own:
+        return _study(study, worlds, cfg, p, out_dir, progress, log, own)
 
 
 def _study(
@@ -178,19 +159,18 @@ def _study(
     cfg: WVNConfig,
     p: StudyParams,
     out_dir: Path,
-    n_jobs: int,
     progress: bool,
     log: Callable[[str], None] | None,
-    pool: ProcessPoolExecutor | None,
+    runner: JobRunner,
 ) -> dict[str, Any]:
     if study not in STUDIES:
         raise InputError(f"study must be one of {STUDIES} or all, got {study!r}")
     t0 = time.perf_counter()
     record, feats = data_jobs(study, worlds, cfg, p)
-    _run_all(record, pool, f"{study}: recording", progress)
-    _run_all(feats, pool, f"{study}: features", progress)
+    _run_all(record, runner, f"{study}: recording", progress)
+    _run_all(feats, runner, f"{study}: features", progress)
     jobs = study_jobs(study, worlds, cfg, p)
-    rows = [r for rs in _run_all(jobs, pool, f"{study}: jobs", progress) for r in rs]
+    rows = [r for rs in _run_all(jobs, runner, f"{study}: jobs", progress) for r in rs]
     agg = aggregate(rows)
     seconds = time.perf_counter() - t0
     extra: dict[str, Any] = {"caption": _caption(study, worlds, p, cfg, seconds)}
@@ -210,7 +190,8 @@ def _study(
         "summary": agg,
         "extra": extra,
         "wall_seconds": seconds,
-        "jobs": n_jobs,
+        "jobs": runner.workers,
+        "backend": runner.backend,
     }
     (out_dir / f"{study}.json").write_text(json.dumps(_clean(result), indent=1))
     if log is not None:
@@ -253,7 +234,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=None, help="model seeds (default 5; quick 2)")
     p.add_argument("--out", type=Path, default=Path("out/eval"), help="output folder")
     p.add_argument("--quick", action="store_true", help="every study on tiny sizes (CI)")
-    p.add_argument("--jobs", type=int, default=1, help="local processes for independent jobs")
+    add_job_arguments(p, "1, in this process")
     p.add_argument("--no-rugd", action="store_true", help="worlds only")
     p.add_argument(
         "--report-seeds",
@@ -297,7 +278,7 @@ def params_from_args(args: argparse.Namespace) -> StudyParams:
             f"world seed {p.world_seed} is a reserved report seed {list(RESERVED_SEEDS)} "
             "(docs/QUALITY.md); pass --report-seeds only for the final report"
         )
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {args.jobs}")
     return p
 
@@ -328,11 +309,10 @@ def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
     studies = _studies(args.study, args.worlds, p)
     check_output_folder(args.out, "--out")  # before the jobs, not after them
     check_output_folder(p.cache_dir, "--cache-dir")
-    pool = _pool(args.jobs)
-    try:
+    with runner_from_args(args, 1) as runner:
         for study in studies:
             result = run_study(
-                study, args.worlds, cfg, p, args.out, args.jobs, not args.quiet, pool=pool
+                study, args.worlds, cfg, p, args.out, progress=not args.quiet, runner=runner
             )
             print((args.out / f"{study}.md").read_text(), flush=True)
             print(
@@ -340,9 +320,6 @@ def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
                 " /.json /.png",
                 file=sys.stderr,
             )
-    finally:
-        if pool is not None:
-            pool.shutdown()
     return 0
 
 
