@@ -177,8 +177,8 @@ class RayRunner(JobRunner):
 
     def imap(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[Outcome[R]]:
         ray = self._ray
-        task = ray.remote(num_cpus=1, max_retries=0)(fn)
-        pending = {task.remote(item): i for i, item in enumerate(items)}
+        task = ray.remote(num_cpus=1, max_retries=0)(_call)
+        pending = {task.remote(fn, item): i for i, item in enumerate(items)}
         try:
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
@@ -197,6 +197,11 @@ class RayRunner(JobRunner):
         if self._owner and self._ray.is_initialized():
             self._ray.shutdown()
         self._owner = False
+
+
+def _call(fn: Callable[[T], R], item: T) -> R:
+    """``fn(item)``: the Ray task of every job (``fn`` may be any picklable callable)."""
+    return fn(item)
 
 
 def _import_ray(address: str) -> Any:
