@@ -226,3 +226,31 @@ def test_a_corrupt_cache_file_is_rebuilt(quick_run: Path) -> None:
     assert main(args) == 0
     assert load_npz(victim, SegmentData.KEYS)["features"].size > 0
     assert _rows(quick_run / "re" / "speed.json") == _rows(quick_run / "par" / "speed.json")
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_ray_equals_serial(tmp_path: Path) -> None:
+    """The quick speed study's jobs as tasks of a local Ray give the serial run's numbers (the
+    recording and the features are the serial run's cache hits; the learning jobs run again)."""
+    pytest.importorskip("wvn.sim")
+    pytest.importorskip("ray")
+    args = ["eval", "speed", "--quick", "--worlds", "hilly", "--no-rugd", "--quiet"]
+    for name, extra in (("ser", ["--jobs", "1"]), ("ray", ["--ray", "local", "--jobs", "2"])):
+        out = ["--out", str(tmp_path / name), "--cache-dir", str(tmp_path / "cache")]
+        assert main([*args, *extra, *out]) == 0
+    assert _rows(tmp_path / "ray" / "speed.json") == _rows(tmp_path / "ser" / "speed.json")
+    assert len(_rows(tmp_path / "ser" / "speed.json")) == 4  # 2 seeds x 2 data shares
+    res = json.loads((tmp_path / "ray" / "speed.json").read_text())
+    assert (res["backend"], res["jobs"]) == ("ray", 2)
+
+
+def test_ray_missing_names_the_extra(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed: import ray fails
+    assert main(["eval", "speed", "--no-rugd", "--worlds", "hilly", "--ray", "local"]) == 2
+    err = capsys.readouterr().err
+    assert "--ray local needs Ray, the optional extra 'ray'" in err and ".[ray]" in err
