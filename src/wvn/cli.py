@@ -409,7 +409,7 @@ def _add_run(sub: Any) -> None:
         "checkpoint.pt and the persisted mission (mission.db, snapshots every "
         "persistence.snapshot_every s of log time; --resume continues it) to --out. Exit 3 "
         "when the run learned nothing or skipped more than replay.max_skipped_fraction of its "
-        "images. LOG a folder of logs (not a bag itself): each log is replayed alone into "
+        "images. With LOG a folder of logs (not a bag itself), each log is replayed alone into "
         "--out/NAME, --jobs at once (or on Ray), with --out/summary.json and summary.md; exit 4 "
         "when a log failed, 3 when none failed but one was empty (docs/STUDIES.md).",
     )

@@ -1,5 +1,5 @@
 """`wvn run DIR` over a folder of logs: each log replayed alone into OUT/NAME with the results of
-running it alone (serially, over 2 processes, on a local Ray), one summary, a bad log reported
+running it alone (in this process, over 2 processes, on a local Ray), one summary, a bad log reported
 without stopping the others (exit 4), empty ones exit 3; and the job runners themselves."""
 
 from __future__ import annotations
@@ -70,18 +70,21 @@ def _run_folder(logs: dict[str, Path], out: Path, *extra: str) -> int:
     return main([*args, "--quiet", *extra])
 
 
-def test_a_folder_of_logs_over_two_processes_equals_each_log_alone(
-    logs: dict[str, Path], capsys: pytest.CaptureFixture[str]
+@pytest.mark.parametrize(
+    ("jobs", "backend"), [("1", "serial"), pytest.param("2", "processes", marks=pytest.mark.slow)]
+)
+def test_a_folder_of_logs_equals_each_log_alone(
+    logs: dict[str, Path], jobs: str, backend: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    out = logs["root"] / "par"
-    assert _run_folder(logs, out, "--jobs", "2") == EXIT_FAILED  # broken.mcap failed
+    out = logs["root"] / f"jobs{jobs}"
+    assert _run_folder(logs, out, "--jobs", jobs) == EXIT_FAILED  # broken.mcap failed
     captured = capsys.readouterr()
     _assert_same_as_alone(logs, out)
     summary = json.loads((out / "summary.json").read_text())
     assert [r["name"] for r in summary["rows"]] == ["a", "b", "broken.mcap"]
     assert [r["status"] for r in summary["rows"]] == ["ok", "ok", "error"]
     assert (summary["ok"], summary["empty"], summary["error"]) == (2, 0, 1)
-    assert (summary["backend"], summary["workers"]) == ("processes", 2)
+    assert (summary["backend"], summary["workers"]) == (backend, int(jobs))
     bad = summary["rows"][2]
     assert bad["error"].startswith("LogError: cannot read log") and "broken.mcap" in bad["error"]
     written = json.loads((out / "a" / "metrics.json").read_text())
@@ -94,6 +97,7 @@ def test_a_folder_of_logs_over_two_processes_equals_each_log_alone(
     assert "wvn run: 1 of 3 logs failed" in captured.err
 
 
+@pytest.mark.slow
 def test_a_folder_on_a_local_ray_equals_each_log_alone(logs: dict[str, Path]) -> None:
     pytest.importorskip("ray")
     out = logs["root"] / "ray"
@@ -174,6 +178,7 @@ def test_serial_and_process_runners_keep_going_past_a_failed_job() -> None:
     assert isinstance(make_runner(1), SerialRunner) and make_runner(3).workers == 3
 
 
+@pytest.mark.slow
 def test_ray_runner_keeps_going_past_a_failed_job() -> None:
     pytest.importorskip("ray")
     assert _outcomes(RayRunner("local", num_cpus=1)) == WANT
