@@ -1,6 +1,6 @@
-"""`wvn run DIR` over a folder of logs: each log replayed alone into OUT/NAME with the results of
-running it alone (in this process, over 2 processes, on a local Ray), one summary, a bad log reported
-without stopping the others (exit 4), empty ones exit 3; and the job runners themselves."""
+"""`wvn run DIR` over a folder of logs: each log replayed into OUT/NAME with the results of
+running it alone (in this process, over 2 processes, on a local Ray), one summary, a bad log
+reported without stopping the others (exit 4), empty ones exit 3; and the job runners."""
 
 from __future__ import annotations
 
