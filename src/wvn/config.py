@@ -370,7 +370,7 @@ class LearningConfig:
     """``wvn``: the full method; ``trav``: plain MSE regression (every unsupervised segment to 0 at
     full weight, the paper's "c = 1"), no reconstruction, fixed threshold; ``anomaly``: only the
     reconstruction is learned, traversable where confidence > 0.5 (the paper's Study 2)."""
-    threshold: Literal["midpoint", "adaptive", "youden", "pu", "lower", "fixed"] = "midpoint"
+    threshold: Literal["midpoint", "adaptive", "youden", "pu", "lower", "fixed"] = "lower"
     """How the traversability threshold is set. ``midpoint``: halfway in log-odds between the
     median score of the batch's supervised segments and that of its unsupervised ones
     (:func:`wvn.learning.threshold.log_odds_midpoint`); ``adaptive``: the paper's rule, read off
@@ -381,9 +381,9 @@ class LearningConfig:
     supervision, :func:`wvn.learning.threshold.lower_threshold`); ``fixed``:
     ``fixed_threshold``. Measured on unseen sequences in docs/QUALITY.md."""
     midpoint_negatives: Literal["all", "unconfident"] = "all"
-    """Negatives of the ``midpoint`` rule: ``all`` segments that are not positives, or
-    ``unconfident``: each unsupervised segment weighted by ``1 - confidence``, as the
-    traversability loss weighs it (slowed supervised segments with weight 1)."""
+    """Negatives of the ``midpoint`` rule (also inside ``lower``): ``all`` segments that are not
+    positives, or ``unconfident``: each unsupervised segment weighted by ``1 - confidence``, as
+    the traversability loss weighs it (slowed supervised segments with weight 1)."""
     threshold_momentum: float = 0.9
     """Each new threshold is blended with the last in log-odds, ``m old + (1 - m) new`` (the first
     is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""

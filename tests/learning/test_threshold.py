@@ -135,6 +135,15 @@ def test_lower_threshold_takes_whichever_rule_is_lower() -> None:
     assert mid is not None and pu is not None and pu < mid
     assert lower_threshold(trav, labels) == pytest.approx(pu)
     assert lower_threshold(trav, torch.ones(6)) is None  # no negatives: no midpoint
+    # the novel segments (confidence 0) score 0.05: the PU rule lies above them and is used
+    conf = torch.tensor([1.0, 1.0, 0.9, 0.9, 0.9, 0.0])
+    assert lower_threshold(trav, labels, conf) == pytest.approx(pu)
+    # untrained heads: positives barely above the rest, half their mean below the novel ones
+    flat = torch.tensor([0.5, 0.45, 0.4, 0.35, 0.3, 0.3])
+    mid = midpoint_threshold(flat, labels)
+    assert mid is not None and pu_threshold(flat, labels) == pytest.approx(0.2375)
+    assert lower_threshold(flat, labels) == pytest.approx(0.2375)  # unguarded: all traversable
+    assert lower_threshold(flat, labels, conf) == pytest.approx(mid)
     assert lower_threshold(trav, torch.zeros(6)) is None
 
 

@@ -269,10 +269,15 @@ def pu_threshold(
 
 
 def lower_threshold(
-    traversability: Tensor, labels: Tensor, positive_label: float = 0.0
+    traversability: Tensor,
+    labels: Tensor,
+    confidence: Tensor | None = None,
+    positive_label: float = 0.0,
+    weighted_midpoint: bool = False,
 ) -> float | None:
-    """The lower of :func:`midpoint_threshold` and :func:`pu_threshold`; ``None`` when the
-    midpoint has no negatives or positives (the PU rule alone is then too blunt to trust).
+    """The lower of :func:`midpoint_threshold` and :func:`pu_threshold`, the PU rule trusted only
+    above the typical score of what looks novel; ``None`` when the midpoint has no negatives or
+    positives.
 
     Both rules err high, each where its assumption fails. The midpoint takes the unsupervised
     segments for obstacles; where the supervision is only a thin strip of footprints they are
@@ -282,17 +287,37 @@ def lower_threshold(
     traversable ground scores lower and lower, and half their mean stays near 0.5. The lower of
     the two follows the rule whose assumption holds (docs/QUALITY.md).
 
+    While the heads have not yet pulled the positives apart (early steps, weak features), half
+    their mean can fall below the scores of the novel terrain and would call it all traversable.
+    With ``confidence``, the PU rule is therefore used only when it lies above the median score
+    of the unsupervised segments weighted by ``1 - confidence`` (the novel ones); otherwise the
+    midpoint is returned. ``weighted_midpoint`` weighs the midpoint's negatives the same way
+    (``learning.midpoint_negatives: unconfident``).
+
     Example:
         >>> import torch
         >>> t, y = torch.tensor([0.9, 0.8, 0.7, 0.2, 0.1]), torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0])
         >>> round(lower_threshold(t, y), 3)  # midpoint 0.551, PU 0.425
         0.425
     """
-    midpoint = midpoint_threshold(traversability, labels, positive_label)
+    weights = confidence if weighted_midpoint else None
+    midpoint = midpoint_threshold(traversability, labels, positive_label, weights)
     if midpoint is None:
         return None
     pu = pu_threshold(traversability, labels, positive_label)
-    return midpoint if pu is None else min(midpoint, pu)
+    if pu is None:
+        return midpoint
+    if confidence is not None and pu < _novel_median(traversability, labels, confidence):
+        return midpoint
+    return min(midpoint, pu)
+
+
+def _novel_median(traversability: Tensor, labels: Tensor, confidence: Tensor) -> float:
+    """Median score of the unsupervised segments weighted by ``1 - confidence`` (0 if none)."""
+    unsupervised = (labels == 0).cpu().numpy()
+    t = traversability.detach().double().cpu().numpy()[unsupervised]
+    w = 1.0 - confidence.detach().double().cpu().numpy()[unsupervised]
+    return weighted_median(t, w) if t.size and w.sum() > 0 else 0.0
 
 
 def calibration_mask(node_id: int, n_segments: int, fraction: float) -> np.ndarray:
