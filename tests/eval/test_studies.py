@@ -102,7 +102,7 @@ def test_cache_is_plain_npz_and_a_corrupt_file_is_rebuilt(tmp_path: Path) -> Non
 
 
 def test_reserved_report_seeds_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["eval", "methods", "--world-seed", "22", "--quiet"]) == 2
+    assert main(["eval", "methods", "--world-seed", "32", "--quiet"]) == 2
     assert "reserved report seed" in capsys.readouterr().err
 
 

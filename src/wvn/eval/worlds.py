@@ -42,11 +42,12 @@ __all__ = [
     "run_worlds",
 ]
 
-REPORT_SEEDS: tuple[int, ...] = (20, 21, 22, 23, 24)
+REPORT_SEEDS: tuple[int, ...] = (30, 31, 32, 33, 34)
 """Seeds the project's numbers are reported on, for every world; fixed (docs/QUALITY.md) before
-any was run, never used for a choice. The first list, 10-14, was spent on 2026-12-15."""
+any was run, never used for a choice. The first lists, 10-14 and 20-24, were spent on 2026-12-15
+and 2026-12-17."""
 
-SPENT_SEEDS: tuple[int, ...] = (10, 11, 12, 13, 14)
+SPENT_SEEDS: tuple[int, ...] = (10, 11, 12, 13, 14, 20, 21, 22, 23, 24)
 """Report seeds already run once: looked at, so no longer held out (neither tuning nor report)."""
 
 TUNING_SEEDS: dict[str, tuple[int, ...]] = {

@@ -40,6 +40,7 @@ from wvn.eval.studies.jobs import (
     uses_rugd,
 )
 from wvn.eval.studies.report import aggregate, figure, markdown
+from wvn.eval.worlds import REPORT_SEEDS
 from wvn.jobs import JobRunner, add_job_arguments, make_runner, run_in_order, runner_from_args
 from wvn.paths import check_output_folder
 
@@ -47,9 +48,9 @@ __all__ = ["RESERVED_SEEDS", "WORLDS", "add_arguments", "params_from_args", "run
 
 WORLDS = ("hilly", "forest", "grass-lake")
 
-RESERVED_SEEDS = (20, 21, 22, 23, 24)
-"""The next report seeds of docs/QUALITY.md: fixed before any was run, run only for a final
-report (``--report-seeds`` allows them)."""
+RESERVED_SEEDS = REPORT_SEEDS
+"""The next report seeds of docs/QUALITY.md (:data:`wvn.eval.worlds.REPORT_SEEDS`): fixed before
+any was run, run only for a final report (``--report-seeds`` allows them)."""
 
 
 def _run_all(
