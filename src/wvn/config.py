@@ -437,7 +437,9 @@ class TopicsConfig:
     camera_frame: str = "camera"
     """Frame id of the camera optical frame."""
     tf_static: str = "/tf_static"
-    """tf2_msgs/TFMessage: static transforms, among them ``base_frame`` -> ``camera_frame``."""
+    """Reserved for tf2_msgs/TFMessage static transforms (``base_frame`` -> ``camera_frame``); not
+    read yet: no tf2_msgs wheel installs here, so the extrinsics come from ``camera.T_base_cams``
+    (docs/ROS2.md)."""
     world_frame: str = "world"
     """Frame id of the fixed frame the odometry pose is expressed in."""
     traversability: str = "/wvn/traversability"
