@@ -392,15 +392,14 @@ class Learner:
         """Read a new threshold off the batch (``learning.threshold``) and blend it in log-odds
         with the last one (``learning.threshold_momentum``); the first one is taken as it is."""
         lc = self.cfg.learning
-        weights = conf if lc.midpoint_negatives == "unconfident" else None
+        unconfident = lc.midpoint_negatives == "unconfident"
         if lc.threshold == "midpoint":
-            new = midpoint_threshold(trav, labels, lc.positive_label, weights)
+            new = midpoint_threshold(trav, labels, lc.positive_label, conf if unconfident else None)
         elif lc.threshold == "youden":
             new = youden_threshold(trav, labels, conf, lc.positive_label)
         elif lc.threshold == "pu":
             new = pu_threshold(trav, labels, lc.positive_label)
         elif lc.threshold == "lower":
-            unconfident = lc.midpoint_negatives == "unconfident"
             new = lower_threshold(trav, labels, conf, lc.positive_label, unconfident)
         else:
             new = adaptive_threshold(trav, labels, conf, lc.fpr, lc.positive_label)
