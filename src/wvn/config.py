@@ -393,6 +393,18 @@ class LearningConfig:
     """For the threshold rules, a supervised segment counts as traversable (a positive) when its
     label is at least this, and as untraversable otherwise (the robot was slowed there: mud, deep
     water); 0: every supervised segment is a positive, as in the paper."""
+    slowed_label: float = 0.5
+    """A supervised segment labelled below this is *slowed* ground, where the robot's own motion
+    said it was held back (mud, deep water, a stall); read by ``slowed_weight`` and
+    ``reconstruct_slowed``."""
+    slowed_weight: float = 1.0
+    """Weight of a slowed supervised segment's term in ``L_trav`` (1: as every supervised
+    segment, the paper). Slowed ground is rare in a mission (under 1 % of the segments in the
+    worlds), so with weight 1 the heads barely fit it. Measured in docs/QUALITY.md."""
+    reconstruct_slowed: bool = True
+    """Whether slowed segments train the reconstruction and the confidence statistics (True: the
+    paper, every supervised segment). False keeps slowed ground novel, so the unsupervised
+    segments that look like it count as untraversable in ``L_trav``."""
     calibration_fraction: float = 0.0
     """Fraction of the mission's segments (a fixed pseudo-random subset per node) held out of
     every learning step and used only to read the threshold off, so the rule sees the scores of
@@ -411,6 +423,11 @@ class LearningConfig:
     """Torch intra-op threads of the background learner thread (set in that thread only)."""
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.slowed_label <= 1.0 or not self.slowed_weight >= 0.0:
+            raise ConfigError(
+                "learning.slowed_label must lie in (0, 1] and learning.slowed_weight be >= 0, "
+                f"got {self.slowed_label} and {self.slowed_weight}"
+            )
         if not 0.0 <= self.calibration_fraction <= 0.5:
             raise ConfigError(
                 "learning.calibration_fraction must lie in [0, 0.5], got "

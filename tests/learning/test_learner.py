@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from wvn.config import WVNConfig, load_config_dict
-from wvn.errors import InputError
+from wvn.errors import ConfigError, InputError
 from wvn.learning.learner import Batch, Learner
 from wvn.learning.model import NetWeights, net_forward
 
@@ -363,6 +363,46 @@ def test_dropout_and_weight_decay_still_learn_the_traversed_cluster(
     assert near.traversable.float().mean() > 0.9 and far.traversable.float().mean() < 0.3
     # the confidence statistics are those of clean reconstructions: near segments are confident
     assert near.confidence.mean() > 0.7
+
+
+def with_rare_slowed(n_nodes: int, rng: np.random.Generator) -> Batch:
+    """:func:`two_clusters` plus, per node, 2 segments of a third cluster (mud) supervised at 0.1
+    (the robot was slowed there) and 8 unsupervised ones of it."""
+    base = two_clusters(n_nodes, rng)
+    mud = [cluster(MUD, 10, rng) for _ in range(n_nodes)]
+    labels = np.tile(np.r_[np.full(2, 0.1), np.zeros(8)], n_nodes).astype(np.float32)
+    return Batch(
+        np.concatenate([np.asarray(base.features), *mud]),
+        np.concatenate([np.asarray(base.labels), labels]),
+    )
+
+
+MUD = TRAV + 1.0 * _centres[1]
+
+
+@pytest.mark.parametrize("weight", [1.0, 20.0])
+def test_slowed_options_keep_slowed_ground_novel_and_low(weight: float) -> None:
+    rng = np.random.default_rng(3)
+    plain = Learner(cfg_with(dropout=0.0), E, with_rare_slowed)
+    novel = Learner(
+        cfg_with(dropout=0.0, reconstruct_slowed=False, slowed_weight=weight), E, with_rare_slowed
+    )
+    for _ in range(200):
+        plain.step()
+        novel.step()
+    mud = cluster(MUD, 200, rng)
+    # reconstructed like the path, mud is familiar; left out, it stays novel
+    assert plain.predict(mud).confidence.mean() > novel.predict(mud).confidence.mean() + 0.2
+    assert float(novel.predict(mud).traversability.mean()) < 0.3
+    near = novel.predict(cluster(TRAV, 200, rng))
+    assert near.traversable.float().mean() > 0.9
+
+
+def test_slowed_options_are_checked() -> None:
+    with pytest.raises(ConfigError, match="slowed_label"):
+        cfg_with(slowed_label=0.0)
+    with pytest.raises(ConfigError, match="slowed_weight"):
+        cfg_with(slowed_weight=-1.0)
 
 
 def _with_held_out(batch: Batch, held_out: np.ndarray) -> Batch:

@@ -27,6 +27,29 @@ def test_traversability_loss_weights_unlabelled_by_one_minus_confidence() -> Non
     assert traversability_loss(pred, target, conf).item() == pytest.approx(expected)
 
 
+def test_supervised_weight_scales_only_supervised_terms() -> None:
+    pred = torch.tensor([0.5, 0.8, 0.4])
+    target = torch.tensor([1.0, 0.0, 0.2])
+    conf = torch.tensor([0.0, 0.5, 0.0])
+    weight = torch.tensor([1.0, 100.0, 10.0])  # the unsupervised entry is ignored
+    expected = (0.25 + 0.5 * 0.64 + 10.0 * 0.04) / 3
+    assert traversability_loss(pred, target, conf, weight).item() == pytest.approx(expected)
+
+
+def test_reconstructed_mask_picks_the_segments_of_l_reco() -> None:
+    labels = torch.tensor([1.0, 0.0, 0.2])
+    terms = total_loss(
+        torch.zeros(3),
+        torch.tensor([0.2, 9.0, 4.0]),
+        labels,
+        torch.zeros(3),
+        w_trav=1.0,
+        w_reco=1.0,
+        reconstructed=torch.tensor([True, False, False]),
+    )
+    assert terms.reco.item() == pytest.approx(0.2)  # the slowed segment (4.0) left out
+
+
 def test_total_loss_applies_weights_and_averages_reco_over_positives() -> None:
     trav = torch.tensor([0.5, 0.8, 0.6, 0.4])
     reco_seg = torch.tensor([0.2, 9.0, 7.0, 0.4])

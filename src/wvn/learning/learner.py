@@ -332,6 +332,9 @@ class Learner:
         if n_pos == 0:
             return None
 
+        slowed = positive & (y < lc.slowed_label)
+        reconstructed = positive if lc.reconstruct_slowed else positive & ~slowed
+        sup_weight = torch.where(slowed, lc.slowed_weight, 1.0) if lc.slowed_weight != 1 else None
         trav, reco = net_forward(x, self.model.weights(), lc.dropout, self._dropout_rng)
         reco_seg = reconstruction_loss(reco, x)
         clean_trav, clean_reco = trav.detach(), reco_seg.detach()
@@ -344,10 +347,10 @@ class Learner:
             conf = torch.zeros_like(y)
             w_trav, w_reco = lc.w_trav, 0.0
         else:
-            conf = self.confidence.update(clean_reco, positive)
+            conf = self.confidence.update(clean_reco, reconstructed)
             w_trav = 0.0 if lc.objective == "anomaly" else lc.w_trav
             w_reco = lc.w_reco
-        terms = total_loss(trav, reco_seg, y, conf, w_trav, w_reco)
+        terms = total_loss(trav, reco_seg, y, conf, w_trav, w_reco, sup_weight, reconstructed)
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         self.optimizer.step()

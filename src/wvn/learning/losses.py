@@ -69,19 +69,24 @@ def _check_vectors(**named: Tensor) -> int:
     return int(first.shape[0])
 
 
-def traversability_loss(pred: Tensor, target: Tensor, confidence: Tensor) -> Tensor:
+def traversability_loss(
+    pred: Tensor, target: Tensor, confidence: Tensor, supervised_weight: Tensor | None = None
+) -> Tensor:
     """Confidence-weighted MSE of the predicted traversability (paper III-D.2).
 
     Args:
         pred: ``(N,)`` predicted traversability ``f_trav(f_n)``.
         target: ``(N,)`` supervision ``y_n``; 0 marks an unsupervised segment.
         confidence: ``(N,)`` confidence ``c`` in ``[0, 1]`` (used without gradient).
+        supervised_weight: ``(N,)`` weight of each supervised segment's term; ``None``: 1, as in
+            the paper (entries of unsupervised segments are ignored).
 
     Returns:
-        Scalar ``1/N [sum_{y=0} (1 - c) pred^2 + sum_{y!=0} (pred - y)^2]``.
+        Scalar ``1/N [sum_{y=0} (1 - c) pred^2 + sum_{y!=0} w (pred - y)^2]``.
     """
     n = _check_vectors(pred=pred, target=target, confidence=confidence)
-    weight = torch.where(target != 0, torch.ones_like(pred), 1.0 - confidence.detach())
+    sup = torch.ones_like(pred) if supervised_weight is None else supervised_weight.detach()
+    weight = torch.where(target != 0, sup, 1.0 - confidence.detach())
     return (weight * (pred - target) ** 2).sum() / n
 
 
@@ -92,6 +97,8 @@ def total_loss(
     confidence: Tensor,
     w_trav: float,
     w_reco: float,
+    supervised_weight: Tensor | None = None,
+    reconstructed: Tensor | None = None,
 ) -> LossTerms:
     """``w_trav L_trav + w_reco L_reco`` of one batch.
 
@@ -102,14 +109,17 @@ def total_loss(
         confidence: ``(N,)`` confidence of each segment.
         w_trav: weight of ``L_trav``.
         w_reco: weight of ``L_reco``.
+        supervised_weight: see :func:`traversability_loss`.
+        reconstructed: ``(N,)`` bool, the segments ``L_reco`` averages over; ``None``: the
+            supervised ones (``labels != 0``), as in the paper.
 
     Returns:
-        The three scalars; ``reco`` is 0 when the batch has no supervised segment.
+        The three scalars; ``reco`` is 0 when no segment is reconstructed.
     """
     _check_vectors(
         traversability=traversability, reco_loss=reco_loss, labels=labels, confidence=confidence
     )
-    trav = traversability_loss(traversability, labels, confidence)
-    positive = labels != 0
+    trav = traversability_loss(traversability, labels, confidence, supervised_weight)
+    positive = labels != 0 if reconstructed is None else reconstructed
     reco = reco_loss[positive].sum() / max(int(positive.sum()), 1)
     return LossTerms(total=w_trav * trav + w_reco * reco, trav=trav, reco=reco)
