@@ -937,12 +937,56 @@ class PlannerConfig:
     """Smart carrot: farthest candidate goal ahead of the robot, m."""
     carrot_half_angle: float = 0.6
     """Smart carrot: half-angle of the forward arc of candidate goals, rad."""
+    recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
+        "spin",
+        "back_up",
+        "relax",
+    )
+    """Recovery behaviours tried in turn, one each time the robot is stuck (less than
+    ``recovery_progress`` m toward its local goal in ``recovery_window`` s, or no smart carrot):
+    ``spin`` turns in place to the most open direction, ``back_up`` reverses
+    ``recovery_backup_distance`` m if the cells behind are free, ``relax`` lets rollouts pass
+    closer to unknown cells for ``recovery_relax_time`` s. The sequence starts over once the robot
+    is ``recovery_progress`` nearer the goal than where it got stuck, at a new global goal or at
+    a reset; empty: never recover."""
+    recovery_window: float = 5.0
+    """The robot is stuck when its progress toward the local goal (the fall of the planner's
+    cost-to-go, summed over control ticks) stays below ``recovery_progress`` for this long, s."""
+    recovery_progress: float = 0.2
+    """Progress toward the local goal that shows the robot is not stuck, m."""
+    recovery_spin_time: float = 5.0
+    """``spin``: longest turn in place toward the most open direction, s."""
+    recovery_backup_distance: float = 0.5
+    """``back_up``: distance reversed straight back (only if every cell on the way keeps
+    ``robot_radius`` from obstacles and unknown cells), m."""
+    recovery_backup_speed: float = 0.25
+    """``back_up``: reversing speed, m/s; the back-up ends after twice the time it should take."""
+    recovery_relax_time: float = 6.0
+    """``relax``: how long the planner plans on the known obstacles alone (unknown cells are free
+    to its costs and carrot, a rollout keeps only ``recovery_unknown_clearance`` from them and
+    ``robot_radius`` from known obstacles), s."""
+    recovery_unknown_clearance: float = 0.1
+    """``relax``: least distance from a rollout to unknown cells, m (at most ``robot_radius``)."""
 
     def __post_init__(self) -> None:
         for name in ("robot_radius", "clearance", "horizon", "max_vx", "max_wz", "max_ax",
-                     "max_ay", "max_alpha", "goal_tolerance", "carrot_half_angle"):  # fmt: skip
+                     "max_ay", "max_alpha", "goal_tolerance", "carrot_half_angle",
+                     "recovery_window", "recovery_progress", "recovery_spin_time",
+                     "recovery_backup_distance", "recovery_backup_speed",
+                     "recovery_relax_time"):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ConfigError(f"planner.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.recovery_unknown_clearance <= self.robot_radius:
+            raise ConfigError(
+                "planner.recovery_unknown_clearance must lie in [0, planner.robot_radius], got "
+                f"{self.recovery_unknown_clearance}"
+            )
+        known = ("spin", "back_up", "relax")
+        if not set(self.recovery_behaviours) <= set(known):
+            raise ConfigError(
+                f"planner.recovery_behaviours must be among {list(known)}, got "
+                f"{list(self.recovery_behaviours)}"
+            )
         for name in ("median_size", "rollout_steps", "n_vx", "n_wz", "n_vy"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"planner.{name} must be >= 1, got {getattr(self, name)}")

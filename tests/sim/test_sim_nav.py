@@ -187,6 +187,40 @@ def test_geometric_loop_drives_around_a_trunk_to_a_goal_behind_it(method: str) -
     assert loop.monitor.collisions == 0
     assert max(np.abs(ys)) > TREE.radius + 0.4  # it went around the trunk
     assert loop.local_map.layers[loop.layer].shape == (80, 80)
+    assert loop.recoveries == []  # it was never stuck
+
+
+WALL = [WorldObject("tree", 1.0, float(y), 0.15) for y in np.arange(-2.0, 2.01, 0.35)]
+"""A row of trunks 1 m ahead of the flat world's start, 4 m wide, gaps narrower than the robot."""
+
+
+def _before_the_wall(behaviours: list[str], ticks: int) -> tuple[NavLoop, np.ndarray]:
+    """The geometric loop toward (4, 0) behind :data:`WALL` for ``ticks``; the yaws driven."""
+    planner = {"recovery_behaviours": behaviours}
+    cfg = load_config_dict(_small(nav={"method": "geometric-step"}, planner=planner))
+    sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=WALL), cfg)
+    loop = NavLoop(sim, None, overview=False)
+    yaws = []
+    for _ in range(ticks):
+        loop.step(goal=np.array([4.0, 0.0]))
+        yaws.append(loop.pose2d()[2])
+    sim.close()
+    return loop, np.unwrap(yaws)
+
+
+def test_loop_standing_before_a_row_of_trunks_runs_each_recovery_once() -> None:
+    # the camera sees the trunks and little ground: standing still is all the planner keeps
+    still, yaws = _before_the_wall([], 120)
+    assert still.distance < 0.05 and np.ptp(yaws) < 0.05 and still.recoveries == []
+    loop, yaws = _before_the_wall(["spin", "back_up", "relax"], 250)
+    names = [e.behaviour for e in loop.recoveries]
+    assert names == ["spin", "back_up", "relax"]  # each once: it does not get around the row
+    window = loop.planner.cfg.recovery_window
+    assert loop.recoveries[0].t == pytest.approx(window, abs=0.15)
+    assert np.ptp(yaws) > 0.5  # the spin turned the robot through the simulator's controller
+    assert loop.monitor.collisions == 0 and loop.monitor.stalls == 0
+    assert loop.planner.recovery.counts() == {"spin": 1, "back_up": 1, "relax": 1}
+    assert loop.planner.recovery.exhausted
 
 
 def test_closed_loop_after_a_demonstration_learns_on_and_reaches_a_free_goal() -> None:
@@ -200,7 +234,7 @@ def test_closed_loop_after_a_demonstration_learns_on_and_reaches_a_free_goal() -
     p = loop.pose2d()
     goal = p[:2] + 3.0 * np.array([math.cos(p[2]), math.sin(p[2])])  # open meadow ahead
     [out] = drive_to_goals(loop, [Goal(goal, "none", (0.0, 0.0, 0.0))])
-    assert out.reached and out.collisions == 0 and out.seconds < 10.0
+    assert out.reached and out.collisions == 0 and out.seconds < 10.0 and out.recoveries == 0
     assert pipe.learner.steps > steps and len(pipe.mission_graph) > nodes  # it learns on
     trav = loop.local_map.layers["traversability"]
     assert np.isfinite(trav).sum() > 200  # the map got the predictions
@@ -219,6 +253,8 @@ def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path, capsys) ->
     assert m["task"] == "path" and m["method"] == "geometric-step" and m["world"] == "forest"
     assert m["distance_m"] >= 4.0 and m["layer"] == "geometric_step"
     assert m["interventions"] == len(m["per_intervention"])
+    assert m["recoveries"] == sum(m["recovery_behaviours"].values())
+    assert set(m["recovery_behaviours"]) == {"spin", "back_up", "relax"}
     assert (out / "topdown.png").stat().st_size > 10_000
     assert (out / "camera_strip.png").stat().st_size > 10_000
     assert main(["nav", "--config", str(cfg), "--task", "path", "--world", "flat", "--out",
@@ -236,12 +272,15 @@ def test_wvn_nav_progress_names_its_units_and_quiet_hides_it(tmp_path: Path, cap
     assert "wvn demo forest/1: 100%" in err and "3.0/3.0 simulated s" in err
     assert "held-out pixel acc=" in err
     assert "wvn nav goals: 100%" in err and "1/1 goals" in err
-    assert "wvn nav: goal 1/1 behind a " in err and "simulated s" in err
-    assert json.loads(captured.out)["goals"] == 1
+    assert "wvn nav: goal 1/1 behind a " in err and "simulated s" in err and "recoveries" in err
+    metrics = json.loads(captured.out)
+    assert metrics["goals"] == 1 and metrics["recoveries"] >= 0
     quiet = ["--method", "geometric-step", "--quiet"]  # no demonstration to learn: quick
     assert main([*args, *quiet, "--out", str(tmp_path / "quiet")]) == 0
     captured = capsys.readouterr()
     assert captured.err == "" and json.loads(captured.out)["goals"] == 1
+    written = json.loads((tmp_path / "quiet" / "metrics.json").read_text())
+    assert written["per_goal"][0]["recoveries"] == written["recoveries"]  # the one goal's
     (tmp_path / "file").write_text("")
     assert main([*args, *quiet, "--out", str(tmp_path / "file" / "nav")]) == 2
     assert "file exists and is not a folder" in capsys.readouterr().err

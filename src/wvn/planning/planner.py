@@ -9,7 +9,9 @@ obstacles, so convex obstacles make no local minimum), plus ``w_time`` times the
 point, plus ``w_clearance`` times their mean missing clearance (``clearance - sdf`` where
 positive), plus ``w_heading`` times the angle between their end heading and the goal. The best
 twist is commanded within the velocity and acceleration limits, slowed to stop at the goal. When
-every rollout collides the robot turns in place toward the goal.
+every rollout collides the robot turns in place toward the goal. When it makes no progress toward
+its local goal (standing still is often the one rollout left), :meth:`LocalPlanner.step` runs the
+recovery behaviours of :mod:`wvn.planning.recovery`: spin, back up, relax.
 
 The smart carrot picks, in an arc ahead of the robot (``carrot_*``), the free cell farthest from
 all obstacles (the nearer of equals to the arc's axis, then the farther ahead), so the robot keeps
@@ -19,6 +21,9 @@ goal (point-to-point), the goal itself is used.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -27,6 +32,7 @@ from wvn.errors import InputError
 from wvn.geometry import FloatArray
 from wvn.mapping.local_map import LocalMap
 from wvn.planning.costmap import SignedDistanceField
+from wvn.planning.recovery import Recovery
 
 __all__ = ["LocalPlanner", "carrot_goal", "rollout", "wrap_angle"]
 
@@ -103,6 +109,11 @@ class LocalPlanner:
         """Last commanded body twist ``(vx, vy, wz)``, m/s and rad/s."""
         self.goal: FloatArray | None = None
         """Last local goal (the global goal, or the smart carrot), world ``(x, y)``."""
+        self.recovery = Recovery(self.cfg)
+        """What :meth:`step` does when stuck, and the behaviours it ran (``recovery.events``)."""
+        self._global: FloatArray | None = None
+        self._known = dataclasses.replace(self.cfg, unknown_is_obstacle=False)
+        """The configuration of the field of the known obstacles alone (the recoveries')."""
         c = self.cfg
         grid = np.meshgrid(
             np.linspace(0.0, c.max_vx, c.n_vx),
@@ -114,9 +125,12 @@ class LocalPlanner:
         """Candidate body twists ``(C, 3)``."""
 
     def reset(self) -> None:
-        """Forget the commanded twist and the goal (the robot stands)."""
+        """Forget the commanded twist, the goal and any recovery in progress (the robot stands;
+        the recovery's events stay)."""
         self.twist = np.zeros(3)
         self.goal = None
+        self._global = None
+        self.recovery.reset()
 
     def step(
         self,
@@ -124,30 +138,83 @@ class LocalPlanner:
         pose: ArrayLike,
         dt: float,
         goal: ArrayLike | None = None,
+        heading: float | None = None,
     ) -> FloatArray:
         """One planning cycle: SDF of the map's ``planner.layer``, the local goal (``goal``,
-        world ``(x, y)``, in point-to-point mode, else the smart carrot) and the twist."""
+        world ``(x, y)``, in point-to-point mode, else the smart carrot in the arc around the
+        world ``heading``, rad, by default the robot's) and the twist, or the twist of a recovery
+        behaviour when the robot is stuck (:mod:`wvn.planning.recovery`)."""
+        if not dt > 0:
+            raise InputError(f"dt must be > 0, got {dt}")
         p = _pose(pose)
         sdf = SignedDistanceField.from_map(local_map, self.cfg, p[:2])
-        if goal is not None:
-            self.goal = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
-        else:
-            self.goal = carrot_goal(sdf, p, self.cfg)
-        return self.command(sdf, p, dt, self.goal)
+        relax = self.recovery.relaxing
+
+        def known() -> SignedDistanceField:
+            return SignedDistanceField.from_map(local_map, self._known, p[:2])
+
+        field = known() if relax else sdf
+        axis = float(p[2]) if heading is None else float(heading)
+        self.goal = self._local_goal(field, p, goal, axis)
+        grid = self._cost_to_go(field, p, self.goal)
+        toward = axis if self.goal is None else math.atan2(*(self.goal - p[:2])[::-1])
+        twist = self.recovery.update(sdf, p, self.goal, toward, dt, grid, known)
+        if twist is None:
+            return self._command(field, p, dt, self.goal, grid, sdf if relax else None)
+        self.twist = self._limit(twist, dt)
+        return self.twist.copy()
+
+    def _local_goal(
+        self, sdf: SignedDistanceField, pose: FloatArray, goal: ArrayLike | None, axis: float
+    ) -> FloatArray | None:
+        """The global ``goal`` (a new one starts the recovery sequence over), else the smart
+        carrot in the arc around ``axis``."""
+        if goal is None:
+            self._global = None
+            return carrot_goal(sdf, (pose[0], pose[1], axis), self.cfg)
+        g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
+        if self._global is None or float(np.hypot(*(g - self._global))) > self.cfg.goal_tolerance:
+            self.recovery.reset()
+        self._global = g
+        return g
 
     def command(
         self, sdf: SignedDistanceField, pose: ArrayLike, dt: float, goal: ArrayLike | None
     ) -> FloatArray:
-        """The twist for the next ``dt`` s toward ``goal`` (``None``: stop) on ``sdf``."""
+        """The twist for the next ``dt`` s toward ``goal`` (``None``: stop) on ``sdf``: one
+        planning cycle without the smart carrot and without recovery."""
+        g = None if goal is None else np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
+        return self._command(sdf, _pose(pose), dt, g, None)
+
+    def _cost_to_go(
+        self, sdf: SignedDistanceField, pose: FloatArray, goal: FloatArray | None
+    ) -> FloatArray | None:
+        """Cost-to-go grid toward ``goal`` (``None`` without a goal or within its tolerance)."""
+        if goal is None or float(np.hypot(*(goal - pose[:2]))) <= self.cfg.goal_tolerance:
+            return None
+        return sdf.cost_to_go(goal, self.cfg.robot_radius, pose[:2])
+
+    def _command(
+        self,
+        sdf: SignedDistanceField,
+        pose: FloatArray,
+        dt: float,
+        goal: FloatArray | None,
+        grid: FloatArray | None,
+        unknown: SignedDistanceField | None = None,
+    ) -> FloatArray:
+        """:meth:`command` with the cost-to-go ``grid`` toward ``goal`` if already computed;
+        with the field ``unknown`` counting unknown cells as obstacles (the ``relax`` recovery),
+        rollouts also keep ``recovery_unknown_clearance`` in it."""
         if not dt > 0:
             raise InputError(f"dt must be > 0, got {dt}")
-        p = _pose(pose)
         desired = np.zeros(3)
         if goal is not None:
-            g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
-            distance = float(np.hypot(*(g - p[:2])))
+            distance = float(np.hypot(*(goal - pose[:2])))
             if distance > self.cfg.goal_tolerance:
-                desired = self._best_twist(sdf, p, g)
+                if grid is None:
+                    grid = sdf.cost_to_go(goal, self.cfg.robot_radius, pose[:2])
+                desired = self._best_twist(sdf, pose, goal, grid, unknown)
                 # slow down so as to stop at the goal
                 speed = float(np.hypot(*desired[:2]))
                 stop = np.sqrt(2.0 * min(self.cfg.max_ax, self.cfg.max_ay) * distance)
@@ -157,7 +224,12 @@ class LocalPlanner:
         return self.twist.copy()
 
     def _best_twist(
-        self, sdf: SignedDistanceField, pose: FloatArray, goal: FloatArray
+        self,
+        sdf: SignedDistanceField,
+        pose: FloatArray,
+        goal: FloatArray,
+        grid: FloatArray,
+        unknown: SignedDistanceField | None,
     ) -> FloatArray:
         c = self.cfg
         accel = np.array([c.max_ax, c.max_ay, c.max_alpha])
@@ -165,10 +237,10 @@ class LocalPlanner:
         poses = rollout(pose, self.candidates, dt, c.rollout_steps, self.twist, accel)
         d = sdf.at(poses[..., :2])
         safe = d.min(axis=1) >= c.robot_radius
+        if unknown is not None:
+            safe &= unknown.at(poses[..., :2]).min(axis=1) >= c.recovery_unknown_clearance
         ctg = sdf.lookup(
-            sdf.cost_to_go(goal, c.robot_radius, pose[:2]),
-            poses[..., :2],
-            np.hypot(poses[..., 0] - goal[0], poses[..., 1] - goal[1]),
+            grid, poses[..., :2], np.hypot(poses[..., 0] - goal[0], poses[..., 1] - goal[1])
         )
         safe &= np.isfinite(ctg).all(axis=1)
         if not safe.any():

@@ -10,6 +10,8 @@ planner's obstacles are the learner's untraversable pixels. Every tick feeds the
 command in force to :meth:`WVNPipeline.add_proprioception`, plans on the SDF of the method's layer
 (:data:`METHOD_LAYERS`) toward a global goal or the smart carrot, and steps the physics with the
 twist through the simulator's own controller, so mud, slopes and obstacles act on the robot.
+When the robot makes no progress the planner runs its recovery behaviours
+(:mod:`wvn.planning.recovery`: spin, back up, relax), listed in :attr:`NavLoop.recoveries`.
 
 :class:`EventMonitor` counts collisions (the robot's body touching a trunk, bush or rock,
 contacts closer than ``nav.collision_gap`` s apart being one) and stalls (commanded at least
@@ -29,7 +31,7 @@ from wvn.errors import InputError
 from wvn.geometry import CameraInfo, FloatArray, yaw_of
 from wvn.mapping import LocalMap, add_geometric_layers
 from wvn.pipeline import Prediction, WVNPipeline
-from wvn.planning import LocalPlanner, SignedDistanceField, carrot_goal
+from wvn.planning import LocalPlanner, RecoveryEvent, SignedDistanceField
 from wvn.sim.diagnostics import CLASS_NAMES
 from wvn.sim.simulator import Frame, Simulator
 
@@ -209,6 +211,11 @@ class NavLoop:
     def layer(self) -> str:
         return self.planner.cfg.layer
 
+    @property
+    def recoveries(self) -> list[RecoveryEvent]:
+        """The planner's recovery behaviours so far (planner time: the loop's ``sim_time``)."""
+        return self.planner.recovery.events
+
     def pose2d(self) -> FloatArray:
         """Odometry SE(2) pose ``(x, y, yaw)``."""
         T, _ = self.sim.odometry()
@@ -227,9 +234,8 @@ class NavLoop:
             self._on_frame(t, T)
         self._tick += 1
         pose = np.array([T[0, 3], T[1, 3], yaw_of(T)])
-        sdf = SignedDistanceField.from_map(self.local_map, self.planner.cfg, pose[:2])
-        self.local_goal = self._local_goal(sdf, pose, goal, heading)
-        self.command = self.planner.command(sdf, pose, self.dt, self.local_goal)
+        self.command = self.planner.step(self.local_map, pose, self.dt, goal, heading)
+        self.local_goal = self.planner.goal
         before = sim.pose()[:2, 3]
         sim.step(self.command, self.dt)
         after = sim.pose()[:2, 3]
@@ -244,18 +250,6 @@ class NavLoop:
         if events.collision:
             self.collision_xy.append(after.copy())
         return events
-
-    def _local_goal(
-        self,
-        sdf: SignedDistanceField,
-        pose: FloatArray,
-        goal: ArrayLike | None,
-        heading: float | None,
-    ) -> FloatArray | None:
-        if goal is not None:
-            return np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
-        axis = pose[2] if heading is None else heading
-        return carrot_goal(sdf, (pose[0], pose[1], axis), self.planner.cfg)
 
     def _on_frame(self, t: float, T_world_base: FloatArray) -> None:
         """Predict and store the frame, learn, and fuse its depth and traversability."""

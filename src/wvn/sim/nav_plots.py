@@ -2,10 +2,10 @@
 
 ``topdown.png``, three panels over the region the robot visited, north up, in metres: (1) the
 world's ground classes and objects with the dirt path, the demonstration, the driven path, the
-goals (reached or not), collisions and interventions; (2) the planner's layer as fused over the
-whole run (unknown cells grey); (3) the signed distance field of that layer. ``camera_strip.png``:
-frames of the closed loop, each above its predicted traversability with the learner's threshold
-as a white contour.
+goals (reached or not), collisions, interventions and where the planner began a recovery; (2)
+the planner's layer as fused over the whole run (unknown cells grey); (3) the signed distance
+field of that layer. ``camera_strip.png``: frames of the closed loop, each above its predicted
+traversability with the learner's threshold as a white contour.
 """
 
 from __future__ import annotations
@@ -90,6 +90,9 @@ def _events(
     if interventions:
         p = np.asarray([i.xy for i in interventions])
         ax.plot(p[:, 0], p[:, 1], "P", color="cyan", mec="black", ms=9, label="intervention")
+    if loop.recoveries:
+        r = np.asarray([e.xy for e in loop.recoveries])
+        ax.plot(r[:, 0], r[:, 1], "D", color="yellow", mec="black", ms=6, label="recovery")
 
 
 def _world_panel(

@@ -6,7 +6,7 @@ Tasks (``nav.task``), each after ``wvn demo``'s demonstration (:func:`~wvn.sim.d
   of ``nav.goal_kinds`` seen from the previous goal (:func:`place_goals`). A goal is reached when
   the odometry is within ``planner.goal_tolerance`` of it, given up after ``nav.goal_timeout`` s
   or a stall (the robot is then carried back to where it set out toward it). Reported: goals
-  reached, collisions, stalls, time per goal.
+  reached, collisions, stalls, the planner's recoveries, time per goal.
 - ``path``: follow the world's dirt path for ``nav.path_length`` m with the smart carrot
   (:func:`follow_path`): the carrot's arc is centred on the bearing to the path point
   ``nav.path_lookahead`` m ahead, the SDF picks the goal inside it. Leaving the path by more than
@@ -197,6 +197,8 @@ class GoalOutcome:
     straight_line: float
     """Straight-line distance from where the robot started toward it, m."""
     collisions: int
+    recoveries: int
+    """Recovery behaviours the planner ran toward it."""
 
 
 def _drive_to(loop: NavLoop, goal: Goal) -> GoalOutcome:
@@ -204,6 +206,7 @@ def _drive_to(loop: NavLoop, goal: Goal) -> GoalOutcome:
     where it set out, facing the goal: stuck in mud or water it could attempt nothing more) or
     ``nav.goal_timeout`` passes."""
     t0, d0, c0 = loop.sim_time, loop.distance, loop.monitor.collisions
+    r0 = len(loop.recoveries)
     start = loop.sim.pose()[:2, 3].copy()
     back = _facing(start, goal.xy)
     tol, timeout = loop.planner.cfg.goal_tolerance, loop.cfg.nav.goal_timeout
@@ -226,6 +229,7 @@ def _drive_to(loop: NavLoop, goal: Goal) -> GoalOutcome:
         distance=loop.distance - d0,
         straight_line=float(np.hypot(*(goal.xy - start))),
         collisions=loop.monitor.collisions - c0,
+        recoveries=len(loop.recoveries) - r0,
     )
 
 
@@ -267,7 +271,8 @@ def drive_to_goals(loop: NavLoop, goals: list[Goal], progress: bool = False) -> 
             if progress:
                 bar.write(
                     f"wvn nav: goal {k + 1}/{len(goals)} behind a {goal.hidden_by}: {out.end} "
-                    f"after {out.seconds:.1f} simulated s, {out.collisions} collisions",
+                    f"after {out.seconds:.1f} simulated s, {out.collisions} collisions, "
+                    f"{out.recoveries} recoveries",
                     file=sys.stderr,
                 )
             reached = sum(o.reached for o in outcomes)
@@ -435,6 +440,8 @@ def _common_metrics(
         "nav_sim_seconds": loop.sim_time,
         "distance_m": loop.distance,
         "stalls": loop.monitor.stalls,
+        "recoveries": len(loop.recoveries),
+        "recovery_behaviours": loop.planner.recovery.counts(),
         "ground_seconds": {k: round(v, 2) for k, v in sorted(loop.ground_seconds.items())},
         "wall_seconds_demo": demo_wall,
         "wall_seconds_nav": nav_wall,
