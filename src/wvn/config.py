@@ -397,14 +397,14 @@ class LearningConfig:
     """A supervised segment labelled below this is *slowed* ground, where the robot's own motion
     said it was held back (mud, deep water, a stall); read by ``slowed_weight`` and
     ``reconstruct_slowed``."""
-    slowed_weight: float = 1.0
+    slowed_weight: float = 30.0
     """Weight of a slowed supervised segment's term in ``L_trav`` (1: as every supervised
     segment, the paper). Slowed ground is rare in a mission (under 1 % of the segments in the
     worlds), so with weight 1 the heads barely fit it. Measured in docs/QUALITY.md."""
-    reconstruct_slowed: bool = True
+    reconstruct_slowed: bool = False
     """Whether slowed segments train the reconstruction and the confidence statistics (True: the
-    paper, every supervised segment). False keeps slowed ground novel, so the unsupervised
-    segments that look like it count as untraversable in ``L_trav``."""
+    paper, every supervised segment). False (the default) keeps slowed ground novel, so the
+    unsupervised segments that look like it count as untraversable in ``L_trav``."""
     calibration_fraction: float = 0.0
     """Fraction of the mission's segments (a fixed pseudo-random subset per node) held out of
     every learning step and used only to read the threshold off, so the rule sees the scores of

@@ -383,7 +383,8 @@ MUD = TRAV + 1.0 * _centres[1]
 @pytest.mark.parametrize("weight", [1.0, 20.0])
 def test_slowed_options_keep_slowed_ground_novel_and_low(weight: float) -> None:
     rng = np.random.default_rng(3)
-    plain = Learner(cfg_with(dropout=0.0), E, with_rare_slowed)
+    paper = cfg_with(dropout=0.0, reconstruct_slowed=True, slowed_weight=1.0)
+    plain = Learner(paper, E, with_rare_slowed)
     novel = Learner(
         cfg_with(dropout=0.0, reconstruct_slowed=False, slowed_weight=weight), E, with_rare_slowed
     )
