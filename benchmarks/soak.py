@@ -16,6 +16,7 @@ percentiles, prediction rate at the start and at the end, snapshot cost, and dro
 
 Usage:
     python benchmarks/soak.py --minutes 15                 # the long run (wall-clock minutes)
+    python benchmarks/soak.py --minutes 90 --sim-minutes 60  # a 60-minute simulated mission
     python benchmarks/soak.py --minutes 3 --max-nodes 1500 # the short one
     python benchmarks/soak.py --minutes 3 --json soak.json --plot soak.png
     python benchmarks/soak.py --plot-from soak.json --plot soak.png  # plot an earlier result
@@ -244,7 +245,8 @@ class Soak:
                 w = self.sample(i / RATE, wall)
                 if not self.args.quiet:
                     print(_row(w), flush=True)
-                if wall >= limit:
+                sim_limit = self.args.sim_minutes
+                if wall >= limit or (sim_limit is not None and i / RATE >= 60.0 * sim_limit):
                     break
 
 
@@ -366,6 +368,12 @@ def plot(result: dict[str, Any], path: Path) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=3.0, help="wall-clock minutes to run")
+    p.add_argument(
+        "--sim-minutes",
+        type=float,
+        default=None,
+        help="also stop once this many simulated minutes have run (whichever comes first)",
+    )
     p.add_argument("--max-nodes", type=int, default=1500, help="graph.max_mission_nodes")
     p.add_argument("--snapshot-every", type=float, default=5.0, help="s of mission time")
     p.add_argument("--sample-every", type=float, default=60.0, help="simulated s per sample")
