@@ -384,6 +384,11 @@ class LearningConfig:
     """Negatives of the ``midpoint`` rule (also inside ``lower``): ``all`` segments that are not
     positives, or ``unconfident``: each unsupervised segment weighted by ``1 - confidence``, as
     the traversability loss weighs it (slowed supervised segments with weight 1)."""
+    pu_fraction: float = 0.5
+    """The ``pu`` rule (also inside ``lower``) calls a segment traversable when its score is at
+    least this fraction of the supervised positives' mean score, i.e. when its estimated
+    probability of being traversable is at least this (0.5: Elkan and Noto's rule). Measured in
+    docs/QUALITY.md."""
     threshold_momentum: float = 0.9
     """Each new threshold is blended with the last in log-odds, ``m old + (1 - m) new`` (the first
     is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""
@@ -423,6 +428,8 @@ class LearningConfig:
     """Torch intra-op threads of the background learner thread (set in that thread only)."""
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.pu_fraction <= 1.0:
+            raise ConfigError(f"learning.pu_fraction must lie in (0, 1], got {self.pu_fraction}")
         if not 0.0 < self.slowed_label <= 1.0 or not self.slowed_weight >= 0.0:
             raise ConfigError(
                 "learning.slowed_label must lie in (0, 1] and learning.slowed_weight be >= 0, "

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from wvn.errors import InputError
+from wvn.config import load_config_dict
+from wvn.errors import ConfigError, InputError
 from wvn.learning.threshold import (
     adaptive_threshold,
     calibration_mask,
@@ -117,6 +118,24 @@ def test_pu_threshold_is_half_the_mean_positive_score() -> None:
     # the slowed segment (label 0.2) is no positive at positive_label 0.5
     assert pu_threshold(trav, labels, positive_label=0.5) == pytest.approx(0.4)
     assert pu_threshold(trav, torch.zeros(4)) is None
+
+
+def test_pu_fraction_sets_the_posterior_the_rule_calls_traversable() -> None:
+    trav = torch.tensor([0.9, 0.7, 0.5, 0.45, 0.4, 0.05])
+    labels = torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    assert pu_threshold(trav, labels, fraction=0.35) == pytest.approx(0.35 * 0.8)
+    assert pu_threshold(trav, labels, fraction=1.0) == pytest.approx(0.8)
+    # inside lower: the lower PU threshold is taken where it is still the lower rule
+    conf = torch.tensor([1.0, 1.0, 0.9, 0.9, 0.9, 0.0])
+    assert lower_threshold(trav, labels, conf, pu_fraction=0.35) == pytest.approx(0.28)
+    # a fraction that falls below the novel segments' scores gives way to the midpoint
+    mid = midpoint_threshold(trav, labels)
+    assert lower_threshold(trav, labels, conf, pu_fraction=0.05) == pytest.approx(mid)
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(InputError, match="fraction must lie in"):
+            pu_threshold(trav, labels, fraction=bad)
+    with pytest.raises(ConfigError, match=r"learning\.pu_fraction"):
+        load_config_dict({"learning": {"pu_fraction": 0.0}})
 
 
 def test_lower_threshold_takes_whichever_rule_is_lower() -> None:

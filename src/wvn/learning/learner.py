@@ -401,9 +401,11 @@ class Learner:
         elif lc.threshold == "youden":
             new = youden_threshold(trav, labels, conf, lc.positive_label)
         elif lc.threshold == "pu":
-            new = pu_threshold(trav, labels, lc.positive_label)
+            new = pu_threshold(trav, labels, lc.positive_label, lc.pu_fraction)
         elif lc.threshold == "lower":
-            new = lower_threshold(trav, labels, conf, lc.positive_label, unconfident)
+            new = lower_threshold(
+                trav, labels, conf, lc.positive_label, unconfident, lc.pu_fraction
+            )
         else:
             new = adaptive_threshold(trav, labels, conf, lc.fpr, lc.positive_label)
         if new is None:

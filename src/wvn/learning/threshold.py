@@ -247,25 +247,29 @@ def midpoint_threshold(
 
 
 def pu_threshold(
-    traversability: Tensor, labels: Tensor, positive_label: float = 0.0
+    traversability: Tensor, labels: Tensor, positive_label: float = 0.0, fraction: float = 0.5
 ) -> float | None:
-    """Half the mean score of the batch's supervised positives (Elkan and Noto's rule for
-    learning from positive and unlabelled data); ``None`` without positives.
+    """``fraction`` (half, by default) of the mean score of the batch's supervised positives
+    (Elkan and Noto's rule for learning from positive and unlabelled data); ``None`` without
+    positives.
 
     A model trained to tell labelled from unlabelled segments scores a traversable segment about
     ``c`` times its probability of being traversable, ``c`` being the mean score of the labelled
-    ones; ``score >= c / 2`` is then ``P(traversable) >= 1 / 2``. Elkan & Noto, "Learning
-    classifiers from only positive and unlabeled data", KDD 2008.
+    ones; ``score >= c / 2`` is then ``P(traversable) >= 1 / 2``, and ``score >= fraction * c``
+    is ``P(traversable) >= fraction``. Elkan & Noto, "Learning classifiers from only positive
+    and unlabeled data", KDD 2008.
 
     Example:
         >>> import torch
         >>> round(pu_threshold(torch.tensor([0.9, 0.7, 0.1]), torch.tensor([1.0, 1.0, 0.0])), 3)
         0.4
     """
+    if not 0.0 < fraction <= 1.0:
+        raise InputError(f"fraction must lie in (0, 1], got {fraction}")
     positive = _split(labels, positive_label)[0]
     if not bool(positive.any()):
         return None
-    return 0.5 * float(traversability.detach()[positive].double().mean())
+    return fraction * float(traversability.detach()[positive].double().mean())
 
 
 def lower_threshold(
@@ -274,8 +278,10 @@ def lower_threshold(
     confidence: Tensor | None = None,
     positive_label: float = 0.0,
     weighted_midpoint: bool = False,
+    pu_fraction: float = 0.5,
 ) -> float | None:
-    """The lower of :func:`midpoint_threshold` and :func:`pu_threshold`, the PU rule trusted only
+    """The lower of :func:`midpoint_threshold` and :func:`pu_threshold` (at ``pu_fraction``), the
+    PU rule trusted only
     above the typical score of what looks novel; ``None`` when the midpoint has no negatives or
     positives.
 
@@ -304,7 +310,7 @@ def lower_threshold(
     midpoint = midpoint_threshold(traversability, labels, positive_label, weights)
     if midpoint is None:
         return None
-    pu = pu_threshold(traversability, labels, positive_label)
+    pu = pu_threshold(traversability, labels, positive_label, pu_fraction)
     if pu is None:
         return midpoint
     if confidence is not None and pu < _novel_median(traversability, labels, confidence):
