@@ -412,7 +412,8 @@ def main() -> None:
         )
     print(json.dumps(summary, indent=2))
     if args.json is not None:
-        result = {"args": vars(args) | {"json": str(args.json)}, "summary": summary,
+        settings = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+        result = {"args": settings, "summary": summary,
                   "samples": [asdict(w) for w in soak.windows]}  # fmt: skip
         args.json.write_text(json.dumps(result, indent=2))
     if args.plot is not None:
