@@ -22,6 +22,7 @@ from wvn.eval.studies.scoring import (
     self_accuracy,
     weighted_auroc,
 )
+from wvn.eval.worlds import REPORT_SEEDS
 
 TIMING = ("update_s", "train_s")
 
@@ -102,7 +103,8 @@ def test_cache_is_plain_npz_and_a_corrupt_file_is_rebuilt(tmp_path: Path) -> Non
 
 
 def test_reserved_report_seeds_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["eval", "methods", "--world-seed", "32", "--quiet"]) == 2
+    seed = str(REPORT_SEEDS[2])
+    assert main(["eval", "methods", "--world-seed", seed, "--quiet"]) == 2
     assert "reserved report seed" in capsys.readouterr().err
 
 

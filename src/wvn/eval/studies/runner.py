@@ -204,7 +204,7 @@ def _study(
 
 _FLAGS: dict[str, str] = {
     "steps": "learning steps of every MLP",
-    "world_seed": "world seed of the recordings (20-24 are reserved report seeds)",
+    "world_seed": "world seed of the recordings (the worlds' report seeds are reserved)",
     "train_fraction": "share of the demonstration that trains (the rest: SELF validation)",
     "max_train_segments": "training segments (drawn per seed) for RF/SVM; 0: all",
     "rf_trees": "trees of the random forest",
