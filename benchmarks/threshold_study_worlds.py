@@ -28,7 +28,7 @@ from wvn.sim.demo import (
     _Evaluator,
     _held_out,
     demo_config,
-    demonstration_route,
+    demonstration_operator,
     to_pixels,
 )
 from wvn.sim.simulator import Simulator
@@ -142,7 +142,7 @@ def main() -> None:
     sim = Simulator(wld, cfg)
     pipe = WVNPipeline(cfg)
     evaluate = _Evaluator(pipe, _held_out(sim, wld, pipe), 0)
-    _demonstrate(sim, pipe, demonstration_route(wld, cfg.demo), evaluate, progress=False)
+    _demonstrate(sim, pipe, demonstration_operator(wld, cfg), evaluate, progress=False)
     sim.close()
     s, lab, c = mission_scores(pipe)
     preds = [

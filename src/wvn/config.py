@@ -669,6 +669,26 @@ class DemoConfig:
     traversable on 1-4 % of its pixels instead of 11 % on hilly 0, docs/QUALITY.md); ``< 0``
     stops that far short of it; ``None``: it stops ``detour_clearance`` short of the patch's
     estimated edge (1.3 radii)."""
+    glance_kinds: tuple[str, ...] = ("water",)
+    """Kinds of ground the operator walks the robot up to and shows it, never onto: a straight
+    spur off the route to ``glance_clearance`` from the shore, ``glance_hold`` seconds facing it,
+    and back (``water``: the lake, which no detour reaches: the route passes it side-on, several
+    metres off). Seen but never stepped on, it stays unfamiliar to the learner. Empty: none."""
+    glance_range: float = 6.0
+    """Longest spur of a glance, m."""
+    glance_clearance: float = 0.7
+    """Where a glance's spur stops short of the shore (the first mud or water on its line), m;
+    the robot's footprints there should not reach the water in the frames that see it."""
+    glance_entry: float | None = 0.3
+    """After the hold, how far past the shore the spur goes on, m: the robot wades in, where the
+    water damps it like mud, and backs straight out, so its low score labels the water (on the
+    tuning seeds grass-lake 0 / 1 water went from 0.77 / 0.86 traversable to 0.12 / 0.37,
+    docs/QUALITY.md); ``None``: the spur ends at the hold."""
+    glance_hold: float = 3.0
+    """Seconds the operator holds the camera on the landmark at a spur's end."""
+    glances_per_landmark: int = 1
+    """Glances at each landmark, from route points at least a third of the route apart (each
+    takes ~15 s of the demonstration)."""
 
     def __post_init__(self) -> None:
         for name in ("steps_per_frame", "eval_every"):
@@ -687,9 +707,21 @@ class DemoConfig:
                 f"demo.mud_entry must lie in (-5, 5) m or be None, got {self.mud_entry}"
             )
         kinds = {"mud", "bush", "rock", "tree", "fir", "tall_grass", "water"}
-        if not set(self.detour_kinds) <= kinds:
+        for name in ("detour_kinds", "glance_kinds"):
+            if not set(getattr(self, name)) <= kinds:
+                raise ConfigError(
+                    f"demo.{name} must be among {sorted(kinds)}, got {list(getattr(self, name))}"
+                )
+        for name in ("glance_range", "glance_clearance", "glance_hold"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"demo.{name} must be > 0, got {getattr(self, name)}")
+        if self.glance_entry is not None and not 0.0 < self.glance_entry < 3.0:
             raise ConfigError(
-                f"demo.detour_kinds must be among {sorted(kinds)}, got {list(self.detour_kinds)}"
+                f"demo.glance_entry must lie in (0, 3) m or be None, got {self.glance_entry}"
+            )
+        if self.glances_per_landmark < 0:
+            raise ConfigError(
+                f"demo.glances_per_landmark must be >= 0, got {self.glances_per_landmark}"
             )
 
 

@@ -13,7 +13,7 @@ import yaml
 pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
 
 from wvn.cli import main
-from wvn.config import load_config_dict
+from wvn.config import WVNConfig, load_config_dict
 from wvn.errors import ConfigError, InputError
 from wvn.eval.metrics import best_threshold_accuracy
 from wvn.eval.visualize import figure_to_rgb
@@ -21,6 +21,7 @@ from wvn.sim import TerrainClass, build_world
 from wvn.sim.demo import (
     EvalPoint,
     demo_config,
+    demonstration_glances,
     demonstration_route,
     horizon_accuracy,
     learning_curve_figure,
@@ -145,6 +146,67 @@ def test_every_demonstration_steps_into_mud(world_name: str) -> None:
         route = demonstration_route(world, cfg.demo)
         in_mud = 0.1 * (world.class_at(route[:, 0], route[:, 1]) == TerrainClass.MUD).sum()
         assert 0.5 < in_mud < 10.0, (world_name, seed, in_mud)
+
+
+def _layout_world(world_name: str, seed: int) -> tuple[World, WVNConfig]:
+    cfg = demo_config(load_config_dict({}), world_name, seed)
+    sc = cfg.sim
+    layout = generate_layout(world_name, seed, sc.world_size, sc.texture_size, sc.n_held_out)
+    return World(layout=layout, mjcf="", assets={}, geom_classes={}), cfg
+
+
+def test_glances_walk_up_to_the_lake_and_back() -> None:
+    """The route passes the lake side-on, several metres off, so the operator walks a straight
+    spur up to its shore, holds the camera on it and walks back; never onto mud or water, never
+    near a tree; worlds without a lake, or no glance kinds, get none."""
+    for seed in (0, 1, 2):
+        world, cfg = _layout_world("grass-lake", seed)
+        assert cfg.demo.glance_entry is not None  # the default wades in: first the dry spur
+        dc = dataclasses.replace(cfg.demo, glance_entry=None)
+        route = demonstration_route(world, dc)
+        spurred, glances = demonstration_glances(world, route, dc)
+        lx, ly, lr = world.layout.lake
+        assert len(glances) == dc.glances_per_landmark == 1, seed
+        g = glances[0]
+        assert g.target == pytest.approx((lx, ly)) and g.hold == dc.glance_hold
+        assert g.wade_to is None
+        tip = spurred[g.index]
+        k = (len(spurred) - len(route) + 1) // 2  # points out, the tip included (k - 1 back)
+        base = g.index - k  # the route point the spur leaves from and returns to
+        np.testing.assert_array_equal(spurred[: base + 1], route[: base + 1])
+        np.testing.assert_array_equal(spurred[base + 2 * k :], route[base + 1 :])
+        out, back = spurred[base + 1 : g.index], spurred[g.index + 1 : base + 2 * k]
+        np.testing.assert_array_equal(out, back[::-1])  # back along the same line
+        assert 0.0 < np.hypot(*(tip - spurred[base])) <= dc.glance_range
+        cls = world.class_at(spurred[:, 0], spurred[:, 1])
+        assert not np.isin(cls, [TerrainClass.WATER]).any()
+        d = np.linspace(0.0, 1.0, 400)[:, None] * (np.array([lx, ly]) - tip) + tip
+        wet = np.flatnonzero(world.class_at(d[:, 0], d[:, 1]) == TerrainClass.WATER)
+        shore = np.hypot(*(d[wet[0]] - tip))
+        assert dc.glance_clearance <= shore < dc.glance_clearance + 0.5  # close, not in
+        assert np.hypot(*(tip - (lx, ly))) < lr + dc.glance_clearance + 0.5
+        wade = dataclasses.replace(dc, glance_entry=0.5)
+        waded, (g2,) = demonstration_glances(world, route, wade)
+        np.testing.assert_array_equal(waded[g2.index], tip)  # holds at the same point, dry
+        assert g2.wade_to is not None
+        mirror = 2 * g2.wade_to - g2.index  # the hold point on the way back
+        np.testing.assert_array_equal(waded[mirror], waded[g2.index])
+        far = waded[np.argmin(np.hypot(waded[:, 0] - lx, waded[:, 1] - ly))]  # wading in
+        assert int(world.class_at(far[0], far[1])) == TerrainClass.WATER
+        past = np.hypot(*(far - tip)) - dc.glance_clearance  # past the shore
+        assert 0.3 < past <= 0.5 + 0.11  # within a route spacing
+        none = dataclasses.replace(dc, glance_kinds=())
+        same, nothing = demonstration_glances(world, route, none)
+        assert nothing == [] and np.array_equal(same, route)
+    world, cfg = _layout_world("hilly", 0)
+    route = demonstration_route(world, cfg.demo)
+    assert demonstration_glances(world, route, cfg.demo)[1] == []
+    with pytest.raises(ConfigError, match=r"demo\.glance_kinds must be among"):
+        load_config_dict({"demo": {"glance_kinds": ["lava"]}})
+    with pytest.raises(ConfigError, match=r"demo\.glance_hold must be > 0"):
+        load_config_dict({"demo": {"glance_hold": 0}})
+    with pytest.raises(ConfigError, match=r"demo\.glance_entry must lie in \(0, 3\) m"):
+        load_config_dict({"demo": {"glance_entry": -1}})
 
 
 def test_mud_entry_steps_the_route_into_mud_or_up_to_it() -> None:

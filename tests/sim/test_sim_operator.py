@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,9 +13,10 @@ from scipy.spatial import cKDTree
 
 from wvn.config import SimConfig, WVNConfig
 from wvn.errors import InputError
-from wvn.geometry import CameraInfo
+from wvn.geometry import CameraInfo, yaw_of
 from wvn.sim import (
     DemonstrationOperator,
+    Glance,
     Simulator,
     best_horizon_row,
     build_world,
@@ -57,6 +60,39 @@ def test_demonstrate_renders_at_the_camera_rate() -> None:
 def test_operator_rejects_a_degenerate_route() -> None:
     with pytest.raises(InputError, match=r"route must be \(M, 2\)"):
         DemonstrationOperator(np.zeros((2, 2)))
+    with pytest.raises(InputError, match=r"glance indices must lie in \[0, 3\).*at \[5\]"):
+        DemonstrationOperator(np.eye(3)[:, :2], glances=[Glance(5, (0.0, 0.0), 1.0)])
+    with pytest.raises(InputError, match=r"with wade_to after them.*at \[1\]"):
+        DemonstrationOperator(np.eye(3)[:, :2], glances=[Glance(1, (0.0, 0.0), 1.0, wade_to=0)])
+
+
+def test_a_glance_stops_faces_its_target_holds_then_drives_on() -> None:
+    """At its route point the operator turns the robot on the spot toward the glance's target,
+    holds it there for the glance's seconds, then drives on along the route."""
+    cfg = WVNConfig(sim=SimConfig(texture_size=256, n_held_out=0))
+    world = build_world("hilly", 0, cfg.sim)
+    sim = Simulator(world, cfg)
+    route = np.asarray(world.route)
+    i = 40  # 4 m along the route
+    heading = np.arctan2(*(route[i + 1] - route[i])[::-1])
+    left = route[i] + 5.0 * np.array([-np.sin(heading), np.cos(heading)])  # 5 m to its left
+    op = DemonstrationOperator(
+        route, cfg.sim.demo_speed, cfg.sim.lookahead, cfg.sim.max_yaw_rate,
+        glances=[Glance(i, (float(left[0]), float(left[1])), hold=3.0)],
+    )  # fmt: skip
+    samples = list(demonstrate(sim, op, duration=25.0, render=False))
+    still = [s for s in samples if not np.any(s.command)]
+    assert 2.5 <= 0.1 * len(still) <= 4.0  # the hold (plus a tick or two of settling)
+    pose = still[len(still) // 2].T_world_base
+    d = left - pose[:2, 3]
+    err = np.remainder(np.arctan2(d[1], d[0]) - yaw_of(pose) + np.pi, 2 * np.pi) - np.pi
+    assert abs(err) < 0.15  # faces the target
+    assert np.linalg.norm(pose[:2, 3] - route[i]) < 1.0  # from the glance's route point
+    turning = [s for s in samples if s.command[0] == 0 and s.command[2] != 0]
+    assert len(turning) > 5  # it turned on the spot
+    deviation = cKDTree(route).query(np.array([s.T_world_base[:2, 3] for s in samples]))[0]
+    assert deviation.max() < 0.6
+    assert op.progress > 10.0  # and drove on
 
 
 def test_horizon_row_of_a_pitched_camera() -> None:
@@ -104,3 +140,35 @@ def test_held_out_views_are_hard_for_a_fixed_horizon() -> None:
     start_known = start != 255
     start_acc = ((start == horizon_baseline(64, 64, best_horizon_row([start]))) & start_known).sum()
     assert start_acc / start_known.sum() > accuracy  # the route's own view is easy for it
+
+
+def test_a_wading_glance_backs_out_of_the_water_without_turning_in_it() -> None:
+    """With ``demo.glance_entry`` the spur reaches into the lake: the operator drives in, where
+    the water slows the robot, and backs straight out (a turn on the spot in the water would
+    score well: no forward command to miss), then turns on dry ground and drives on."""
+    from wvn.sim.demo import demo_config, demonstration_operator
+    from wvn.sim.terrain import TerrainClass
+
+    cfg = demo_config(WVNConfig(), "grass-lake", 0)
+    cfg = dataclasses.replace(
+        cfg,
+        demo=dataclasses.replace(cfg.demo, glance_entry=0.3),
+        sim=dataclasses.replace(cfg.sim, texture_size=256, n_held_out=0),
+    )
+    world = build_world("grass-lake", 0, cfg.sim)
+    sim = Simulator(world, cfg)
+    op = demonstration_operator(world, cfg)
+    (g,) = op.glances
+    assert g.wade_to is not None and g.wade_to > g.index
+    wet, after = [], []
+    for s in demonstrate(sim, op, duration=75.0, render=False):
+        xy = sim.pose()[:2, 3]
+        if int(world.class_at(xy[0], xy[1])) in (TerrainClass.WATER, TerrainClass.MUD):
+            wet.append(s)
+        elif wet:
+            after.append(s)
+    assert 2.0 < 0.1 * len(wet) < 15.0  # in, slowed, and out again
+    assert any(s.command[0] > 0 for s in wet) and any(s.command[0] < 0 for s in wet)
+    assert not any(s.command[0] == 0 and s.command[2] != 0 for s in wet)  # no turn in the water
+    assert np.median([np.hypot(*s.twist[:2]) for s in wet]) < 0.3 * cfg.sim.demo_speed
+    assert 0.1 * len(after) > 10.0 and op._i is not None and op._i > 2 * g.wade_to - g.index

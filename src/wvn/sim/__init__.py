@@ -34,6 +34,7 @@ from wvn.sim.camera import camera_extrinsic, sim_camera
 from wvn.sim.layout import PRESETS, Layout, WorldObject
 from wvn.sim.operator import (
     DemonstrationOperator,
+    Glance,
     SimSample,
     best_horizon_row,
     demonstrate,
@@ -62,6 +63,7 @@ __all__ = [
     "TRAVERSABLE_CLASSES",
     "DemonstrationOperator",
     "Frame",
+    "Glance",
     "Layout",
     "RenderError",
     "SimRecorder",

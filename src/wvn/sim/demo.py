@@ -2,8 +2,9 @@
 
 An operator drives the demonstration route (:func:`demonstration_route`: the world's route with
 detours that walk up to mud, bushes, rocks and the lake shore, as the paper's operator shows the
-robot its surroundings) for ``sim.demo_duration`` simulated seconds (the paper's 2-minute
-demonstration). Every control tick feeds the measured and commanded twist to
+robot its surroundings; :func:`demonstration_glances`: spurs that walk up to the lake, which the
+route only passes side-on, and hold the camera on it) for ``sim.demo_duration`` simulated seconds
+(the paper's 2-minute demonstration). Every control tick feeds the measured and commanded twist to
 :meth:`WVNPipeline.add_proprioception`; every camera frame goes to :meth:`WVNPipeline.add_image`;
 the learner trains beside it, either ``demo.steps_per_frame`` steps after each frame in this
 thread (``demo.learning = "sync"``, reproducible) or in its background thread (``"thread"``).
@@ -67,6 +68,7 @@ from wvn.sim.diagnostics import (
 from wvn.sim.layout import BLOCKING_KINDS, resample_polyline
 from wvn.sim.operator import (
     DemonstrationOperator,
+    Glance,
     best_horizon_row,
     demonstrate,
     held_out_views,
@@ -86,6 +88,8 @@ __all__ = [
     "ViewPrediction",
     "ViewScores",
     "demo_config",
+    "demonstration_glances",
+    "demonstration_operator",
     "demonstration_route",
     "horizon_accuracy",
     "learning_curve_figure",
@@ -314,6 +318,89 @@ def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
                 break
     out = route + normals * offsets[:, None]
     return resample_polyline(out, spacing, closed=True)
+
+
+def _spur(
+    world: World, base: NDArray[np.float64], target: tuple[float, float], dc: DemoConfig,
+    spacing: float,
+) -> tuple[NDArray[np.float64], int] | None:  # fmt: skip
+    """A straight walk from ``base`` toward ``target`` ``(x, y)``: its points ``(K, 2)`` and the
+    one to hold at, ``dc.glance_clearance`` short of the shore (the first mud or water on the
+    way). With ``dc.glance_entry`` set, the walk goes on that far past the shore (wading in),
+    else it ends at the hold. ``None`` where the walk to the hold is longer than
+    ``dc.glance_range``, leaves the world, passes within ``dc.detour_clearance`` of a blocking
+    object, or holds in tall grass (which would hide the view)."""
+    toward = np.array(target) - base
+    dist = float(np.hypot(*toward))
+    line = base + np.linspace(0.0, 1.0, max(2, int(dist / 0.05) + 1))[:, None] * toward
+    wet = np.flatnonzero(np.isin(world.class_at(line[:, 0], line[:, 1]), _KEEP_OFF))
+    if len(wet) == 0:
+        return None
+    shore = float(np.hypot(*(line[wet[0]] - base)))
+    hold = shore - dc.glance_clearance
+    if not spacing <= hold <= dc.glance_range:
+        return None
+    end = hold if dc.glance_entry is None else max(hold, shore + dc.glance_entry)
+    steps = np.arange(1, int(end / spacing) + 1) * spacing
+    pts = base + (steps / dist)[:, None] * toward
+    dry = pts[steps <= hold]
+    if not np.all(np.abs(pts) < 0.5 * world.size - 2.0):
+        return None
+    for o in world.objects:
+        if o.kind in BLOCKING_KINDS:
+            edge = _EDGE.get(o.kind, 1.0) * o.radius + dc.detour_clearance
+            if np.min(np.hypot(pts[:, 0] - o.x, pts[:, 1] - o.y)) < edge:
+                return None
+    around = dry[-1] + np.linspace(-1.0, 0.5, 7)[:, None] * (toward / dist)
+    if (world.class_at(around[:, 0], around[:, 1]) == TerrainClass.TALL_GRASS).any():
+        return None
+    return pts, len(dry) - 1
+
+
+def demonstration_glances(
+    world: World, route: NDArray[np.float64], dc: DemoConfig
+) -> tuple[NDArray[np.float64], list[Glance]]:
+    """``route`` with the operator's glances: for every landmark of ``dc.glance_kinds``, up to
+    ``dc.glances_per_landmark`` straight spurs from the route points nearest to it (at least a
+    third of the route apart) that walk toward its centre (see :func:`_spur`) and back; returns
+    the route with the spurs and a :class:`Glance` at each spur's hold point,
+    ``dc.glance_clearance`` short of the shore, facing the landmark's centre for
+    ``dc.glance_hold`` seconds (wading to the spur's end after it, with ``dc.glance_entry``)."""
+    route = np.asarray(route, dtype=np.float64)
+    n = len(route)
+    spacing = float(np.mean(np.linalg.norm(np.diff(route, axis=0), axis=1)))
+    spurs: dict[int, tuple[NDArray[np.float64], int, tuple[float, float]]] = {}
+    for _, x, y, r in _landmarks(world, set(dc.glance_kinds)):
+        chosen = 0
+        gap = np.hypot(route[:, 0] - x, route[:, 1] - y) - r
+        for i in np.argsort(gap, kind="stable"):
+            if chosen >= dc.glances_per_landmark or gap[i] > dc.glance_range:
+                break
+            if any(min(abs(int(i) - j), n - abs(int(i) - j)) < n / 3 for j in spurs):
+                continue
+            spur = _spur(world, route[i], (x, y), dc, spacing)
+            if spur is not None:
+                spurs[int(i)] = (*spur, (x, y))
+                chosen += 1
+    parts, glances, start, size = [], [], 0, 0
+    for i in sorted(spurs):
+        pts, hold, target = spurs[i]
+        parts += [route[start : i + 1], pts, pts[::-1][1:]]
+        size += i + 1 - start
+        wade = size + len(pts) - 1 if len(pts) - 1 > hold else None
+        glances.append(Glance(size + hold, target, dc.glance_hold, wade_to=wade))
+        size += 2 * len(pts) - 1
+        start = i + 1
+    parts.append(route[start:])
+    return np.vstack(parts), glances
+
+
+def demonstration_operator(world: World, cfg: WVNConfig) -> DemonstrationOperator:
+    """The operator of ``wvn demo`` in ``world``: :func:`demonstration_route` with the spurs of
+    its :func:`demonstration_glances`, at ``cfg.sim``'s speed, lookahead and yaw-rate limit."""
+    route, glances = demonstration_glances(world, demonstration_route(world, cfg.demo), cfg.demo)
+    sc = cfg.sim
+    return DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate, glances)
 
 
 def predict_view(pipe: WVNPipeline, ex: ExtractedFeatures) -> ViewPrediction:
@@ -635,7 +722,7 @@ _BAR = (
 def _demonstrate(
     sim: Simulator,
     pipe: WVNPipeline,
-    route: NDArray[np.float64],
+    operator: DemonstrationOperator,
     evaluate: _Evaluator,
     progress: bool,
     outputs: Outputs | None = None,
@@ -646,7 +733,6 @@ def _demonstrate(
 
     cfg = sim.cfg
     dc, sc = cfg.demo, cfg.sim
-    operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
     rec = _Record()
     command = np.zeros(3)  # the command in force while the measured velocity was reached
     bar = tqdm(  # counts control ticks, shown as simulated seconds
@@ -709,7 +795,7 @@ def teach(sim: Simulator, pipe: WVNPipeline, progress: bool = True) -> Teaching:
     the held-out views, and write nothing: the teaching phase of ``wvn nav``."""
     cfg = sim.cfg
     evaluate = _Evaluator(pipe, _held_out(sim, sim.world, pipe), 0)
-    rec = _demonstrate(sim, pipe, demonstration_route(sim.world, cfg.demo), evaluate, progress)
+    rec = _demonstrate(sim, pipe, demonstration_operator(sim.world, cfg), evaluate, progress)
     evaluate(rec.t + 1.0 / cfg.sim.control_rate)
     assert evaluate.last is not None
     return Teaching(
@@ -866,9 +952,10 @@ def run_demo(
     outputs = Outputs()
     try:
         evaluate = _Evaluator(pipe, _held_out(sim, wld, pipe), cfg.demo.overlay_views)
-        route = demonstration_route(wld, cfg.demo)
+        operator = demonstration_operator(wld, cfg)
+        route = operator.route
         outputs = open_outputs(cfg, "wvn_demo")
-        rec = _demonstrate(sim, pipe, route, evaluate, progress, outputs)
+        rec = _demonstrate(sim, pipe, operator, evaluate, progress, outputs)
         if progress:
             print(
                 f"wvn demo: evaluating on {len(evaluate.views)} held-out views, writing {out}",

@@ -39,11 +39,11 @@ from wvn.errors import InputError
 from wvn.geometry import FloatArray
 from wvn.paths import check_output_folder, prepare_output
 from wvn.pipeline import WVNPipeline
-from wvn.sim.demo import Teaching, demo_config, demonstration_route, teach
+from wvn.sim.demo import Teaching, demo_config, demonstration_operator, teach
 from wvn.sim.diagnostics import finite_or_none
 from wvn.sim.layout import BLOCKING_KINDS, WorldObject
 from wvn.sim.nav import NavLoop
-from wvn.sim.operator import DemonstrationOperator, demonstrate
+from wvn.sim.operator import demonstrate
 from wvn.sim.simulator import Simulator
 from wvn.sim.terrain import TerrainClass
 from wvn.sim.worlds import World, build_world
@@ -474,9 +474,7 @@ def _demonstration(
         pipe = WVNPipeline(cfg)
         taught = teach(sim, pipe, progress)
         return pipe, taught, taught.trajectory
-    sc = cfg.sim
-    route = demonstration_route(sim.world, cfg.demo)
-    operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
+    operator = demonstration_operator(sim.world, cfg)
     trajectory = [s.T_world_base[:2, 3] for s in demonstrate(sim, operator, render=False)]
     return None, None, np.asarray(trajectory, dtype=np.float64).reshape(-1, 2)
 

@@ -26,6 +26,7 @@ from wvn.sim.worlds import World
 
 __all__ = [
     "DemonstrationOperator",
+    "Glance",
     "SimSample",
     "best_horizon_row",
     "demonstrate",
@@ -37,17 +38,44 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class Glance:
+    """A stop on the route to show the robot something: at route point ``index`` (first lap),
+    turn on the spot to face ``target`` ``(x, y)``, m, and hold still for ``hold`` seconds.
+
+    With ``wade_to`` (a later route point), the operator then drives on to it (into ground that
+    slows the robot, where the velocity-error score labels it) and backs straight out to the
+    hold point: turning on the spot in that ground would score well, the command having no
+    forward speed to miss. The route then goes on from ``index``'s mirror across ``wade_to``
+    (the spur's way back)."""
+
+    index: int
+    target: tuple[float, float]
+    hold: float
+    wade_to: int | None = None
+
+
+_FACING = 0.08
+"""Heading error, rad, under which a glance counts as facing its target."""
+_TURN_TIMEOUT = 15.0
+"""Seconds a glance turns toward its target, wades or backs out at most (then goes on)."""
+_BACK_SPEED = 1.0
+"""Backing out of a wade, as a fraction of the operator's speed."""
+
+
 class DemonstrationOperator:
-    """Pure-pursuit driver of a closed route (it keeps lapping).
+    """Pure-pursuit driver of a closed route (it keeps lapping), stopping for its glances.
 
     Args:
         route: ``(M, 2)`` closed loop of evenly spaced points, m.
         speed: forward speed on straight stretches, m/s (slower in tight turns).
         lookahead: distance ahead along the route that it steers toward, m.
         max_yaw_rate: largest commanded yaw rate, rad/s.
+        glances: stops on the first lap (:class:`Glance`), in any order.
 
     Raises:
-        InputError: ``route`` is not ``(M, 2)`` with ``M >= 3``.
+        InputError: ``route`` is not ``(M, 2)`` with ``M >= 3``, or a glance's index is not a
+            route point.
     """
 
     def __init__(
@@ -56,11 +84,27 @@ class DemonstrationOperator:
         speed: float = 0.8,
         lookahead: float = 1.0,
         max_yaw_rate: float = 0.8,
+        glances: Sequence[Glance] = (),
     ) -> None:
         route = np.asarray(route, dtype=np.float64)
         if route.ndim != 2 or route.shape[1] != 2 or len(route) < 3:
             raise InputError(f"route must be (M, 2) with M >= 3 points, got shape {route.shape}")
+        bad = [
+            g.index
+            for g in glances
+            if not 0 <= g.index < len(route)
+            or (g.wade_to is not None and not g.index < g.wade_to <= (len(route) + g.index) // 2)
+        ]
+        if bad:
+            raise InputError(
+                f"glance indices must lie in [0, {len(route)}), with wade_to after them and "
+                f"their mirror on the route, got the glances at {bad}"
+            )
         self.route = route
+        self.glances = sorted(glances, key=lambda g: g.index)
+        self._glance = 0  # the next glance
+        self._phase = "wait"  # of the next glance: wait, turn, hold, wade, back
+        self._since = 0.0  # when the phase began
         self.speed = speed
         self.max_yaw_rate = max_yaw_rate
         spacing = float(np.mean(np.linalg.norm(np.diff(route, axis=0), axis=1)))
@@ -86,12 +130,57 @@ class DemonstrationOperator:
         )
         return self._laps * length + self._i / len(self.route) * length
 
+    def _enter(self, phase: str, t: float) -> None:
+        self._phase, self._since = phase, t
+
+    def _glancing(self, t: float, T: FloatArray) -> FloatArray | None:
+        """The twist of a glance in progress, else ``None`` (pure pursuit); starts the next glance
+        once the route point it waits for is reached (first lap only)."""
+        if self._glance >= len(self.glances) or self._laps > 0 or self._i is None:
+            return None
+        g = self.glances[self._glance]
+        late = t - self._since > _TURN_TIMEOUT
+        if self._phase == "wait":
+            if self._i < g.index:
+                return None
+            self._enter("turn", t)
+        if self._phase == "turn":
+            d = np.asarray(g.target) - T[:2, 3]
+            err = math.remainder(math.atan2(d[1], d[0]) - yaw_of(T), math.tau)
+            if abs(err) >= _FACING and not late:
+                wz = math.copysign(min(self.max_yaw_rate, max(0.2, 1.5 * abs(err))), err)
+                return np.array([0.0, 0.0, wz])
+            self._enter("hold", t)
+        if self._phase == "hold":
+            if t - self._since < g.hold:
+                return np.zeros(3)
+            self._enter("wade" if g.wade_to is not None else "done", t)
+        if g.wade_to is not None:
+            hold_point, wet_end = self.route[g.index], self.route[g.wade_to]
+            along = wet_end - hold_point
+            ahead = float((T[:2, 3] - hold_point) @ along / (along @ along))  # 0 hold, 1 end
+        if self._phase == "wade":
+            if ahead < 1.0 and not late:  # straight on to the wet end
+                d = wet_end - T[:2, 3]
+                err = math.remainder(math.atan2(d[1], d[0]) - yaw_of(T), math.tau)
+                wz = float(np.clip(2.0 * err, -self.max_yaw_rate, self.max_yaw_rate))
+                return np.array([self.speed, 0.0, wz])
+            self._enter("back", t)
+        if self._phase == "back":
+            assert g.wade_to is not None
+            if ahead > 0.0 and not late:  # still past the hold point
+                return np.array([-_BACK_SPEED * self.speed, 0.0, 0.0])
+            self._i = 2 * g.wade_to - g.index  # the hold point's mirror on the way back
+        self._glance += 1
+        self._enter("wait", t)
+        return self._glancing(t, T)
+
     def command(self, t: float, T_world_base: FloatArray) -> FloatArray:
         """Twist ``(vx, vy, wz)`` (base frame) for the robot at ``T_world_base`` ``(4, 4)``.
 
-        The operator is time-invariant (``t``, the simulation time, is accepted for interface
-        symmetry with other command sources); progress along the route only moves forward, so it
-        never cuts a loop short.
+        Between glances the operator is time-invariant (``t``, the simulation time, times a
+        glance's hold); progress along the route only moves forward, so it never cuts a loop
+        short.
         """
         T = check_pose(T_world_base, "T_world_base")
         p = T[:2, 3]
@@ -104,6 +193,9 @@ class DemonstrationOperator:
             if best < self._i:
                 self._laps += 1
             self._i = best
+        glancing = self._glancing(t, T)
+        if glancing is not None:
+            return glancing
         target = self.route[(self._i + self._ahead) % m] - p
         yaw = yaw_of(T)
         c, s = math.cos(yaw), math.sin(yaw)

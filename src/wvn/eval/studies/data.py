@@ -317,9 +317,8 @@ def _recording_config(cfg: WVNConfig, world: str, seed: int) -> WVNConfig:
 def _drive(cfg: WVNConfig) -> Recording:
     """Drive the demonstration of ``cfg.sim.world`` / ``seed`` without learning."""
     from wvn.pipeline import WVNPipeline
-    from wvn.sim.demo import demonstration_route
+    from wvn.sim.demo import demonstration_operator
     from wvn.sim.operator import (
-        DemonstrationOperator,
         best_horizon_row,
         demonstrate,
         held_out_views,
@@ -332,8 +331,7 @@ def _drive(cfg: WVNConfig) -> Recording:
     sim = Simulator(world, cfg)
     pipe = WVNPipeline(cfg)
     try:
-        route = demonstration_route(world, cfg.demo)
-        operator = DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate)
+        operator = demonstration_operator(world, cfg)
         rgb: dict[int, NDArray[np.uint8]] = {}
         gt: dict[int, NDArray[np.uint8]] = {}
         checks: dict[int, int] = {}
