@@ -384,11 +384,12 @@ class LearningConfig:
     """Negatives of the ``midpoint`` rule (also inside ``lower``): ``all`` segments that are not
     positives, or ``unconfident``: each unsupervised segment weighted by ``1 - confidence``, as
     the traversability loss weighs it (slowed supervised segments with weight 1)."""
-    pu_fraction: float = 0.5
+    pu_fraction: float = 0.425
     """The ``pu`` rule (also inside ``lower``) calls a segment traversable when its score is at
     least this fraction of the supervised positives' mean score, i.e. when its estimated
-    probability of being traversable is at least this (0.5: Elkan and Noto's rule). Measured in
-    docs/QUALITY.md."""
+    probability of being traversable is at least this (0.5: Elkan and Noto's rule, which errs
+    high because training lifts the positives' own scores above unseen traversable ground's).
+    0.425 since the operator's glances show the mud up close (docs/QUALITY.md, "Glances")."""
     threshold_momentum: float = 0.9
     """Each new threshold is blended with the last in log-odds, ``m old + (1 - m) new`` (the first
     is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""
@@ -669,20 +670,21 @@ class DemoConfig:
     traversable on 1-4 % of its pixels instead of 11 % on hilly 0, docs/QUALITY.md); ``< 0``
     stops that far short of it; ``None``: it stops ``detour_clearance`` short of the patch's
     estimated edge (1.3 radii)."""
-    glance_kinds: tuple[str, ...] = ("water",)
+    glance_kinds: tuple[str, ...] = ("water", "mud")
     """Kinds of ground the operator walks the robot up to and shows it, never onto: a straight
     spur off the route to ``glance_clearance`` from the shore, ``glance_hold`` seconds facing it,
     and back (``water``: the lake, which no detour reaches: the route passes it side-on, several
-    metres off). Seen but never stepped on, it stays unfamiliar to the learner. Empty: none."""
+    metres off; ``mud``: the patches seen from their middle, as the held-out views see them).
+    With ``glance_entry`` the robot then wades in and is slowed, which labels it. Empty: none."""
     glance_range: float = 6.0
     """Longest spur of a glance, m."""
     glance_clearance: float = 0.7
     """Where a glance's spur stops short of the shore (the first mud or water on its line), m;
     the robot's footprints there should not reach the water in the frames that see it."""
     glance_entry: float | None = 0.3
-    """After the hold, how far past the shore the spur goes on, m: the robot wades in, where the
-    water damps it like mud, and backs straight out, so its low score labels the water (on the
-    tuning seeds grass-lake 0 / 1 water went from 0.77 / 0.86 traversable to 0.12 / 0.37,
+    """After the hold, how far past the shore the spur goes on, m: the robot wades in, where water
+    and mud damp it, and backs straight out, so its low score labels them (on grass-lake 0 / 1
+    water went from 0.86-0.88 traversable with glances that only look to 0.12 / 0.37,
     docs/QUALITY.md); ``None``: the spur ends at the hold."""
     glance_hold: float = 3.0
     """Seconds the operator holds the camera on the landmark at a spur's end."""

@@ -360,7 +360,8 @@ def _spur(
 def demonstration_glances(
     world: World, route: NDArray[np.float64], dc: DemoConfig
 ) -> tuple[NDArray[np.float64], list[Glance]]:
-    """``route`` with the operator's glances: for every landmark of ``dc.glance_kinds``, up to
+    """``route`` with the operator's glances: for every landmark of ``dc.glance_kinds`` (in that
+    order: the first kinds take the route first), up to
     ``dc.glances_per_landmark`` straight spurs from the route points nearest to it (at least a
     third of the route apart) that walk toward its centre (see :func:`_spur`) and back; returns
     the route with the spurs and a :class:`Glance` at each spur's hold point,
@@ -370,7 +371,9 @@ def demonstration_glances(
     n = len(route)
     spacing = float(np.mean(np.linalg.norm(np.diff(route, axis=0), axis=1)))
     spurs: dict[int, tuple[NDArray[np.float64], int, tuple[float, float]]] = {}
-    for _, x, y, r in _landmarks(world, set(dc.glance_kinds)):
+    landmarks = _landmarks(world, set(dc.glance_kinds))
+    landmarks.sort(key=lambda lm: dc.glance_kinds.index(lm[0]))  # in the order of the kinds
+    for _, x, y, r in landmarks:
         chosen = 0
         gap = np.hypot(route[:, 0] - x, route[:, 1] - y) - r
         for i in np.argsort(gap, kind="stable"):
