@@ -162,7 +162,8 @@ def test_glances_walk_up_to_the_lake_and_back() -> None:
     for seed in (0, 1, 2):
         world, cfg = _layout_world("grass-lake", seed)
         assert cfg.demo.glance_entry is not None  # the default wades in: first the dry spur
-        dc = dataclasses.replace(cfg.demo, glance_entry=None)
+        assert cfg.demo.glance_kinds == ("water", "mud")  # the lake first; here the lake alone
+        dc = dataclasses.replace(cfg.demo, glance_entry=None, glance_kinds=("water",))
         route = demonstration_route(world, dc)
         spurred, glances = demonstration_glances(world, route, dc)
         lx, ly, lr = world.layout.lake
@@ -198,9 +199,17 @@ def test_glances_walk_up_to_the_lake_and_back() -> None:
         none = dataclasses.replace(dc, glance_kinds=())
         same, nothing = demonstration_glances(world, route, none)
         assert nothing == [] and np.array_equal(same, route)
-    world, cfg = _layout_world("hilly", 0)
+    world, cfg = _layout_world("hilly", 0)  # no lake: glances at mud patches only
     route = demonstration_route(world, cfg.demo)
-    assert demonstration_glances(world, route, cfg.demo)[1] == []
+    lake_only = dataclasses.replace(cfg.demo, glance_kinds=("water",))
+    assert demonstration_glances(world, route, lake_only)[1] == []
+    spurred, glances = demonstration_glances(world, route, cfg.demo)
+    assert 1 <= len(glances) <= 3
+    for g in glances:
+        assert g.wade_to is not None
+        end = spurred[g.wade_to]
+        assert int(world.class_at(end[0], end[1])) == TerrainClass.MUD  # waded into mud
+        assert int(world.class_at(*g.target)) == TerrainClass.MUD  # facing a patch's middle
     with pytest.raises(ConfigError, match=r"demo\.glance_kinds must be among"):
         load_config_dict({"demo": {"glance_kinds": ["lava"]}})
     with pytest.raises(ConfigError, match=r"demo\.glance_hold must be > 0"):

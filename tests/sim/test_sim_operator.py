@@ -152,7 +152,7 @@ def test_a_wading_glance_backs_out_of_the_water_without_turning_in_it() -> None:
     cfg = demo_config(WVNConfig(), "grass-lake", 0)
     cfg = dataclasses.replace(
         cfg,
-        demo=dataclasses.replace(cfg.demo, glance_entry=0.3),
+        demo=dataclasses.replace(cfg.demo, glance_entry=0.3, glance_kinds=("water",)),
         sim=dataclasses.replace(cfg.sim, texture_size=256, n_held_out=0),
     )
     world = build_world("grass-lake", 0, cfg.sim)
