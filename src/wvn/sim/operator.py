@@ -63,6 +63,12 @@ _BACK_SPEED = 1.0
 """Backing out of a wade, as a fraction of the operator's speed."""
 
 
+def _heading_error(T: FloatArray, target: FloatArray) -> float:
+    """Yaw, rad in ``[-pi, pi]``, that turns the base at ``T`` ``(4, 4)`` to face ``target``."""
+    d = target - T[:2, 3]
+    return math.remainder(math.atan2(d[1], d[0]) - yaw_of(T), math.tau)
+
+
 class DemonstrationOperator:
     """Pure-pursuit driver of a closed route (it keeps lapping), stopping for its glances.
 
@@ -145,8 +151,7 @@ class DemonstrationOperator:
                 return None
             self._enter("turn", t)
         if self._phase == "turn":
-            d = np.asarray(g.target) - T[:2, 3]
-            err = math.remainder(math.atan2(d[1], d[0]) - yaw_of(T), math.tau)
+            err = _heading_error(T, np.asarray(g.target))
             if abs(err) >= _FACING and not late:
                 wz = math.copysign(min(self.max_yaw_rate, max(0.2, 1.5 * abs(err))), err)
                 return np.array([0.0, 0.0, wz])
@@ -161,8 +166,7 @@ class DemonstrationOperator:
             ahead = float((T[:2, 3] - hold_point) @ along / (along @ along))  # 0 hold, 1 end
         if self._phase == "wade":
             if ahead < 1.0 and not late:  # straight on to the wet end
-                d = wet_end - T[:2, 3]
-                err = math.remainder(math.atan2(d[1], d[0]) - yaw_of(T), math.tau)
+                err = _heading_error(T, wet_end)
                 wz = float(np.clip(2.0 * err, -self.max_yaw_rate, self.max_yaw_rate))
                 return np.array([self.speed, 0.0, wz])
             self._enter("back", t)
