@@ -2,8 +2,8 @@
 
 An operator drives the demonstration route (:func:`demonstration_route`: the world's route with
 detours that walk up to mud, bushes, rocks and the lake shore, as the paper's operator shows the
-robot its surroundings; :func:`demonstration_glances`: spurs that walk up to the lake, which the
-route only passes side-on, and hold the camera on it) for ``sim.demo_duration`` simulated seconds
+robot its surroundings; :func:`demonstration_glances`: spurs that walk up to the lake and the mud,
+hold the camera on them, wade in and back out) for ``sim.demo_duration`` simulated seconds
 (the paper's 2-minute demonstration). Every control tick feeds the measured and commanded twist to
 :meth:`WVNPipeline.add_proprioception`; every camera frame goes to :meth:`WVNPipeline.add_image`;
 the learner trains beside it, either ``demo.steps_per_frame`` steps after each frame in this
