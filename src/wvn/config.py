@@ -273,9 +273,12 @@ class GraphConfig:
     """Minimum distance between consecutive supervision nodes, m (``d_sup``). Reference: 0.1."""
     d_mis: float = 0.2
     """Minimum distance between consecutive mission nodes, m (``d_mis``). Reference: 0.2."""
-    reproject_range: float | None = None
-    """Mission nodes within this distance of the robot get re-labelled when a node is added, m.
-    ``None`` uses ``n_sup * d_sup``, the supervision graph's length, as in the paper."""
+    reproject_range: float | None = 6.0
+    """Mission nodes within this distance of the robot get re-labelled when a node is added, m:
+    footprints up to this far ahead of a camera label its image. ``None`` uses ``n_sup * d_sup``
+    (3 m), the supervision graph's length, as in the paper; 6 m (the reference implementation
+    used 3, 5 and 10) labels the meadow a few metres ahead as well, which lifted the far ground's
+    scores in the worlds (docs/QUALITY.md, "Far ground")."""
     swept_volume: bool = False
     """Where an image comes with a depth image, label its pixels whose 3-D point lies in the
     volume the robot's body later swept (:mod:`wvn.supervision.volume`: occlusion-aware, and it
@@ -411,6 +414,14 @@ class LearningConfig:
     """Whether slowed segments train the reconstruction and the confidence statistics (True: the
     paper, every supervised segment). False (the default) keeps slowed ground novel, so the
     unsupervised segments that look like it count as untraversable in ``L_trav``."""
+    far_ground: Literal["negative", "ignored"] = "ignored"
+    """How ``L_trav`` treats an unsupervised segment of ground beyond the reprojection range
+    (``graph.reproject_range``, along the base's ground plane; :mod:`wvn.supervision.reach`):
+    ``negative``, regressed to 0 with weight ``1 - c`` as every unsupervised segment (the paper),
+    or ``ignored``, weight 0: footprints are never reprojected that far, so being unlabelled says
+    nothing about it. Needs the camera's intrinsics and mounting (the online path); images added
+    without them (``add_labelled_image``) have no far ground. In the worlds ``ignored`` lifted
+    the far meadow and the ranking (docs/QUALITY.md, "Far ground")."""
     calibration_fraction: float = 0.0
     """Fraction of the mission's segments (a fixed pseudo-random subset per node) held out of
     every learning step and used only to read the threshold off, so the rule sees the scores of
@@ -568,8 +579,11 @@ class SimConfig:
     """Saturation of the planar controller's force, N (what a tree pushes back against)."""
     max_torque: float = 40.0
     """Saturation of the yaw controller's torque, N m."""
-    mud_damping: float = 1500.0
-    """Linear damping on the robot while it stands in mud, N per m/s."""
+    mud_damping: float = 3000.0
+    """Linear damping on the robot while it stands in mud, N per m/s. 3000 (as water) holds the
+    robot at 0.08 m/s under a 1 m/s command, where the velocity error of Eq. 1 scores ~0.03; at
+    1500 it kept 0.17 m/s and scored 0.13 (0.28-0.31 on average over its short stays), which
+    labelled mud at the level of the threshold (docs/QUALITY.md, "Mud that stalls")."""
     water_damping: float = 3000.0
     """Linear damping on the robot while it stands in water, N per m/s."""
     tall_grass_damping: float = 10.0

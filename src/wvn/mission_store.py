@@ -69,7 +69,7 @@ CREATE TABLE IF NOT EXISTS nodes (
     id INTEGER PRIMARY KEY, rev INTEGER NOT NULL, t REAL NOT NULL, n INTEGER NOT NULL,
     e INTEGER NOT NULL, geometry BLOB NOT NULL, features BLOB NOT NULL, labels BLOB NOT NULL,
     seg_h INTEGER, seg_w INTEGER, seg_dtype TEXT, segments BLOB, image BLOB,
-    digest BLOB NOT NULL);
+    digest BLOB NOT NULL, far BLOB);
 CREATE TABLE IF NOT EXISTS relabel (id INTEGER PRIMARY KEY, kind TEXT NOT NULL, data BLOB NOT NULL);
 CREATE TABLE IF NOT EXISTS state (key TEXT PRIMARY KEY, data BLOB NOT NULL);
 CREATE TABLE IF NOT EXISTS snapshots (
@@ -79,8 +79,11 @@ CREATE TABLE IF NOT EXISTS snapshots (
 """
 
 _NODE_COLUMNS = (
-    "id, rev, t, n, e, geometry, features, labels, seg_h, seg_w, seg_dtype, segments, image, digest"
+    "id, rev, t, n, e, geometry, features, labels, seg_h, seg_w, seg_dtype, segments, image, "
+    "digest, far"
 )
+"""Columns of ``nodes``; ``far`` (the node's ``far_ground``, one byte per segment, NULL when
+unknown) was added on 2026-12-23: :meth:`MissionStore.open` adds it to older stores."""
 _SEG_DTYPES = {"uint8": np.uint8, "uint16": np.uint16, "uint32": np.uint32}
 
 
@@ -157,16 +160,18 @@ def _node_row(node: MissionNode, rev: int) -> tuple[Any, ...]:
     seg_h, seg_w = (None, None) if seg is None else seg.shape
     seg_dtype = None if seg is None else str(seg.dtype)
     geo = geometry.tobytes()
-    digest = _digest(geo, feats, labels, seg_bytes, node.image)
+    far = None if node.far_ground is None else node.far_ground.astype(np.uint8).tobytes()
+    digest = _digest(geo, feats, labels, seg_bytes, node.image, *([far] if far else []))
     return (node.id, rev, node.t, n, e, geo, feats, labels, seg_h, seg_w, seg_dtype,
-            seg_bytes, node.image, digest)  # fmt: skip
+            seg_bytes, node.image, digest, far)  # fmt: skip
 
 
 def _node_from_row(row: sqlite3.Row) -> MissionNode:
     """A mission node from its ``nodes`` row (digest and shapes checked)."""
     nid = row["id"]
-    seg_bytes, image = row["segments"], row["image"]
-    if _digest(row["geometry"], row["features"], row["labels"], seg_bytes, image) != row["digest"]:
+    seg_bytes, image, far = row["segments"], row["image"], row["far"]
+    parts = (row["geometry"], row["features"], row["labels"], seg_bytes, image)
+    if _digest(*parts, *([far] if far else [])) != row["digest"]:
         raise MissionStoreError(f"mission store: mission node {nid} is damaged (digest mismatch)")
     try:
         n, e = int(row["n"]), int(row["e"])
@@ -187,6 +192,7 @@ def _node_from_row(row: sqlite3.Row) -> MissionNode:
             features=torch.from_numpy(feats),
             labels=labels,
             image=None if image is None else bytes(image),
+            far_ground=None if far is None else np.frombuffer(far, np.uint8).astype(bool),
         )
     except (KeyError, ValueError, TypeError, InputError) as exc:
         raise MissionStoreError(f"mission store: mission node {nid} is malformed: {exc}") from exc
@@ -304,10 +310,23 @@ class MissionStore:
                 f"{path} is a {meta.get('format')!r} store version {meta.get('version')!r}; this "
                 f"wvn reads {_FORMAT!r} version {_VERSION}"
             )
+        cls._add_far_column(conn, path)
         store = cls(path, conn)
         durable = store.config().persistence.durable
         conn.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
         return store
+
+    @staticmethod
+    def _add_far_column(conn: sqlite3.Connection, path: Path) -> None:
+        """Give a store written before 2026-12-23 the ``far`` column of ``nodes`` (NULL: the
+        nodes' far ground unknown, every unsupervised segment a negative)."""
+        try:
+            columns = {r["name"] for r in conn.execute("PRAGMA table_info(nodes)")}
+            if "far" not in columns:
+                conn.execute("ALTER TABLE nodes ADD COLUMN far BLOB")
+        except sqlite3.Error as exc:
+            conn.close()
+            raise MissionStoreError(f"{path} is not a wvn mission store: {exc}") from exc
 
     def config(self) -> WVNConfig:
         """The configuration the mission runs with.
@@ -424,7 +443,7 @@ class MissionStore:
         db.execute("BEGIN IMMEDIATE")
         try:
             db.executemany(f"INSERT OR REPLACE INTO nodes ({_NODE_COLUMNS}) VALUES "
-                           f"({', '.join('?' * 14)})", rows)  # fmt: skip
+                           f"({', '.join('?' * 15)})", rows)  # fmt: skip
             db.executemany("DELETE FROM nodes WHERE id = ?", [(nid,) for nid in removed])
             db.execute("DELETE FROM relabel")
             db.executemany("INSERT INTO relabel VALUES (?, ?, ?)", relabel)

@@ -38,6 +38,7 @@ from wvn.learning import Batch, Learner, StepResult
 from wvn.learning.checkpoint import load_checkpoint, save_checkpoint
 from wvn.learning.threshold import calibration_mask
 from wvn.supervision import TraversabilityScorer, footprint_track, segment_labels
+from wvn.supervision.reach import far_ground_segments, ground_distance
 from wvn.supervision.reprojection import AuxiliaryImage, update_auxiliary_images
 from wvn.supervision.volume import VolumeLabels, depth_points
 
@@ -126,6 +127,7 @@ class WVNPipeline:
         self.mission_graph = MissionGraph(self.cfg.graph)
         self.learner = Learner(self.cfg, self.extractor.feature_dim, self._batch_source)
         self._next_id = 0
+        self._ground: tuple[bytes, NDArray[np.float64]] | None = None  # (camera key, distances)
         self._clock = _Clock(self.cfg.limits.max_time_jump)
         self.track_restarts = 0
         """Footprint tracks restarted by a pose jump beyond ``limits.max_pose_jump``."""
@@ -426,7 +428,16 @@ class WVNPipeline:
         if fraction > 0:
             masks = [calibration_mask(n.id, len(n.labels), fraction) for n in nodes]
             held_out = np.concatenate(masks)
-        return Batch(features=self.extractor.normalize(feats), labels=labels, held_out=held_out)
+        ignored = None
+        known = any(n.far_ground is not None for n in nodes)
+        if self.cfg.learning.far_ground == "ignored" and known:
+            ignored = np.concatenate([_far_or_none(n) for n in nodes])
+        return Batch(
+            features=self.extractor.normalize(feats),
+            labels=labels,
+            held_out=held_out,
+            ignored=ignored,
+        )
 
     # ------------------------------------------------------------------ graphs
     def _make_node(
@@ -452,7 +463,26 @@ class WVNPipeline:
             features=ex.features.half(),
             labels=labels if labels is not None else np.zeros(ex.n_segments, dtype=np.float32),
             image=self._encode_image(ex.image) if keep else None,
+            far_ground=self._far_ground(ex, camera),
         )
+
+    def _far_ground(
+        self, ex: ExtractedFeatures, camera: CameraInfo | None
+    ) -> NDArray[np.bool_] | None:
+        """The segments of ``ex`` that are ground beyond the footprints' reach
+        (:mod:`wvn.supervision.reach`); ``None`` without a camera."""
+        if camera is None:
+            return None
+        seg = ex.segments.numpy()
+        key = b"".join(
+            (camera.K.tobytes(), camera.T_base_cam.tobytes(), np.array(seg.shape).tobytes())
+        )
+        if self._ground is None or self._ground[0] != key:  # one camera: computed once
+            distance = ground_distance(
+                camera.K, camera.T_base_cam, self.cfg.robot.base_to_ground, seg.shape
+            )
+            self._ground = (key, distance)
+        return far_ground_segments(seg, self._ground[1], self.reproject_range, ex.n_segments)
 
     def _encode_image(self, rgb: NDArray[np.uint8]) -> bytes:
         quality = [cv2.IMWRITE_JPEG_QUALITY, self.cfg.graph.jpeg_quality]
@@ -969,6 +999,11 @@ def _check_time(t: object) -> float:
     if not np.isfinite(tf):
         raise InputError(f"timestamp must be finite, got {t}")
     return tf
+
+
+def _far_or_none(node: MissionNode) -> NDArray[np.bool_]:
+    """``node.far_ground``, or no segment far where it is unknown."""
+    return node.far_ground if node.far_ground is not None else np.zeros(len(node.labels), bool)
 
 
 class _Clock:

@@ -63,6 +63,26 @@ def test_swept_volume_nodes_resume_with_their_state(tmp_path: Path) -> None:
         np.testing.assert_array_equal(got.values, st.values)
 
 
+def test_far_ground_resumes_and_stores_without_it_open(tmp_path: Path) -> None:
+    a = persisted(tmp_path)
+    far = {n.id: n.far_ground for n in a.mission_graph.nodes()}
+    assert all(f is not None for f in far.values()) and any(f.any() for f in far.values())
+    b = WVNPipeline.resume(tmp_path / "m", auto=False)
+    for n in b.mission_graph.nodes():
+        np.testing.assert_array_equal(n.far_ground, far[n.id])
+    # a store written before the column existed: its nodes resume with the far ground unknown
+    c = trained(config())
+    for n in c.mission_graph.nodes():
+        n.far_ground = None
+    c.persist(tmp_path / "old", auto=False)
+    c.snapshot(mission_t=3.0)
+    with sqlite3.connect(tmp_path / "old" / STORE_NAME) as db:
+        db.execute("ALTER TABLE nodes DROP COLUMN far")
+    d = WVNPipeline.resume(tmp_path / "old", auto=False)
+    assert len(d.mission_graph) == len(c.mission_graph) > 0
+    assert all(n.far_ground is None for n in d.mission_graph.nodes())
+
+
 def test_auxiliary_image_arrays_round_trip_bit_for_bit() -> None:
     pipe = trained()
     states = [s for s in pipe.mission_graph.relabel_states().values()]

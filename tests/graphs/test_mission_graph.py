@@ -256,6 +256,7 @@ def test_state_dict_round_trip_weights_only() -> None:
     jpeg = _jpeg(24, 24)
     for i in range(5):
         g.add(_node(i, 0.2 * i, image=jpeg, labels=np.array([0, 0, i / 10, 0], np.float32)))
+        g.nodes()[-1].far_ground = np.array([i % 2 == 0, True, False, False]) if i < 4 else None
     g.freeze(g.nodes()[0])
     buf = io.BytesIO()
     torch.save(g.state_dict(), buf)
@@ -269,6 +270,9 @@ def test_state_dict_round_trip_weights_only() -> None:
         np.testing.assert_array_equal(a.T_world_cam, b.T_world_cam)
         np.testing.assert_array_equal(a.labels, b.labels)
         assert torch.equal(a.features, b.features)
+        assert (a.far_ground is None) == (b.far_ground is None)
+        if a.far_ground is not None:
+            np.testing.assert_array_equal(a.far_ground, b.far_ground)
         if a.segments is not None:
             assert b.segments is not None
             np.testing.assert_array_equal(a.segments, b.segments)
@@ -279,3 +283,7 @@ def test_state_dict_round_trip_weights_only() -> None:
     with pytest.raises(InputError, match="malformed mission graph state"):
         h.load_state_dict({"version": 1, "nodes": [{"id": 1}]})
     assert len(h) == 5  # unchanged after the failed loads
+    for d in state["nodes"]:
+        del d["far_ground"]  # as written before 2026-12-23
+    h.load_state_dict(state)
+    assert all(n.far_ground is None for n in h.nodes())

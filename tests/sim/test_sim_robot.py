@@ -74,8 +74,8 @@ def test_mud_slows_the_robot_hard(sim: Simulator) -> None:
     inside = rows[:, 3] == TerrainClass.MUD
     assert inside.sum() > 10
     settled = rows[inside][5:]
-    assert settled[:, 1].max() < 0.3
-    assert settled[-1, 2] < 0.5
+    assert settled[:, 1].max() < 0.15  # held near 0.08 m/s under a 1 m/s command
+    assert settled[-1, 2] < 0.1  # Eq. 1-2: the score labels it untraversable
 
 
 def test_yaw_rate_and_lateral_commands_are_tracked_in_the_base_frame(sim: Simulator) -> None:

@@ -211,7 +211,13 @@ def test_pipeline_labels_equal_the_full_recomputation(overlap: str, monkeypatch:
     cfg = load_config_dict(
         {
             "backbone": {"name": "classical", "input_size": [H, W]},
-            "graph": {"n_sup": 12, "d_sup": 0.1, "d_mis": 0.2, "overlap": overlap},
+            "graph": {
+                "n_sup": 12,
+                "d_sup": 0.1,
+                "d_mis": 0.2,
+                "overlap": overlap,
+                "reproject_range": None,  # n_sup * d_sup = 1.2 m: nodes freeze on the walk
+            },
             "robot": {"length": 0.6, "width": 0.4},
         }
     )

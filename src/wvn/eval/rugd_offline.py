@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +59,11 @@ def best_horizon_row(gts: list[NDArray[np.bool_]], valids: list[NDArray[np.bool_
     return float(fractions[int(np.argmax(scores))])
 
 
+def _mean(values: Iterable[float]) -> float:
+    """Mean of per-frame scores."""
+    return statistics.fmean(values)
+
+
 def run_rugd_offline(
     root: str | Path,
     cfg: WVNConfig | None = None,
@@ -79,7 +86,7 @@ def run_rugd_offline(
         train_valid.append(valid_mask(sample.class_ids))
     history = pipe.train(steps)
     horizon = best_horizon_row(train_gt, train_valid)
-    per_frame = []
+    per_frame: list[dict[str, Any]] = []
     lower_scores, lower_labels = [], []
     for name in TEST_FRAMES:
         sample = ds[name]
@@ -113,14 +120,10 @@ def run_rugd_offline(
         "input_size": list(cfg.backbone.input_size),
         "steps": len(history),
         "threshold": float(pipe.learner.threshold),
-        "pixel_accuracy": float(np.mean([f["pixel_accuracy"] for f in per_frame])),
-        "pixel_accuracy_lower_half": float(
-            np.mean([f["pixel_accuracy_lower_half"] for f in per_frame])
-        ),
+        "pixel_accuracy": _mean(f["pixel_accuracy"] for f in per_frame),
+        "pixel_accuracy_lower_half": _mean(f["pixel_accuracy_lower_half"] for f in per_frame),
         "auroc_lower_half": auroc(np.concatenate(lower_scores), np.concatenate(lower_labels)),
-        "horizon_baseline_accuracy": float(
-            np.mean([f["horizon_baseline_accuracy"] for f in per_frame])
-        ),
+        "horizon_baseline_accuracy": _mean(f["horizon_baseline_accuracy"] for f in per_frame),
         "horizon_row_fraction": horizon,
         "frames": per_frame,
         "seconds": time.perf_counter() - t0,

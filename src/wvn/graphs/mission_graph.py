@@ -105,6 +105,8 @@ class MissionNode:
         labels: ``(n,)`` float32 supervision ``tau_n`` in ``[0, 1]`` (0: untouched).
         image: JPEG bytes of the image (a thumbnail once frozen), or ``None``.
         supervised: whether any label is nonzero (derived from ``labels``; valid for training).
+        far_ground: ``(n,)`` bool, the segments of ground beyond the footprints' reach
+            (:mod:`wvn.supervision.reach`), or ``None`` when unknown (no camera geometry).
     """
 
     id: int
@@ -117,6 +119,7 @@ class MissionNode:
     labels: NDArray[np.float32]
     image: bytes | None = None
     supervised: bool = False
+    far_ground: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         self.id = int(self.id)
@@ -139,6 +142,14 @@ class MissionNode:
         if self.image is not None:
             self.image = bytes(self.image)
         self.supervised = bool(np.any(self.labels != 0))
+        if self.far_ground is not None:
+            far = np.asarray(self.far_ground)
+            if far.shape != (n,) or far.dtype != np.bool_:
+                raise InputError(
+                    f"far_ground must be a ({n},) bool array (one per segment), got "
+                    f"{far.dtype} {far.shape}"
+                )
+            self.far_ground = np.array(far)
 
     @property
     def frozen(self) -> bool:
@@ -153,6 +164,7 @@ class MissionNode:
     def payload_bytes(self) -> int:
         """Bytes held by the node's arrays, tensors and image."""
         total = self.features.numel() * self.features.element_size() + self.labels.nbytes
+        total += self.far_ground.nbytes if self.far_ground is not None else 0
         total += self.T_world_base.nbytes + self.T_world_cam.nbytes + self.K.nbytes
         if self.segments is not None:
             total += self.segments.nbytes
@@ -508,6 +520,9 @@ class MissionGraph:
                     else torch.from_numpy(n.segments.astype(np.int32)),
                     "features": n.features.clone(),
                     "labels": torch.from_numpy(n.labels.copy()),
+                    "far_ground": None
+                    if n.far_ground is None
+                    else torch.from_numpy(n.far_ground.copy()),
                     "image": None
                     if n.image is None
                     else torch.frombuffer(bytearray(n.image), dtype=torch.uint8),
@@ -532,6 +547,7 @@ class MissionGraph:
             for d in state["nodes"]:
                 seg = d["segments"]
                 img = d["image"]
+                far = d.get("far_ground")  # absent in states written before 2026-12-23
                 built.append(
                     MissionNode(
                         id=int(d["id"]),
@@ -543,6 +559,7 @@ class MissionGraph:
                         features=d["features"],
                         labels=d["labels"].numpy(),
                         image=None if img is None else img.numpy().tobytes(),
+                        far_ground=None if far is None else far.numpy(),
                     )
                 )
         except (KeyError, TypeError, AttributeError) as exc:

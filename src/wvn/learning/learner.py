@@ -106,6 +106,9 @@ class Batch:
     held_out: np.ndarray | Tensor | None = None
     """``(N,)`` bool: segments kept out of the update and used only to read the threshold off
     (``learning.calibration_fraction``); ``None``: every segment trains."""
+    ignored: np.ndarray | Tensor | None = None
+    """``(N,)`` bool: unsupervised segments without weight in ``L_trav`` (ground beyond the
+    footprints' reach, ``learning.far_ground``); ``None``: none. Supervised ones always count."""
 
 
 BatchSource = Callable[[int, np.random.Generator], Batch | None]
@@ -164,14 +167,16 @@ class _Snapshot:
     step: int
 
 
-def _held_out_mask(mask: np.ndarray | Tensor | None, n: int, device: torch.device) -> Tensor | None:
-    """``Batch.held_out`` as an ``(n,)`` bool tensor, ``None`` when absent or empty."""
+def _batch_mask(
+    mask: np.ndarray | Tensor | None, n: int, device: torch.device, name: str = "held_out"
+) -> Tensor | None:
+    """``Batch.<name>`` as an ``(n,)`` bool tensor, ``None`` when absent or empty."""
     if mask is None:
         return None
     m = torch.as_tensor(mask).to(device)
     if m.shape != (n,) or m.dtype != torch.bool:
         raise InputError(
-            f"Batch.held_out must be a ({n},) bool array, got {tuple(m.shape)} {m.dtype}"
+            f"Batch.{name} must be a ({n},) bool array, got {tuple(m.shape)} {m.dtype}"
         )
     return m if bool(m.any()) else None
 
@@ -323,10 +328,12 @@ class Learner:
         # One reduction instead of an elementwise test: any NaN or inf makes the sum non-finite.
         if not bool(torch.isfinite(x.sum() + y.sum())):
             raise InputError("Batch.features and Batch.labels must be finite, got NaN or inf")
-        held_out = _held_out_mask(batch.held_out, y.shape[0], self.device)
+        held_out = _batch_mask(batch.held_out, y.shape[0], self.device)
+        ignored = _batch_mask(batch.ignored, y.shape[0], self.device, "ignored")
         calibration = (x[held_out], y[held_out]) if held_out is not None else None
         if held_out is not None:
             x, y = x[~held_out], y[~held_out]
+            ignored = ignored[~held_out] if ignored is not None else None
         positive = y != 0
         n_pos = int(positive.sum())
         if n_pos == 0:
@@ -350,7 +357,9 @@ class Learner:
             conf = self.confidence.update(clean_reco, reconstructed)
             w_trav = 0.0 if lc.objective == "anomaly" else lc.w_trav
             w_reco = lc.w_reco
-        terms = total_loss(trav, reco_seg, y, conf, w_trav, w_reco, sup_weight, reconstructed)
+        terms = total_loss(
+            trav, reco_seg, y, conf, w_trav, w_reco, sup_weight, reconstructed, ignored
+        )
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         self.optimizer.step()

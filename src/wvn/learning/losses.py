@@ -70,7 +70,11 @@ def _check_vectors(**named: Tensor) -> int:
 
 
 def traversability_loss(
-    pred: Tensor, target: Tensor, confidence: Tensor, supervised_weight: Tensor | None = None
+    pred: Tensor,
+    target: Tensor,
+    confidence: Tensor,
+    supervised_weight: Tensor | None = None,
+    ignored: Tensor | None = None,
 ) -> Tensor:
     """Confidence-weighted MSE of the predicted traversability (paper III-D.2).
 
@@ -80,13 +84,21 @@ def traversability_loss(
         confidence: ``(N,)`` confidence ``c`` in ``[0, 1]`` (used without gradient).
         supervised_weight: ``(N,)`` weight of each supervised segment's term; ``None``: 1, as in
             the paper (entries of unsupervised segments are ignored).
+        ignored: ``(N,)`` bool, unsupervised segments given weight 0 (``learning.far_ground``);
+            ``None``: none. Entries of supervised segments are ignored.
 
     Returns:
-        Scalar ``1/N [sum_{y=0} (1 - c) pred^2 + sum_{y!=0} w (pred - y)^2]``.
+        Scalar ``1/N [sum_{y=0} (1 - c) pred^2 + sum_{y!=0} w (pred - y)^2]`` (the first sum
+        without the ``ignored`` segments; ``N`` still counts them).
     """
     n = _check_vectors(pred=pred, target=target, confidence=confidence)
     sup = torch.ones_like(pred) if supervised_weight is None else supervised_weight.detach()
-    weight = torch.where(target != 0, sup, 1.0 - confidence.detach())
+    negative = 1.0 - confidence.detach()
+    if ignored is not None:
+        if ignored.shape != pred.shape or ignored.dtype != torch.bool:
+            raise InputError(f"ignored must be a ({n},) bool tensor, got {tuple(ignored.shape)}")
+        negative = torch.where(ignored, 0.0, negative)
+    weight = torch.where(target != 0, sup, negative)
     return (weight * (pred - target) ** 2).sum() / n
 
 
@@ -99,6 +111,7 @@ def total_loss(
     w_reco: float,
     supervised_weight: Tensor | None = None,
     reconstructed: Tensor | None = None,
+    ignored: Tensor | None = None,
 ) -> LossTerms:
     """``w_trav L_trav + w_reco L_reco`` of one batch.
 
@@ -112,6 +125,7 @@ def total_loss(
         supervised_weight: see :func:`traversability_loss`.
         reconstructed: ``(N,)`` bool, the segments ``L_reco`` averages over; ``None``: the
             supervised ones (``labels != 0``), as in the paper.
+        ignored: see :func:`traversability_loss`.
 
     Returns:
         The three scalars; ``reco`` is 0 when no segment is reconstructed.
@@ -119,7 +133,7 @@ def total_loss(
     _check_vectors(
         traversability=traversability, reco_loss=reco_loss, labels=labels, confidence=confidence
     )
-    trav = traversability_loss(traversability, labels, confidence, supervised_weight)
+    trav = traversability_loss(traversability, labels, confidence, supervised_weight, ignored)
     positive = labels != 0 if reconstructed is None else reconstructed
     reco = reco_loss[positive].sum() / max(int(positive.sum()), 1)
     return LossTerms(total=w_trav * trav + w_reco * reco, trav=trav, reco=reco)

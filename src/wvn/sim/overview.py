@@ -42,7 +42,9 @@ def ground_image(world: World, size: int) -> NDArray[np.uint8]:
     for cls, rgb in _colours().items():
         colours[cls] = rgb
     classes = cv2.resize(world.layout.class_map, (size, size), interpolation=cv2.INTER_NEAREST)
-    return np.ascontiguousarray((np.flipud(colours[classes]) * 255).astype(np.uint8))
+    return np.ascontiguousarray(
+        (np.flipud(colours[np.asarray(classes, dtype=np.intp)]) * 255).astype(np.uint8)
+    )
 
 
 def world_map(
