@@ -387,12 +387,13 @@ class LearningConfig:
     """Negatives of the ``midpoint`` rule (also inside ``lower``): ``all`` segments that are not
     positives, or ``unconfident``: each unsupervised segment weighted by ``1 - confidence``, as
     the traversability loss weighs it (slowed supervised segments with weight 1)."""
-    pu_fraction: float = 0.425
+    pu_fraction: float = 0.36
     """The ``pu`` rule (also inside ``lower``) calls a segment traversable when its score is at
     least this fraction of the supervised positives' mean score, i.e. when its estimated
     probability of being traversable is at least this (0.5: Elkan and Noto's rule, which errs
     high because training lifts the positives' own scores above unseen traversable ground's).
-    0.425 since the operator's glances show the mud up close (docs/QUALITY.md, "Glances")."""
+    0.425 since the operator's glances show the mud up close (docs/QUALITY.md, "Glances"); 0.36
+    since mud stalls the robot and far ground is no negative (docs/QUALITY.md, "Far ground")."""
     threshold_momentum: float = 0.9
     """Each new threshold is blended with the last in log-odds, ``m old + (1 - m) new`` (the first
     is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""
