@@ -459,3 +459,32 @@ def test_held_out_mask_is_checked() -> None:
 
     with pytest.raises(InputError, match="held_out"):
         Learner(cfg_with(), E, bad).step()
+
+
+def test_ignored_segments_are_not_pulled_down_and_the_mask_is_checked() -> None:
+    """``Batch.ignored`` (far ground): the unsupervised segments it marks are not regressed to 0,
+    so after the same steps they score higher than when they count as negatives."""
+
+    def source(ignore: bool) -> Callable[[int, np.random.Generator], Batch]:
+        def draw(k: int, rng: np.random.Generator) -> Batch:
+            b = two_clusters(k, rng)
+            ignored = np.tile(np.r_[np.zeros(30, bool), np.ones(70, bool)], k)  # the far cluster
+            return Batch(b.features, b.labels, ignored=ignored if ignore else None)
+
+        return draw
+
+    scores = []
+    for ignore in (False, True):
+        learner = Learner(cfg_with(dropout=0.0), E, source(ignore))
+        for _ in range(150):
+            learner.step()
+        far = cluster(OTHER, 200, np.random.default_rng(9))
+        scores.append(float(learner.predict(torch.as_tensor(far)).traversability.mean()))
+    assert scores[1] > scores[0] + 0.05
+
+    def bad(k: int, rng: np.random.Generator) -> Batch:
+        b = two_clusters(k, rng)
+        return Batch(b.features, b.labels, ignored=np.zeros(3, dtype=bool))
+
+    with pytest.raises(InputError, match=r"Batch\.ignored"):
+        Learner(cfg_with(), E, bad).step()

@@ -42,16 +42,17 @@ __all__ = [
     "run_worlds",
 ]
 
-REPORT_SEEDS: tuple[int, ...] = (50, 51, 52, 53, 54)
+REPORT_SEEDS: tuple[int, ...] = (60, 61, 62, 63, 64)
 """Seeds the project's numbers are reported on, for every world; fixed (docs/QUALITY.md) before
-any was run, never used for a choice. The earlier lists, 10-14, 20-24, 30-34 and 40-44, were
-spent on 2026-12-15 and 2026-12-17 (three times)."""
+any was run, never used for a choice. The earlier lists, 10-14, 20-24, 30-34, 40-44 and 50-54,
+were spent on 2026-12-15, 2026-12-17 (three times) and 2026-12-23."""
 
 SPENT_SEEDS: tuple[int, ...] = (
     *(10, 11, 12, 13, 14),
     *(20, 21, 22, 23, 24),
     *(30, 31, 32, 33, 34),
     *(40, 41, 42, 43, 44),
+    *(50, 51, 52, 53, 54),
 )
 """Report seeds already run once: looked at, so no longer held out (neither tuning nor report)."""
 
