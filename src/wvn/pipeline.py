@@ -431,7 +431,7 @@ class WVNPipeline:
         ignored = None
         known = any(n.far_ground is not None for n in nodes)
         if self.cfg.learning.far_ground == "ignored" and known:
-            ignored = np.concatenate([_far_or_none(n) for n in nodes])
+            ignored = np.concatenate([_known_far_ground(n) for n in nodes])
         return Batch(
             features=self.extractor.normalize(feats),
             labels=labels,
@@ -1001,7 +1001,7 @@ def _check_time(t: object) -> float:
     return tf
 
 
-def _far_or_none(node: MissionNode) -> NDArray[np.bool_]:
+def _known_far_ground(node: MissionNode) -> NDArray[np.bool_]:
     """``node.far_ground``, or no segment far where it is unknown."""
     return node.far_ground if node.far_ground is not None else np.zeros(len(node.labels), bool)
 
