@@ -46,7 +46,8 @@ def config(**runtime: object) -> WVNConfig:
         {
             "backbone": {"name": "classical", "input_size": [H, W]},
             "segmentation": {"n_segments": 30},
-            "graph": {"n_sup": 30, "d_sup": 0.1, "d_mis": 0.2},
+            # reach n_sup * d_sup = 3 m (the paper's): the walk leaves nodes behind to freeze
+            "graph": {"n_sup": 30, "d_sup": 0.1, "d_mis": 0.2, "reproject_range": None},
             "runtime": dict(runtime),
         }
     )
