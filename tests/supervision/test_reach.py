@@ -3,6 +3,8 @@ the ground beyond it (``learning.far_ground``)."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -31,6 +33,14 @@ def test_ground_distance_is_where_each_ray_meets_the_plane() -> None:
         assert d[row, 0] > d[row, 30]  # off-centre rays travel farther
     assert np.all(np.isinf(d[:20]))  # the horizon is the middle row: above it, no ground
     assert np.all(np.diff(d[21:, 30]) < 0)  # nearer the lower it looks
+
+
+def test_a_ray_along_the_image_centre_gives_no_numerical_warning() -> None:
+    cam = _camera(41, 61)  # odd sizes: a pixel column and row on the optical axis
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = ground_distance(cam.K, cam.T_base_cam, 0.1, (41, 61))
+    assert np.isinf(d[20, 30]) and np.isfinite(d[40, 30])
 
 
 def test_a_camera_tilted_down_sees_ground_above_its_centre() -> None:

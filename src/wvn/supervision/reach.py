@@ -64,8 +64,9 @@ def ground_distance(
     down = d[..., 2] < -1e-9
     s = np.where(down, height / np.where(down, -d[..., 2], 1.0), np.inf)
     meets = down & (height > 0)
+    s = np.where(meets, s, 0.0)  # no inf * 0 below
     xy = T[:2, 3] + s[..., None] * d[..., :2]
-    return np.where(meets, np.linalg.norm(np.where(meets[..., None], xy, 0.0), axis=-1), np.inf)
+    return np.where(meets, np.linalg.norm(xy, axis=-1), np.inf)
 
 
 def far_ground_segments(
