@@ -31,6 +31,8 @@ def test_bad_value_is_named() -> None:
         load_config_dict({"learning": {"fpr": 1.5}})
     with pytest.raises(ConfigError, match=r"learning\.calibration_fraction"):
         load_config_dict({"learning": {"calibration_fraction": 0.9}})
+    with pytest.raises(ConfigError, match=r"graph\.min_coverage must lie in \[0, 1\)"):
+        load_config_dict({"graph": {"min_coverage": 1.0}})
     with pytest.raises(ConfigError, match=r"graph\.d_mis must be a number"):
         load_config_dict({"graph": {"d_mis": "far"}})
     with pytest.raises(ConfigError, match=r"backbone\.name must be one of"):

@@ -291,6 +291,12 @@ class GraphConfig:
     overlap: Literal["min", "max", "last"] = "min"
     """How overlapping footprints combine in the auxiliary image ``S``: ``min`` (pessimistic, as the
     reference's ``fmin`` of footprint masks), ``max``, or ``last`` (newer footprints overwrite)."""
+    min_coverage: float = 0.0
+    """Online labelling: a segment takes the footprints' (or swept volume's) score only when they
+    cover at least this share of its pixels (points); a segment they touch less keeps what it had
+    (unsupervised at first). 0: any touched pixel labels the segment, as in the paper. Keeps a
+    footprint on dry ground beside a mud patch from labelling the patch's edge segments. The
+    offline path (``add_labelled_image``) always uses any pixel."""
     max_mission_nodes: int | None = 36000
     """Upper bound on stored mission nodes: beyond it the oldest frozen node (one that can no
     longer be relabelled) is evicted, else the oldest. 36000 is 2 hours at 1 m/s with
@@ -316,6 +322,8 @@ class GraphConfig:
             raise ConfigError(
                 f"graph.max_mission_nodes must be >= 1 or None, got {self.max_mission_nodes}"
             )
+        if not 0.0 <= self.min_coverage < 1.0:
+            raise ConfigError(f"graph.min_coverage must lie in [0, 1), got {self.min_coverage}")
         if self.reproject_range is not None and not self.reproject_range > 0:
             raise ConfigError(
                 f"graph.reproject_range must be > 0 or None, got {self.reproject_range}"

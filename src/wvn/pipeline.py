@@ -656,7 +656,9 @@ class WVNPipeline:
                 self._yield_to_inference()
             # segments the current track no longer reaches keep what an earlier track gave them
             # (on a curved path the oldest footprints in front of a node leave the ring buffer)
-            labels, hit = aux.segment_labels(seg, node.features.shape[0])
+            labels, hit = aux.segment_labels(
+                seg, node.features.shape[0], self.cfg.graph.min_coverage
+            )
             if not hit.any():
                 continue
             self.mission_graph.update_labels(
@@ -684,7 +686,9 @@ class WVNPipeline:
             seg = node.segments
             if seg is None:
                 continue
-            labels, hit = volume.segment_labels(seg, node.features.shape[0])
+            labels, hit = volume.segment_labels(
+                seg, node.features.shape[0], self.cfg.graph.min_coverage
+            )
             if hit.any():
                 self.mission_graph.update_labels(
                     node, np.where(hit, labels, node.labels).astype(np.float32)

@@ -141,6 +141,29 @@ def test_batch_of_views_equals_each_alone_and_labels_equal_segment_labels() -> N
     assert update_auxiliary_images([], [], []) == []
 
 
+def test_min_coverage_leaves_segments_touched_at_their_edge_unlabelled() -> None:
+    """A footprint straddling two segments labels the one it covers mostly, not the other."""
+    polygons, _ = track_at(walk(2, 40))[20]
+    aux = AuxiliaryImage(CAMERA.K, pose(0.0) @ T_BASE_CAM, H, W)
+    aux.update(polygons, np.full(len(polygons), 0.8))
+    touched = aux.touched
+    rows, cols = np.flatnonzero(touched.any(axis=1)), np.flatnonzero(touched.any(axis=0))
+    # segment 0: the touched pixels; 2: a block of the rows they span that reaches 2 columns into
+    # the footprint's left edge; 1: everything else
+    seg = np.where(touched, 0, 1)
+    seg[rows[0] : rows[-1] + 1, max(cols[0] - 20, 0) : cols[0] + 2] = 2
+    share = np.bincount(seg[touched], minlength=3) / np.bincount(seg.ravel(), minlength=3)
+    assert share[0] > 0.5 and 0.0 < share[2] < 0.25 and share[1] == 0.0
+    labels, hit = aux.segment_labels(seg, 3)
+    assert hit.tolist() == [True, False, True]
+    labels, hit = aux.segment_labels(seg, 3, min_coverage=0.3)
+    assert hit.tolist() == [True, False, False]
+    assert labels[0] == pytest.approx(0.8) and labels[2] == 0.0
+    seg[0, 0] = 0  # one untouched pixel: segment 0 is no longer covered wholly
+    labels, hit = aux.segment_labels(seg, 3, min_coverage=1.0 - 0.5 / (seg == 0).sum())
+    assert not hit.any() and not labels.any()
+
+
 def test_auxiliary_image_errors() -> None:
     T = pose(0.0) @ T_BASE_CAM
     with pytest.raises(InputError, match="overlap must be"):

@@ -127,6 +127,31 @@ def labelled_pixels(depth: np.ndarray) -> np.ndarray:
     return hit.reshape(H, W)
 
 
+def test_min_coverage_needs_that_share_of_a_segments_points_in_the_volume() -> None:
+    T_wc = camera_pose()
+    pts, rows, cols = depth_points(ground_depth(T_wc), K, T_wc, stride=1)
+    vol = VolumeLabels(pts, rows, cols)
+    vol.update(*track(), ROBOT)
+    inside = labelled_pixels(ground_depth(T_wc))
+    # segment 0: the labelled pixels and as many other ground pixels; segment 1: the labelled
+    # pixels' top row and the rest of the image (a sliver of it inside the volume)
+    seg = np.ones((H, W), np.int64)
+    r, c = np.nonzero(inside)
+    seg[inside] = 0
+    top = r == r.min()
+    seg[r[top], c[top]] = 1
+    has_point = np.zeros((H, W), bool)
+    has_point[rows, cols] = True
+    others = np.flatnonzero((has_point & ~inside).ravel())[: int(inside.sum())]
+    seg.ravel()[others] = 0
+    labels, hit = vol.segment_labels(seg, 2)
+    assert hit.tolist() == [True, True]
+    labels, hit = vol.segment_labels(seg, 2, min_coverage=0.4)
+    assert hit.tolist() == [True, False] and labels[0] == pytest.approx(0.95) and labels[1] == 0
+    _, hit = vol.segment_labels(seg, 2, min_coverage=0.6)
+    assert not hit.any()
+
+
 def test_volume_labels_the_track_on_open_ground_like_the_footprint() -> None:
     T_wc = camera_pose()
     hit = labelled_pixels(ground_depth(T_wc))

@@ -472,15 +472,17 @@ class AuxiliaryImage:
         return update_auxiliary_images([self], [polygons_world], [scores])[0]
 
     def segment_labels(
-        self, segments: NDArray[np.integer], n_segments: int
+        self, segments: NDArray[np.integer], n_segments: int, min_coverage: float = 0.0
     ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
         """:func:`segment_labels` of ``S`` (the same numbers), and which segments it touches.
 
         Args:
             segments: ``(H, W)`` segment ids in ``[0, n_segments)`` (not checked).
+            min_coverage: a segment counts as touched only when the track covers at least this
+                share of its pixels (``graph.min_coverage``); 0: any pixel.
 
         Returns:
-            labels ``(n,)`` float32 and ``hit`` ``(n,)`` bool.
+            labels ``(n,)`` float32 (0 where not touched) and ``hit`` ``(n,)`` bool.
         """
         r0, r1, c0, c1 = self._box
         values = self._values[r0:r1, c0:c1]
@@ -488,8 +490,9 @@ class AuxiliaryImage:
         ids = segments[r0:r1, c0:c1][m]
         sums = np.bincount(ids, weights=values[m], minlength=n_segments)
         counts = np.bincount(ids, minlength=n_segments)
-        labels = np.divide(sums, counts, out=np.zeros(n_segments), where=counts > 0)
-        return labels.astype(np.float32), counts > 0
+        hit = _covered(counts, segments, n_segments, min_coverage)
+        labels = np.divide(sums, counts, out=np.zeros(n_segments), where=hit)
+        return labels.astype(np.float32), hit
 
     def _plan(self, polygons_world: ArrayLike, scores: ArrayLike) -> _Plan:
         polys, tau = _check_track(polygons_world, scores)
@@ -589,6 +592,18 @@ def update_auxiliary_images(
         img._fill(plan, pixels[start : start + n])
         start += n
     return sizes
+
+
+def _covered(
+    counts: NDArray[np.intp], segments: NDArray[np.integer], n_segments: int, min_coverage: float
+) -> NDArray[np.bool_]:
+    """Which segments have ``counts`` (touched pixels or points) > 0 and at least
+    ``min_coverage`` of their ``segments`` pixels touched."""
+    hit = counts > 0
+    if min_coverage > 0.0:
+        area = np.bincount(segments.ravel(), minlength=n_segments)
+        hit &= counts >= min_coverage * area
+    return hit
 
 
 def segment_labels(

@@ -199,16 +199,23 @@ class VolumeLabels:
         np.minimum(self.values, new, out=self.values)
 
     def segment_labels(
-        self, segments: NDArray[np.integer], n_segments: int
+        self, segments: NDArray[np.integer], n_segments: int, min_coverage: float = 0.0
     ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
         """Mean score over each segment's points inside the volume, and which segments have any.
 
         Args:
             segments: ``(H, W)`` segment ids in ``[0, n_segments)`` of the node's image.
+            min_coverage: a segment counts only when at least this share of its depth points lies
+                in the volume (``graph.min_coverage``); 0: any point.
         """
         m = np.isfinite(self.values)
         ids = segments[self.rows[m], self.cols[m]].astype(np.int64)
         sums = np.bincount(ids, weights=self.values[m], minlength=n_segments)
         counts = np.bincount(ids, minlength=n_segments)
-        labels = np.divide(sums, counts, out=np.zeros(n_segments), where=counts > 0)
-        return labels.astype(np.float32), counts > 0
+        hit = counts > 0
+        if min_coverage > 0.0:
+            own = segments[self.rows, self.cols].astype(np.int64)
+            points = np.bincount(own, minlength=n_segments)
+            hit &= counts >= min_coverage * points
+        labels = np.divide(sums, counts, out=np.zeros(n_segments), where=hit)
+        return labels.astype(np.float32), hit
