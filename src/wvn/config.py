@@ -482,9 +482,14 @@ class TopicsConfig:
     camera_frame: str = "camera"
     """Frame id of the camera optical frame."""
     tf_static: str = "/tf_static"
-    """Reserved for tf2_msgs/TFMessage static transforms (``base_frame`` -> ``camera_frame``); not
-    read yet: no tf2_msgs wheel installs here, so the extrinsics come from ``camera.T_base_cams``
-    (docs/ROS2.md)."""
+    """Logs (``wvn run``, ``wvn record``): tf2_msgs/TFMessage static transforms, the one
+    ``base_frame`` -> ``camera_frame`` giving the camera extrinsic. The ROS node reads
+    ``static_transforms`` instead (no tf2_msgs wheel installs here: docs/ROS2.md)."""
+    static_transforms: str = "/wvn/static_transforms"
+    """ROS node input: geometry_msgs/TransformStamped, one static transform per message
+    (``header.frame_id`` -> ``child_frame_id``; reliable, transient local, as tf2 latches
+    ``/tf_static``). Chained from ``base_frame`` to a camera's optical frame, they replace that
+    camera's configured extrinsic (empty: not subscribed)."""
     world_frame: str = "world"
     """Frame id of the fixed frame the odometry pose is expressed in."""
     traversability: str = "/wvn/traversability"
@@ -505,6 +510,10 @@ class TopicsConfig:
     ``camera_info`` and the outputs above). Camera ``NS`` reads ``NS/image``,
     ``NS/image/compressed``, ``NS/camera_info`` and writes ``NS/traversability``,
     ``NS/confidence``, ``NS/traversable``, ``NS/overlay``."""
+    camera_frames: tuple[str, ...] = ()
+    """ROS node: optical frame id of each camera of ``cameras``, as ``static_transforms`` names
+    it (empty: ``camera_frame`` for the one camera; with ``cameras``, ``NS/camera_frame`` for
+    namespace ``/NS``, e.g. ``front/camera``)."""
     supervision_path: str = "/wvn/supervision_graph"
     """ROS node output: nav_msgs/Path of the supervision graph's nodes (``world_frame``)."""
     mission_path: str = "/wvn/mission_graph"

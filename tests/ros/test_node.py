@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ pytest.importorskip("diagnostic_msgs.msg", reason="ROS 2 wheels absent: pip inst
 
 import cv2  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import TwistStamped  # noqa: E402
+from geometry_msgs.msg import TransformStamped, TwistStamped  # noqa: E402
 from nav_msgs.msg import OccupancyGrid, Odometry  # noqa: E402
 from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -41,7 +42,7 @@ from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 from wvn import CameraInfo  # noqa: E402
 from wvn.errors import ConfigError  # noqa: E402
 from wvn.ros.convert import image_array  # noqa: E402
-from wvn.ros.node import WVNNode, camera_topics  # noqa: E402
+from wvn.ros.node import STATIC_TRANSFORM_QOS, WVNNode, camera_topics  # noqa: E402
 
 H, W = 48, 64
 T_BASE_CAM = np.array(
@@ -100,7 +101,7 @@ def private_topics(prefix: str) -> dict[str, Any]:
     robot's messages nor speak on its topics (an idle node's queues fill up and are read later)."""
     names = ("image", "compressed_image", "camera_info", "odometry", "command", "traversability",
              "confidence", "mask", "overlay", "score", "supervision_path", "mission_path",
-             "footprints", "local_map", "diagnostics")  # fmt: skip
+             "footprints", "local_map", "diagnostics", "static_transforms")  # fmt: skip
     return {name: f"{prefix}/{name}" for name in names}
 
 
@@ -118,12 +119,29 @@ def image_msg(t: float, rgb: np.ndarray, encoding: str = "rgb8") -> Image:
     )
 
 
+@dataclass
+class Walked:
+    """The shared robot's outputs and counters right after the module's walk, for the tests
+    that check the walk itself in whatever order the tests run."""
+
+    out: dict[str, list[Any]]
+    images_processed: int
+    odometry_processed: int
+    dropped: dict[str, int]
+    mission_nodes: int
+
+
 class Robot:
     """The test side: publishes sensor data to a :class:`WVNNode` and records its outputs."""
+
+    walked: Walked
+    """Set by the ``robot`` fixture after its walk."""
 
     def __init__(self, context: Any, node: WVNNode, name: str) -> None:
         self.wvn = node
         self.closed = False
+        self.last_step = -1
+        """Newest step index (stamp ``i / RATE``) published or reserved with :meth:`later`."""
         self.node = Node(name, context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -138,6 +156,7 @@ class Robot:
         self.pub_image, self.pub_info = self.pub_images[0], self.pub_infos[0]
         self.pub_odom = create(Odometry, topics.odometry, qos)
         self.pub_cmd = create(TwistStamped, topics.command, qos)
+        self.pub_tf = create(TransformStamped, topics.static_transforms, STATIC_TRANSFORM_QOS)
         self.cam_out: list[dict[str, list[Any]]] = []
         for c in cams:
             out: dict[str, list[Any]] = {"trav": [], "conf": [], "mask": [], "overlay": []}
@@ -165,6 +184,7 @@ class Robot:
             *self.pub_infos,
             self.pub_odom,
             self.pub_cmd,
+            self.pub_tf,
         )
         outputs = [p for c in self.wvn.cameras for p in c.publishers.values()]
         outputs += [self.wvn.pub_score, self.wvn.pub_diagnostics, self.wvn.pub_map]
@@ -183,7 +203,15 @@ class Robot:
                 raise AssertionError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.01)
 
+    def later(self, n: int = 1) -> int:
+        """The first of ``n`` step indices after every stamp published so far, reserved: a test
+        on a shared node stamps its messages after those of the tests before it, whatever their
+        order (the node drops stamps that go back in time)."""
+        self.last_step += n
+        return self.last_step - n + 1
+
     def publish_odometry(self, t: float, x: float) -> None:
+        self.last_step = max(self.last_step, round(t * RATE))
         cmd = TwistStamped(header=header(t, "base"))
         cmd.twist.linear.x = SPEED
         self.pub_cmd.publish(cmd)
@@ -271,17 +299,40 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 @pytest.fixture(scope="module")
 def robot(context: Any, files: tuple[Path, Path]) -> Iterator[Robot]:
+    """One node and robot shared by the module's tests; none of them may close it."""
     r = Robot(context, make_node(context, *files), "robot")
-    r.walk(int(2.4 / SPEED * RATE))
+    r.walk(WALK_STEPS)
+    stats = r.wvn.stats
+    r.spin_until(lambda: r.wvn.wait_idle(0.0), "the walk's last image")
+    r.spin_until(
+        lambda: (
+            len(r.out["score"]) >= stats.odometry_processed
+            and len(r.out["map"]) >= stats.images_processed
+        ),
+        "every score and map of the walk",
+    )
+    r.walked = Walked(
+        {key: list(msgs) for key, msgs in r.out.items()},
+        stats.images_processed,
+        stats.odometry_processed,
+        dict(stats.dropped),
+        len(r.wvn.pipeline.mission_graph),
+    )
     yield r
     r.close()
 
 
+WALK_STEPS = int(2.4 / SPEED * RATE)
+"""Steps of the shared robot's walk (2.4 m)."""
+
+
 def test_outputs_carry_the_input_stamps_and_sizes(robot: Robot) -> None:
-    n_images = len(range(0, int(2.4 / SPEED * RATE), IMAGE_EVERY))
-    assert len(robot.out["trav"]) == len(robot.out["conf"]) == n_images
-    assert robot.wvn.stats.images_processed == n_images
-    for k, msg in enumerate(robot.out["trav"]):
+    walked = robot.walked
+    out = walked.out
+    n_images = len(range(0, WALK_STEPS, IMAGE_EVERY))
+    assert len(out["trav"]) == len(out["conf"]) == n_images
+    assert walked.images_processed == n_images
+    for k, msg in enumerate(out["trav"]):
         t = k * IMAGE_EVERY / RATE
         assert msg.header.frame_id == "camera"
         assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (
@@ -291,21 +342,21 @@ def test_outputs_carry_the_input_stamps_and_sizes(robot: Robot) -> None:
         assert (msg.encoding, msg.height, msg.width) == ("32FC1", H, W)
         trav = image_array(msg)
         assert trav.dtype == np.float32 and np.all((trav >= 0) & (trav <= 1))
-    conf, mask = robot.out["conf"][-1], robot.out["mask"][-1]
-    assert conf.header == robot.out["trav"][-1].header == mask.header
+    conf, mask = out["conf"][-1], out["mask"][-1]
+    assert conf.header == out["trav"][-1].header == mask.header
     assert (mask.encoding, mask.height, mask.width) == ("mono8", H, W)
     assert set(np.unique(image_array(mask))) <= {0, 255}
-    processed = robot.wvn.stats.odometry_processed
-    robot.spin_until(lambda: len(robot.out["score"]) >= processed, "every score")
-    assert len(robot.out["score"]) == processed
-    assert all(0.0 <= s.data <= 1.0 for s in robot.out["score"])
-    assert robot.wvn.stats.dropped == {}
-    assert len(robot.wvn.pipeline.mission_graph) >= 5
+    assert len(out["score"]) == walked.odometry_processed == WALK_STEPS
+    assert all(0.0 <= s.data <= 1.0 for s in out["score"])
+    assert walked.dropped == {}
+    assert walked.mission_nodes >= 5
 
 
+@pytest.mark.faults
 def test_malformed_images_are_dropped_and_the_node_keeps_publishing(robot: Robot) -> None:
-    t = 100 / RATE
+    t = robot.later() / RATE
     robot.publish_odometry(t, SPEED * t)
+    dropped = dict(robot.wvn.stats.dropped)
     rgb = render(SPEED * t, seed=1)
     n = len(robot.out["trav"])
     bad_encoding = image_msg(t, rgb)
@@ -315,28 +366,32 @@ def test_malformed_images_are_dropped_and_the_node_keeps_publishing(robot: Robot
     bad_stamp = image_msg(t, rgb)
     bad_stamp.header.stamp.nanosec = 1_500_000_000
     robot.publish_image(bad_stamp)
-    assert robot.wvn.stats.dropped == {"image": 3}
+    assert robot.wvn.stats.dropped == {**dropped, "image": dropped.get("image", 0) + 3}
     assert len(robot.out["trav"]) == n
     robot.publish_image(image_msg(t, rgb, encoding="bgr8"))
     assert len(robot.out["trav"]) == n + 1
     assert robot.out["trav"][-1].header.stamp.sec == int(t)
 
 
+@pytest.mark.faults
 def test_a_nan_pose_is_dropped(robot: Robot) -> None:
-    processed = robot.wvn.stats.odometry_processed
-    odom = Odometry(header=header(101 / RATE, "world"))
+    stats = robot.wvn.stats
+    processed, dropped = stats.odometry_processed, stats.dropped.get("odometry", 0)
+    i = robot.later(2)
+    odom = Odometry(header=header(i / RATE, "world"))
     odom.pose.pose.position.x = float("nan")
     odom.pose.pose.orientation.w = 1.0
     robot.pub_odom.publish(odom)
-    robot.spin_until(lambda: robot.wvn.stats.dropped.get("odometry", 0) == 1, "the drop")
-    robot.publish_odometry(102 / RATE, SPEED * 102 / RATE)
-    assert robot.wvn.stats.odometry_processed == processed + 1
+    robot.spin_until(lambda: stats.dropped.get("odometry", 0) == dropped + 1, "the drop")
+    robot.publish_odometry((i + 1) / RATE, SPEED * (i + 1) / RATE)
+    assert stats.odometry_processed == processed + 1
 
 
 def test_only_the_newest_waiting_image_is_processed(robot: Robot) -> None:
     stats, n = robot.wvn.stats, len(robot.out["trav"])
     received, stale = stats.images_received, stats.images_dropped_stale
-    stamps = [103 / RATE, 104 / RATE, 105 / RATE]
+    i = robot.later(3)
+    stamps = [(i + k) / RATE for k in range(3)]
     with robot.wvn._pipe_lock:  # inference busy: images pile up
         for k, t in enumerate(stamps, start=received + 1):
             robot.pub_image.publish(image_msg(t, render(SPEED * t, seed=3)))
@@ -345,8 +400,7 @@ def test_only_the_newest_waiting_image_is_processed(robot: Robot) -> None:
         lambda: len(robot.out["trav"]) - n + stats.images_dropped_stale - stale == 3, "outputs"
     )
     assert stats.images_dropped_stale - stale >= 1
-    last = robot.out["trav"][-1].header.stamp
-    assert (last.sec, last.nanosec) == (5, 250_000_000)
+    assert robot.out["trav"][-1].header.stamp == header(stamps[-1], "").stamp
 
 
 def test_pause_and_resume_learning(robot: Robot) -> None:
@@ -371,7 +425,7 @@ def compressed_msg(t: float, rgb: np.ndarray, fmt: str) -> CompressedImage:
 def test_compressed_images_are_decoded_and_an_overlay_is_published(robot: Robot) -> None:
     assert robot.call(SetBool, "set_learning", SetBool.Request(data=False)).success
     try:
-        t = 106 / RATE
+        t = robot.later() / RATE
         robot.publish_odometry(t, SPEED * t)
         rgb = render(SPEED * t, seed=6)
         robot.publish_image(image_msg(t, rgb))  # may become a mission node: updates statistics
@@ -429,7 +483,7 @@ def test_graphs_footprints_and_the_local_map_are_published(robot: Robot) -> None
     n_polygons = 2 * len(sup.poses) - 1
     assert marker.type == Marker.TRIANGLE_LIST and len(marker.points) == 6 * n_polygons
     assert all(abs(c.r + c.g - 1.0) < 1e-6 for c in marker.colors)
-    grid = robot.out["map"][-1]
+    grid = robot.walked.out["map"][-1]  # the map at the end of the walk from x = 0
     assert (grid.info.width, grid.info.height) == (20, 20)
     assert grid.info.resolution == pytest.approx(0.2)
     occ = np.array(grid.data, dtype=np.int16).reshape(20, 20)  # rows: y, columns: x
@@ -441,7 +495,7 @@ def test_graphs_footprints_and_the_local_map_are_published(robot: Robot) -> None
 
 
 def test_diagnostics_report_rates_drops_steps_and_threshold(robot: Robot) -> None:
-    robot.walk(8, start=200)
+    robot.walk(8, start=robot.later(8))
     t0 = now(robot)
     diag = latest(robot, "diagnostics", t0)
     (status,) = diag.status
@@ -449,7 +503,7 @@ def test_diagnostics_report_rates_drops_steps_and_threshold(robot: Robot) -> Non
     stats = robot.wvn.stats
     assert status.name == "wvn: pipeline"
     assert int(values["images_processed"]) == stats.images_processed
-    assert int(values["dropped.image"]) == stats.dropped["image"]
+    assert int(values.get("dropped.image", 0)) == stats.dropped.get("image", 0)
     assert int(values["learning_steps"]) > 0 and values["learning"] == "running"
     assert 0.0 <= float(values["threshold"]) <= 1.0
     assert float(values["latency_ms_median"]) > 0.0
@@ -469,6 +523,7 @@ def test_every_config_key_is_a_parameter(robot: Robot) -> None:
     assert node.cfg.graph.d_mis == 0.3
 
 
+@pytest.mark.faults
 def test_an_unknown_config_key_is_rejected_with_its_name(context: Any, tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("graph:\n  d_miss: 0.3\n")
@@ -491,6 +546,7 @@ def test_reset_forgets_the_mission(context: Any, tmp_path: Path) -> None:
         r.close()
 
 
+@pytest.mark.faults
 def test_main_exits_2_on_a_bad_config(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -503,6 +559,54 @@ def test_main_exits_2_on_a_bad_config(
     assert main(["wvn-ros2", "--ros-args", "-p", f"config:={bad}"]) == 2
     assert main(["wvn-ros2", "--ros-args", "-p", "graph.d_miss:=0.3"]) == 2
     assert "unknown parameter(s): graph.d_miss" in capsys.readouterr().err
+
+
+def test_help_prints_the_usage_and_starts_no_node(capsys: pytest.CaptureFixture[str]) -> None:
+    import subprocess
+    import sys
+
+    from wvn.ros.main import main
+
+    assert main(["wvn-ros2", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: wvn-ros2")
+    for text in ("--ros-args", "config:=FILE", "checkpoint_path:=FILE", "learn:=false",
+                 "SECTION.KEY:=VALUE", "--params-file", "__node:=NAME", "exit status"):  # fmt: skip
+        assert text in out
+    assert not rclpy.ok()  # the default context was never initialised
+    # the console script's module: prints and exits at once (a started node would spin)
+    done = subprocess.run(
+        [sys.executable, "-m", "wvn.ros", "--help"], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0 and done.stdout.startswith("usage: wvn-ros2")
+    assert "SECTION.KEY:=VALUE" in done.stdout
+
+
+@pytest.mark.faults
+def test_unknown_arguments_are_refused_with_the_usage(capsys: pytest.CaptureFixture[str]) -> None:
+    from wvn.ros.main import main
+
+    assert main(["wvn-ros2", "--verbose"]) == 2
+    assert "unrecognized arguments: --verbose" in capsys.readouterr().err
+    assert main(["wvn-ros2", "--ros-args", "--bogus"]) == 2
+    assert "unknown ROS arguments: ['--bogus']" in capsys.readouterr().err
+
+
+def test_camera_frames_default_to_the_camera_namespaces() -> None:
+    from wvn.config import TopicsConfig
+    from wvn.ros.node import camera_frames
+
+    assert camera_frames(TopicsConfig()) == ["camera"]
+    assert camera_frames(TopicsConfig(cameras=("/front", "/left"))) == [
+        "front/camera",
+        "left/camera",
+    ]
+    frames = ("front_optical", "left_optical")
+    assert camera_frames(TopicsConfig(cameras=("/f", "/l"), camera_frames=frames)) == list(frames)
+    with pytest.raises(ConfigError, match=r"topics\.camera_frames .* \(2\), got \['x'\]"):
+        camera_frames(TopicsConfig(cameras=("/f", "/l"), camera_frames=("x",)))
+    with pytest.raises(ConfigError, match=r"topics\.camera_frames"):
+        camera_frames(TopicsConfig(cameras=("/f", "/l"), camera_frames=("x", "x")))
 
 
 def test_parameters_override_the_file_and_unknown_ones_are_rejected(
@@ -602,6 +706,112 @@ def test_two_cameras_feed_one_learner_and_share_inference(context: Any, tmp_path
         r.close()
 
 
+def transform_msg(parent: str, child: str, T: np.ndarray) -> TransformStamped:
+    from scipy.spatial.transform import Rotation
+
+    msg = TransformStamped(header=header(0.0, parent), child_frame_id=child)
+    tr, q = msg.transform.translation, msg.transform.rotation
+    tr.x, tr.y, tr.z = (float(v) for v in T[:3, 3])
+    q.x, q.y, q.z, q.w = (float(v) for v in Rotation.from_matrix(T[:3, :3]).as_quat())
+    return msg
+
+
+def pitched(deg: float, xyz: tuple[float, float, float]) -> np.ndarray:
+    """Pose rotated ``deg`` about y (nose down for deg > 0) and translated by ``xyz``."""
+    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
+    T = np.array([[c, 0.0, s, 0.0], [0.0, 1.0, 0.0, 0.0], [-s, 0.0, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    T[:3, 3] = xyz
+    return T
+
+
+T_BASE_MOUNT = pitched(10.0, (0.2, 0.0, 0.5))  # a mast, tilted 10 degrees down
+T_MOUNT_CAM = T_BASE_CAM.copy()
+T_MOUNT_CAM[:3, 3] = (0.05, 0.0, 0.2)
+T_TF_CAM = T_BASE_MOUNT @ T_MOUNT_CAM  # what the static transforms give
+
+
+def mission_mounts(node: WVNNode) -> list[np.ndarray]:
+    """``T_base_cam`` of each mission node, oldest first."""
+    nodes = sorted(node.pipeline.mission_graph.nodes(), key=lambda n: n.t)
+    return [np.linalg.inv(n.T_world_base) @ n.T_world_cam for n in nodes]
+
+
+def test_static_transforms_replace_the_configured_extrinsic(context: Any, tmp_path: Path) -> None:
+    topics = {**private_topics("/tf"), "base_frame": "base", "camera_frame": "camera_optical"}
+    config = write_config(tmp_path / "tf.yaml", topics=topics)
+    # published before the node exists: transient local, as tf2 latches /tf_static
+    early = Node("tf_early", context=context)
+    pub = early.create_publisher(
+        TransformStamped, topics["static_transforms"], STATIC_TRANSFORM_QOS
+    )
+    pub.publish(transform_msg("base", "mast", T_BASE_MOUNT))  # no chain to the camera yet
+    r = Robot(context, make_node(context, config, tmp_path / "tf.pt", name="wvn_tf"), "robot_tf")
+    try:
+        node = r.wvn
+        r.spin_until(lambda: len(node._transforms) == 1, "the latched transform")
+        assert node.cameras[0].extrinsic_source == "config"
+        np.testing.assert_allclose(node.extrinsic(), T_BASE_CAM)
+        r.walk(24)
+        n_before, steps = len(node.pipeline.mission_graph), node.steps
+        assert n_before >= 2
+        r.pub_tf.publish(transform_msg("mast", "camera_optical", T_MOUNT_CAM))
+        r.spin_until(lambda: node.cameras[0].extrinsic_source != "config", "the new extrinsic")
+        np.testing.assert_allclose(node.extrinsic(), T_TF_CAM, atol=1e-9)
+        for i in range(24, 48):  # the world seen from the new mounting
+            t = i / RATE
+            r.publish_odometry(t, SPEED * t)
+            if i % IMAGE_EVERY == 0:
+                r.publish_image(image_msg(t, render(SPEED * t, seed=i, T_base_cam=T_TF_CAM)))
+        mounts = mission_mounts(node)
+        assert len(mounts) >= n_before + 2  # nothing learned is lost
+        for k, mount in enumerate(mounts):
+            np.testing.assert_allclose(mount, T_BASE_CAM if k < n_before else T_TF_CAM, atol=1e-6)
+        r.spin_until(lambda: node.steps > steps, "learning to go on")
+        assert node.stats.dropped == {}
+    finally:
+        r.close()
+        early.destroy_node()
+
+
+@pytest.mark.faults
+def test_a_bad_static_transform_is_refused_and_counted(context: Any, tmp_path: Path) -> None:
+    config = write_config(tmp_path / "badtf.yaml", topics=private_topics("/badtf"))
+    r = Robot(context, make_node(context, config, tmp_path / "b.pt", name="wvn_badtf"), "robot_b")
+    try:
+        node = r.wvn
+        nan = transform_msg("base", "camera", T_TF_CAM)
+        nan.transform.translation.y = float("nan")
+        scaled = transform_msg("base", "camera", T_TF_CAM)
+        scaled.transform.rotation.w *= 1.2  # |q| != 1
+        bad = [
+            nan,
+            scaled,
+            transform_msg("camera", "base", np.linalg.inv(T_TF_CAM)),  # the base has no parent
+            transform_msg("", "camera", T_TF_CAM),  # no parent frame
+            transform_msg("camera", "camera", np.eye(4)),
+        ]
+        for k, msg in enumerate(bad, start=1):
+            r.pub_tf.publish(msg)
+            r.spin_until(lambda k=k: node.stats.dropped.get("transform", 0) == k, f"drop {k}")
+        assert len(node._transforms) == 0
+        np.testing.assert_allclose(node.extrinsic(), T_BASE_CAM)  # the configured one stays
+        r.pub_tf.publish(transform_msg("base", "mast", T_BASE_MOUNT))
+        r.pub_tf.publish(transform_msg("mast", "camera", T_MOUNT_CAM))
+        r.spin_until(lambda: node.cameras[0].extrinsic_source != "config", "the good chain")
+        r.pub_tf.publish(transform_msg("camera", "mast", np.eye(4)))  # mast lies above camera
+        r.spin_until(lambda: node.stats.dropped["transform"] == len(bad) + 1, "the loop's drop")
+        np.testing.assert_allclose(node.extrinsic(), T_TF_CAM, atol=1e-9)  # the chain stays
+        r.walk(8)  # the node keeps running
+        assert node.stats.images_processed == 2 and set(node.stats.dropped) == {"transform"}
+        t0 = now(r)
+        (status,) = latest(r, "diagnostics", t0).status
+        values = {kv.key: kv.value for kv in status.values}
+        assert int(values["dropped.transform"]) == node.stats.dropped["transform"]
+        assert values["camera0.extrinsic"] == "static_transforms"
+    finally:
+        r.close()
+
+
 def write_world_bag(path: Path, topics: Any, seconds: float) -> list[int]:
     """The analytic walk as a ROS 2 bag (wvn's BagWriter, as ``wvn record`` writes); returns
     the image stamps in ns."""
@@ -686,23 +896,29 @@ def test_extrinsics_must_match_the_cameras() -> None:
         load_config_dict({"topics": {"cameras": ["/a", "/a"]}})
 
 
-def test_save_then_load_into_a_fresh_node_predicts_the_same(
-    robot: Robot, context: Any, files: tuple[Path, Path]
-) -> None:
-    assert robot.call(SetBool, "set_learning", SetBool.Request(data=False)).success
-    t = 110 / RATE
-    probe = image_msg(t, render(1.0, seed=5))
-    robot.publish_odometry(t, SPEED * t)
-    robot.publish_image(probe)  # may become a mission node: updates statistics
-    robot.publish_image(probe)
-    before = image_array(robot.out["trav"][-1])
-    res = robot.call(Trigger, "save_checkpoint", Trigger.Request())
-    assert res.success, res.message
-    assert files[1].is_file()
-    robot.close()
+def test_save_then_load_into_a_fresh_node_predicts_the_same(context: Any, tmp_path: Path) -> None:
+    # its own nodes and topics: closing the module's robot would break the tests after it
+    config = write_config(tmp_path / "save.yaml", topics=private_topics("/save"))
+    ckpt = tmp_path / "save.pt"
+    first = Robot(context, make_node(context, config, ckpt, name="wvn_save"), "robot_save")
+    try:
+        first.walk(48)
+        first.spin_until(lambda: first.wvn.steps > 0, "a learning step")
+        assert first.call(SetBool, "set_learning", SetBool.Request(data=False)).success
+        t = 50 / RATE
+        probe = image_msg(t, render(1.0, seed=5))
+        first.publish_odometry(t, SPEED * t)
+        first.publish_image(probe)  # may become a mission node: updates statistics
+        first.publish_image(probe)
+        before = image_array(first.out["trav"][-1])
+        res = first.call(Trigger, "save_checkpoint", Trigger.Request())
+        assert res.success, res.message
+        assert ckpt.is_file()
+    finally:
+        first.close()
 
     fresh = Robot(
-        context, make_node(context, files[0], files[1], learn=False, name="wvn_fresh"), "robot2"
+        context, make_node(context, config, ckpt, learn=False, name="wvn_fresh"), "robot_fresh"
     )
     try:
         fresh.publish_odometry(t, SPEED * t)

@@ -4,7 +4,8 @@ Thread model: the executor's callbacks only queue messages (decoding odometry, c
 camera infos, which are small); one worker thread decodes the images and feeds
 the pipeline (odometry samples in order, then the newest image of the next camera in turn:
 older images still waiting are dropped and counted), and the pipeline's learner trains in its
-own thread, so inference never waits for a learning step.
+own thread, so inference never waits for a learning step. Static transforms (the cameras'
+extrinsics) arrive in the executor's thread and replace a camera's extrinsic between two images.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any, Literal
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import TransformStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.msg import Path as PathMsg
 from numpy.typing import NDArray
@@ -26,7 +27,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo as CameraInfoMsg
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float32, Header
@@ -51,6 +52,7 @@ from wvn.ros.convert import (
     rgb8_image,
     stamp_seconds,
 )
+from wvn.ros.extrinsics import TransformTree, transform_from_msg
 from wvn.ros.params import declare_config
 from wvn.supervision.footprint import footprint_track
 from wvn.view import MapView, graph_view, open_outputs
@@ -60,6 +62,7 @@ __all__ = [
     "NodeStats",
     "WVNNode",
     "camera_extrinsics",
+    "camera_frames",
     "camera_topics",
     "mission_pipeline",
 ]
@@ -86,6 +89,14 @@ SAMPLE_QOS = QoSProfile(
 )
 """Sensor data for odometry and commands: every sample counts, so 50 are kept (2.5 s at 20 Hz)
 while the executor is busy."""
+
+STATIC_TRANSFORM_QOS = QoSProfile(
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""Static transforms as tf2 latches ``/tf_static``: reliable and transient local, so a node
+started after the publisher still gets every transform (one per message: up to 100 kept)."""
 
 _MSGTYPES = {Image: "sensor_msgs/msg/Image", CompressedImage: "sensor_msgs/msg/CompressedImage"}
 
@@ -133,6 +144,28 @@ def camera_topics(topics: TopicsConfig) -> list[CameraTopics]:
     ]  # fmt: skip
 
 
+def camera_frames(topics: TopicsConfig) -> list[str]:
+    """The optical frame id of each camera of :func:`camera_topics` (``topics.camera_frames``).
+
+    Raises:
+        ConfigError: ``topics.camera_frames`` does not name one frame per camera, or repeats one.
+    """
+    if not topics.cameras:
+        frames = list(topics.camera_frames) or [topics.camera_frame]
+        n = 1
+    else:
+        n = len(topics.cameras)
+        frames = list(topics.camera_frames) or [
+            f"{ns.strip('/')}/{topics.camera_frame}" for ns in topics.cameras
+        ]
+    if len(frames) != n or len(set(frames)) != n or not all(frames):
+        raise ConfigError(
+            f"topics.camera_frames must name one distinct frame per camera ({n}), got "
+            f"{list(topics.camera_frames)}"
+        )
+    return frames
+
+
 def camera_extrinsics(cfg: WVNConfig) -> list[NDArray[np.float64]]:
     """``(4, 4)`` base-to-optical-frame pose of each camera of :func:`camera_topics`."""
     n = max(1, len(cfg.topics.cameras))
@@ -151,8 +184,11 @@ class _Frame:
 class _Camera:
     index: int
     topics: CameraTopics
+    frame: str
+    """Optical frame id, as the static transforms name it."""
     T_base_cam: NDArray[np.float64]
     publishers: dict[str, Publisher]
+    extrinsic_source: Literal["config", "static_transforms"] = "config"
     info: CameraInfo | None = None
     pending: _Frame | None = None
     processed: int = 0
@@ -187,6 +223,7 @@ class WVNNode(Node):
         learn = bool(self.declare_parameter("learn", True).value)
         try:
             self.cfg: WVNConfig = declare_config(self, config_path)
+            frames = camera_frames(self.cfg.topics)
             self.outputs = open_outputs(self.cfg, "wvn_ros2")  # the rerun view, if asked for
             self.pipeline, self.resumed = mission_pipeline(self.cfg)
         except WVNError:
@@ -198,18 +235,20 @@ class WVNNode(Node):
         self._pose: NDArray[np.float64] | None = None
         self._cv = threading.Condition()
         self._drop_lock = threading.Lock()
+        self._warned: dict[str, float] = {}
+        """Kind of dropped message -> ``time.monotonic()`` of its last warning."""
         self._odometry: list[_OdometrySample] = []
         self._stop = False
         self._busy = False
         self._last_camera = -1
         self._pipe_lock = threading.Lock()
         self._last_status = (time.monotonic(), 0, 0, 0, 0)
-        self.cameras = [
-            self._make_camera(i, t, T)
-            for i, (t, T) in enumerate(
-                zip(camera_topics(self.cfg.topics), camera_extrinsics(self.cfg), strict=True)
-            )
-        ]
+        self._camera_lock = threading.Lock()  # a camera's extrinsic and camera info change as one
+        self._transforms = TransformTree(self.cfg.topics.base_frame)
+        per_camera = zip(
+            camera_topics(self.cfg.topics), frames, camera_extrinsics(self.cfg), strict=True
+        )
+        self.cameras = [self._make_camera(i, *c) for i, c in enumerate(per_camera)]
         self._make_interfaces()
         if learn:
             self.pipeline.start_learning()
@@ -217,12 +256,14 @@ class WVNNode(Node):
         self._worker.start()
 
     # ------------------------------------------------------------------ wiring
-    def _make_camera(self, index: int, topics: CameraTopics, T: NDArray[np.float64]) -> _Camera:
+    def _make_camera(
+        self, index: int, topics: CameraTopics, frame: str, T: NDArray[np.float64]
+    ) -> _Camera:
         pubs = {
             key: self.create_publisher(Image, getattr(topics, key), 1)
             for key in ("traversability", "confidence", "mask", "overlay")
         }
-        cam = _Camera(index, topics, T, pubs)
+        cam = _Camera(index, topics, frame, T, pubs)
         self.create_subscription(Image, topics.image, lambda m: self._on_image(cam, m), IMAGE_QOS)
         if topics.compressed_image:
             self.create_subscription(
@@ -239,6 +280,11 @@ class WVNNode(Node):
         topics = self.cfg.topics
         self.create_subscription(Odometry, topics.odometry, self._on_odometry, SAMPLE_QOS)
         self.create_subscription(TwistStamped, topics.command, self._on_command, SAMPLE_QOS)
+        if topics.static_transforms:
+            self.create_subscription(
+                TransformStamped, topics.static_transforms, self._on_static_transform,
+                STATIC_TRANSFORM_QOS,
+            )  # fmt: skip
         self.pub_score = self.create_publisher(Float32, topics.score, 10)
         self.pub_supervision = self.create_publisher(PathMsg, topics.supervision_path, 1)
         self.pub_mission = self.create_publisher(PathMsg, topics.mission_path, 1)
@@ -255,19 +301,51 @@ class WVNNode(Node):
         self.create_timer(topics.publish_period, self._publish_status)
 
     def _drop(self, kind: str, reason: str) -> None:
+        """Count a dropped message of ``kind`` and warn, at most once per :data:`THROTTLE_S` per
+        kind (rclpy's own throttle is per call site, so it would hide the other kinds)."""
+        now = time.monotonic()
         with self._drop_lock:
             n = self.stats.dropped[kind] = self.stats.dropped.get(kind, 0) + 1
-        self.get_logger().warning(
-            f"dropped {kind} message ({n} so far): {reason}", throttle_duration_sec=THROTTLE_S
-        )
+            warn = now - self._warned.get(kind, -np.inf) >= THROTTLE_S
+            if warn:
+                self._warned[kind] = now
+        if warn:
+            self.get_logger().warning(f"dropped {kind} message ({n} so far): {reason}")
 
     # ------------------------------------------------------------------ callbacks
     def _on_camera_info(self, cam: _Camera, msg: CameraInfoMsg) -> None:
         try:
             K, h, w = camera_info_from_msg(msg)
-            cam.info = CameraInfo(K=K, height=h, width=w, T_base_cam=cam.T_base_cam)
+            with self._camera_lock:
+                cam.info = CameraInfo(K=K, height=h, width=w, T_base_cam=cam.T_base_cam)
         except InputError as exc:
             self._drop("camera_info", str(exc))
+
+    def _on_static_transform(self, msg: TransformStamped) -> None:
+        """Add a static transform; a camera whose chain from the base frame it completes or
+        changes takes the chain as its extrinsic for the images that follow (the mission nodes
+        already taken keep theirs, nothing learned is reset)."""
+        try:
+            self._transforms.add(transform_from_msg(msg))
+            chains = [self._transforms.lookup(cam.frame) for cam in self.cameras]
+        except InputError as exc:
+            self._drop("transform", str(exc))
+            return
+        for cam, T in zip(self.cameras, chains, strict=True):
+            first = cam.extrinsic_source == "config"
+            if T is None or (not first and np.allclose(T, cam.T_base_cam)):
+                continue
+            with self._camera_lock:
+                cam.T_base_cam, cam.extrinsic_source = T, "static_transforms"
+                if cam.info is not None:
+                    i = cam.info
+                    cam.info = CameraInfo(K=i.K, height=i.height, width=i.width, T_base_cam=T)
+            self.get_logger().info(
+                f"camera {cam.index} ({cam.frame}): extrinsic T_{self.cfg.topics.base_frame}_cam "
+                f"from {self.cfg.topics.static_transforms} "
+                f"{'replaces the configured one' if first else 'changed'}: "
+                f"{np.round(T, 4).tolist()}"
+            )
 
     def _on_command(self, msg: TwistStamped) -> None:
         try:
@@ -360,20 +438,22 @@ class WVNNode(Node):
         msg = frame.msg
         try:
             rgb = self._decode(cam, msg)
+            info = cam.info  # one camera info (and extrinsic) for this image
+            assert info is not None  # _decode checked it, and it is never unset
             pose = self._pose
-            result = self.pipeline.add_image(stamp_seconds(msg.header), rgb, cam.info, pose)
+            result = self.pipeline.add_image(stamp_seconds(msg.header), rgb, info, pose)
         except InputError as exc:
             self._drop("image", str(exc))
             return
         pred = result.prediction
         self._publish_prediction(cam, msg.header, rgb, pred)
-        if self.outputs and pose is not None and cam.info is not None:
-            self.outputs.image(stamp_seconds(msg.header), cam.index, rgb, pred, cam.info, pose)
+        if self.outputs and pose is not None:
+            self.outputs.image(stamp_seconds(msg.header), cam.index, rgb, pred, info, pose)
         self.stats.latencies.append(time.monotonic() - frame.received)
         self.stats.images_processed += 1
         cam.processed += 1
         if self.local_map is not None and pose is not None:
-            self._update_map(cam, msg.header, pred, pose)
+            self._update_map(info, msg.header, pred, pose)
 
     def _publish_prediction(
         self, cam: _Camera, header: Header, rgb: NDArray[np.uint8], pred: Prediction
@@ -387,13 +467,13 @@ class WVNNode(Node):
             pubs["overlay"].publish(rgb8_image(header, overlay))
 
     def _update_map(
-        self, cam: _Camera, header: Header, pred: Prediction, pose: NDArray[np.float64]
+        self, info: CameraInfo, header: Header, pred: Prediction, pose: NDArray[np.float64]
     ) -> None:
-        assert self.local_map is not None and self.pub_map is not None and cam.info is not None
+        assert self.local_map is not None and self.pub_map is not None
         if not self.local_map.due(stamp_seconds(header)):
             return
         fuse_on_ground_plane(
-            self.local_map, pred.traversability, cam.info.K, pose @ cam.T_base_cam, pose,
+            self.local_map, pred.traversability, info.K, pose @ info.T_base_cam, pose,
             self.cfg.robot.base_to_ground,
         )  # fmt: skip
         m = self.local_map
@@ -466,6 +546,7 @@ class WVNNode(Node):
         }
         values.update({f"dropped.{k}": v for k, v in sorted(s.dropped.items())})
         values.update({f"camera{c.index}.images_processed": c.processed for c in self.cameras})
+        values.update({f"camera{c.index}.extrinsic": c.extrinsic_source for c in self.cameras})
         return values
 
     def _learning_state(self) -> str:
@@ -542,6 +623,12 @@ class WVNNode(Node):
         return res
 
     # ------------------------------------------------------------------ life cycle
+    def extrinsic(self, camera: int = 0) -> NDArray[np.float64]:
+        """``(4, 4)`` pose of camera ``camera``'s optical frame in the base frame, as the next
+        image will use it (the configured one until a static transform replaces it)."""
+        with self._camera_lock:
+            return self.cameras[camera].T_base_cam.copy()
+
     @property
     def steps(self) -> int:
         """Learning steps taken so far."""
