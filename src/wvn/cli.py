@@ -213,6 +213,10 @@ def _cmd_nav(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from wvn.eval.bench import run_bench
 
+    overrides = parse_overrides(args.set or []) or None
+    if overrides is not None:
+        load_config_dict(overrides)  # a bad key or value is named before anything is timed
+
     if args.runtime:
         from wvn.eval.bench_runtimes import run_runtime_bench
 
@@ -222,6 +226,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             backbone=args.backbone,
             frames=args.frames,
             json_path=args.json,
+            overrides=overrides,
             progress=not args.quiet,
         )
         print(compared["markdown"])
@@ -231,6 +236,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         backbone=args.backbone,
         frames=args.frames,
         json_path=args.json,
+        overrides=overrides,
         progress=not args.quiet,
     )
     print(result["markdown"])
@@ -458,6 +464,13 @@ def _add_bench(sub: Any) -> None:
         metavar="R",
         help="compare these backbone.runtime values side by side instead (torch first: the "
         "reference), e.g. --runtime torch onnxruntime openvino",
+    )
+    bench.add_argument(
+        "--set",
+        action="append",
+        metavar="SECTION.KEY=VALUE",
+        help="override one value in every preset measured (YAML scalar; repeatable, last wins), "
+        "e.g. --set backbone.input_size=[64,64]",
     )
     _quiet(bench)
     bench.set_defaults(func=_cmd_bench)

@@ -30,12 +30,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
@@ -588,12 +587,17 @@ class _Evaluator:
         self.last_preds: list[ViewPrediction] = []
         self.last_pixels: tuple[list[FloatArray], list[NDArray[np.bool_]]] = ([], [])
 
-    def __call__(self, t: float) -> EvalPoint:
+    def __call__(self, t: float, progress: bool = False) -> EvalPoint:
+        """Score the current model at simulated time ``t`` (``progress``: a bar over the views)."""
         step = self.pipe.learner.steps
-        preds = [predict_view(self.pipe, v.extracted) for v in self.views]
-        travs, masks = [], []
-        for v, p in zip(self.views, preds, strict=True):
+        preds: list[ViewPrediction] = []
+        travs: list[FloatArray] = []
+        masks: list[NDArray[np.bool_]] = []
+        desc = f"wvn demo: evaluating on {len(self.views)} held-out views"
+        for v in _view_bar(self.views, desc, progress):
+            p = predict_view(self.pipe, v.extracted)
             trav = to_pixels(p.traversability, v.extracted.segments, v.gt.shape)
+            preds.append(p)
             travs.append(trav)
             masks.append(trav >= p.threshold)
         self.last = score_views(travs, masks, [v.gt for v in self.views])
@@ -639,9 +643,25 @@ class _Evaluator:
         }
 
 
-def _held_out(sim: Simulator, world: World, pipe: WVNPipeline) -> list[HeldOutView]:
+_V = TypeVar("_V")
+
+
+def _view_bar(views: Sequence[_V], desc: str, progress: bool) -> Iterable[_V]:
+    """``views``, counted by a tqdm bar on stderr in held-out views (none without ``progress``
+    or without views)."""
+    from tqdm import tqdm
+
+    shown = progress and len(views) > 0
+    return tqdm(views, desc=desc, unit="view", disable=not shown, dynamic_ncols=True)
+
+
+def _held_out(
+    sim: Simulator, world: World, pipe: WVNPipeline, progress: bool = False
+) -> list[HeldOutView]:
+    """Render and featurise the held-out views of ``world`` (``progress``: a bar over them)."""
     views = []
-    for T in held_out_views(world, sim.cfg.robot.base_to_ground):
+    poses = held_out_views(world, sim.cfg.robot.base_to_ground)
+    for T in _view_bar(poses, f"wvn demo: rendering {len(poses)} held-out views", progress):
         frame = sim.render_from(T)
         views.append(
             HeldOutView(
@@ -797,9 +817,9 @@ def teach(sim: Simulator, pipe: WVNPipeline, progress: bool = True) -> Teaching:
     into ``pipe`` (``demo.learning``; the learner is stopped after it), score the final model on
     the held-out views, and write nothing: the teaching phase of ``wvn nav``."""
     cfg = sim.cfg
-    evaluate = _Evaluator(pipe, _held_out(sim, sim.world, pipe), 0)
+    evaluate = _Evaluator(pipe, _held_out(sim, sim.world, pipe, progress), 0)
     rec = _demonstrate(sim, pipe, demonstration_operator(sim.world, cfg), evaluate, progress)
-    evaluate(rec.t + 1.0 / cfg.sim.control_rate)
+    evaluate(rec.t + 1.0 / cfg.sim.control_rate, progress)
     assert evaluate.last is not None
     return Teaching(
         held_out=evaluate.last,
@@ -825,17 +845,27 @@ def _losses(
     return list(range(first, first + len(history))), {"total": history}
 
 
-def _write_overlays(out: Path, dc: DemoConfig, evaluate: _Evaluator) -> list[str]:
-    """Overlay PNGs at ``dc.n_overlays`` evaluation points spread over the run; their names."""
-    views = evaluate.views
-    if dc.n_overlays <= 0 or dc.overlay_views <= 0 or not views:
+def _overlay_picks(dc: DemoConfig, evaluate: _Evaluator) -> list[int]:
+    """Indices of the ``dc.n_overlays`` evaluation points, spread over the run, drawn as overlays
+    (none without overlays or held-out views)."""
+    if dc.n_overlays <= 0 or dc.overlay_views <= 0 or not evaluate.views:
         return []
+    spread = np.linspace(0, len(evaluate.points) - 1, dc.n_overlays).round().astype(int)
+    return [int(i) for i in np.unique(spread)]
+
+
+def _write_overlays(
+    out: Path, dc: DemoConfig, evaluate: _Evaluator, written: Callable[[str], None]
+) -> list[str]:
+    """Overlay PNGs at the evaluation points of :func:`_overlay_picks`; their names, each also
+    passed to ``written`` once on disk."""
+    views = evaluate.views[: dc.overlay_views]
     names = []
-    picks = np.unique(np.linspace(0, len(evaluate.points) - 1, dc.n_overlays).round().astype(int))
-    for i in picks:
+    for i in _overlay_picks(dc, evaluate):
         step = evaluate.points[i].step
         name = f"overlay_step{step:05d}.png"
-        write_png(out / name, _overlay(views[: dc.overlay_views], evaluate.overlay_preds[i], step))
+        write_png(out / name, _overlay(views, evaluate.overlay_preds[i], step))
+        written(name)
         names.append(name)
     return names
 
@@ -888,10 +918,47 @@ def _metrics(
     }
 
 
+def _file_bar(out: Path, total: int, progress: bool) -> Any:
+    """A tqdm bar on stderr counting the files written to ``out`` (hidden without ``progress``)."""
+    from tqdm import tqdm
+
+    desc = f"wvn demo: writing {out}"
+    return tqdm(total=total, desc=desc, unit="file", disable=not progress, dynamic_ncols=True)
+
+
 def _write_outputs(
-    out: Path, cfg: WVNConfig, sim: Simulator, pipe: WVNPipeline, rec: _Record, evaluate: _Evaluator
+    out: Path,
+    cfg: WVNConfig,
+    sim: Simulator,
+    pipe: WVNPipeline,
+    rec: _Record,
+    evaluate: _Evaluator,
+    progress: bool = False,
 ) -> list[str]:
-    """Learning curve, overlays, world map, checkpoint and ``curve.json``; the overlays' names."""
+    """Learning curve, overlays, world map, checkpoint and ``curve.json``; the overlays' names.
+    ``progress``: a bar on stderr counting the files."""
+    bar = _file_bar(out, len(_overlay_picks(cfg.demo, evaluate)) + 4, progress)
+
+    def written(name: str) -> None:
+        bar.set_postfix_str(name, refresh=False)
+        bar.update(1)
+
+    try:
+        return _write_files(out, cfg, sim, pipe, rec, evaluate, written)
+    finally:
+        bar.close()
+
+
+def _write_files(
+    out: Path,
+    cfg: WVNConfig,
+    sim: Simulator,
+    pipe: WVNPipeline,
+    rec: _Record,
+    evaluate: _Evaluator,
+    written: Callable[[str], None],
+) -> list[str]:
+    """:func:`_write_outputs`' files; each one's name goes to ``written`` once it is on disk."""
     sc = cfg.sim
     steps, losses = _losses(cfg, pipe, rec)
     row = best_horizon_row(rec.demo_gts) if rec.demo_gts else horizon_row(sim.camera)
@@ -901,16 +968,20 @@ def _write_outputs(
         f"{cfg.backbone.name} {cfg.backbone.input_size[0]}x{cfg.backbone.input_size[1]}"
     )
     plot_learning_curve(out / "learning_curve.png", steps, losses, evaluate.points, baseline, title)
-    overlays = _write_overlays(out, cfg.demo, evaluate)
+    written("learning_curve.png")
+    overlays = _write_overlays(out, cfg.demo, evaluate, written)
     traj = np.asarray(rec.trajectory) if rec.trajectory else None
     write_world_map(out / "world_map.png", sim.world, trajectory=traj)
+    written("world_map.png")
     pipe.save(out / "checkpoint.pt")
+    written("checkpoint.pt")
     curve = {
         "evaluations": [dataclasses.asdict(p) for p in evaluate.points],
         "steps": steps,
         "losses": losses,
     }
     (out / "curve.json").write_text(json.dumps(curve, allow_nan=True))
+    written("curve.json")
     return overlays
 
 
@@ -929,7 +1000,8 @@ def run_demo(
         world: world preset; ``None`` takes ``cfg.sim.world``.
         seed: world seed (layout, textures, odometry noise); ``None`` takes ``cfg.sim.seed``.
         out_dir: output folder (created).
-        progress: show a tqdm progress bar on stderr.
+        progress: tqdm progress bars on stderr: the held-out views rendered, the
+            demonstration, the final evaluation over the held-out views, the files written.
 
     Returns:
         The metrics written to ``out_dir/metrics.json``. Beside the scores of the module's
@@ -954,23 +1026,17 @@ def run_demo(
     pipe = WVNPipeline(cfg)
     outputs = Outputs()
     try:
-        evaluate = _Evaluator(pipe, _held_out(sim, wld, pipe), cfg.demo.overlay_views)
+        evaluate = _Evaluator(pipe, _held_out(sim, wld, pipe, progress), cfg.demo.overlay_views)
         operator = demonstration_operator(wld, cfg)
         route = operator.route
         outputs = open_outputs(cfg, "wvn_demo")
         rec = _demonstrate(sim, pipe, operator, evaluate, progress, outputs)
-        if progress:
-            print(
-                f"wvn demo: evaluating on {len(evaluate.views)} held-out views, writing {out}",
-                file=sys.stderr,
-                flush=True,
-            )
-        final = evaluate(rec.t + 1.0 / sc.control_rate)
+        final = evaluate(rec.t + 1.0 / sc.control_rate, progress)
         if len(evaluate.points) > 1 and evaluate.points[-2].step == final.step:
             evaluate.points.pop(-2)
             evaluate.overlay_preds.pop(-2)
         metrics = _metrics(cfg, sim, pipe, rec, evaluate, route)
-        metrics["overlays"] = _write_outputs(out, cfg, sim, pipe, rec, evaluate)
+        metrics["overlays"] = _write_outputs(out, cfg, sim, pipe, rec, evaluate, progress)
         metrics["wall_seconds"] = time.perf_counter() - wall0
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         return metrics

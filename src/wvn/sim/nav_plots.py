@@ -3,13 +3,16 @@
 ``topdown.png``, three panels over the region the robot visited, north up, in metres: (1) the
 world's ground classes and objects with the dirt path, the demonstration, the driven path, the
 goals (reached or not), collisions, interventions and where the planner began a recovery; (2)
-the planner's layer as fused over the whole run (unknown cells grey); (3) the signed distance
-field of that layer. ``camera_strip.png``: frames of the closed loop, each above its predicted
-traversability with the learner's threshold as a white contour.
+the planner's layer as fused over the whole run (unknown cells grey; the planner's threshold
+marked on the colour bar); (3) the signed distance field of that layer. ``camera_strip.png``:
+frames of the closed loop, each above its predicted traversability with the learner's threshold
+as a white contour and as a black mark on the colour bar. Every colour bar names its colour map
+and what its ends mean.
 """
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -17,10 +20,12 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.axes import Axes
+from matplotlib.colorbar import Colorbar
 from matplotlib.figure import Figure
+from matplotlib.image import AxesImage
 from numpy.typing import NDArray
 
-from wvn.eval.visualize import save_figure
+from wvn.eval.visualize import format_threshold, save_figure
 from wvn.geometry import FloatArray
 from wvn.mapping import LocalMap
 from wvn.sim.nav import NavFrame, NavLoop
@@ -31,6 +36,29 @@ __all__ = ["camera_strip_figure", "topdown_figure", "write_camera_strip", "write
 
 _SDF_RANGE = (-1.0, 3.0)
 """Signed distances shown, m (clipped beyond)."""
+_TRAV_CMAP = "RdYlGn"
+"""Colour map of traversability in both figures: red 0 .. green 1."""
+_TRAV_LABEL = f"{_TRAV_CMAP}: 0 untraversable .. 1 traversable"
+"""The first line of every traversability colour bar's label."""
+_SDF_CMAP = "coolwarm_r"
+"""Colour map of the signed distance field: red inside obstacles .. blue in the clear."""
+_DEPTH_CMAP = "viridis_r"
+"""Colour map of the depth in the camera strip: yellow near .. purple far."""
+_DEPTH_RANGE = (0.0, 8.0)
+"""Depths shown in the camera strip without a prediction, m (clipped beyond)."""
+
+
+def _mark(bar: Colorbar, values: Sequence[float]) -> None:
+    """Black lines across colour bar ``bar`` at ``values`` (in its data units)."""
+    line = bar.ax.axhline if bar.orientation == "vertical" else bar.ax.axvline
+    for v in values:
+        line(v, color="black", lw=2.0)
+
+
+def _thresholds(values: Sequence[float]) -> str:
+    """Thresholds for a label, as printed: each distinct one (up to three), else their range."""
+    texts = list(dict.fromkeys(format_threshold(v) for v in sorted(values)))
+    return ", ".join(texts) if len(texts) <= 3 else f"{texts[0]} to {texts[-1]}"
 
 
 def _extent(m: LocalMap) -> tuple[float, float, float, float]:
@@ -120,7 +148,7 @@ def _layer_panel(ax: Axes, fig: Figure, loop: NavLoop, layer: str) -> None:
     m = loop.overview
     assert m is not None
     values = loop.overview_layers()[layer]
-    cmap = colormaps["RdYlGn"].with_extremes(bad="0.55")
+    cmap = colormaps[_TRAV_CMAP].with_extremes(bad="0.55")
     im = ax.imshow(
         values.T,
         origin="lower",
@@ -130,7 +158,12 @@ def _layer_panel(ax: Axes, fig: Figure, loop: NavLoop, layer: str) -> None:
         vmax=1.0,
         interpolation="nearest",
     )
-    fig.colorbar(im, ax=ax, shrink=0.7, label=f"{layer} (grey: never seen)")
+    t = loop.planner.cfg.threshold
+    label = (
+        f"{_TRAV_LABEL}\n{layer}; grey: never seen\n"
+        f"black: planner threshold {format_threshold(t)} (below: an obstacle)"
+    )
+    _mark(fig.colorbar(im, ax=ax, shrink=0.7, label=label), [t])
     traj = np.asarray(loop.trajectory)
     ax.plot(traj[:, 0], traj[:, 1], color="black", lw=0.8)
     ax.set_title(f"fused map layer the planner used: {layer}")
@@ -144,14 +177,17 @@ def _sdf_panel(ax: Axes, fig: Figure, loop: NavLoop) -> None:
         values.T,
         origin="lower",
         extent=_extent(m),
-        cmap=colormaps["coolwarm_r"].with_extremes(bad="0.55"),
+        cmap=colormaps[_SDF_CMAP].with_extremes(bad="0.55"),
         vmin=_SDF_RANGE[0],
         vmax=_SDF_RANGE[1],
         interpolation="nearest",
     )
-    fig.colorbar(
-        im, ax=ax, shrink=0.7, label="signed distance, m (clipped; grey: never seen, an obstacle)"
+    lo, hi = _SDF_RANGE
+    label = (
+        f"{_SDF_CMAP}: signed distance, m, {lo:g} in an obstacle .. {hi:g} clear (clipped)\n"
+        "grey: never seen, an obstacle"
     )
+    fig.colorbar(im, ax=ax, shrink=0.7, label=label)
     xs, ys = sdf.cell_centers()
     r = loop.planner.cfg.robot_radius
     ax.contour(xs, ys, sdf.values.T, levels=[r], colors="black", linewidths=0.6)
@@ -227,6 +263,25 @@ def _pick(frames: Sequence[NavFrame], n: int) -> list[NavFrame]:
     return [frames[i] for i in idx]
 
 
+def _strip_colorbar(
+    fig: Figure,
+    row: list[Axes],
+    trav: AxesImage | None,
+    depth: AxesImage | None,
+    thresholds: Sequence[float],
+) -> None:
+    """The camera strip's colour bar under its bottom ``row``: traversability with the learner's
+    ``thresholds`` marked, or (no prediction at all) the depth."""
+    if trav is not None:
+        marks = _thresholds(thresholds)
+        label = f"{_TRAV_LABEL}\nlearner's threshold {marks} (black marks; white contours)"
+        _mark(fig.colorbar(trav, ax=row, location="bottom", shrink=0.8, label=label), thresholds)
+    elif depth is not None:
+        near, far = _DEPTH_RANGE
+        label = f"{_DEPTH_CMAP}: depth, m, {near:g} near .. {far:g} far (overhangs cut)"
+        fig.colorbar(depth, ax=row, location="bottom", shrink=0.8, label=label)
+
+
 def camera_strip_figure(frames: Sequence[NavFrame], n: int) -> Figure:
     """``n`` frames spread over ``frames``: camera image above predicted traversability."""
     picked = _pick(frames, n)
@@ -234,30 +289,30 @@ def camera_strip_figure(frames: Sequence[NavFrame], n: int) -> Figure:
     fig = Figure(figsize=(2.4 * cols + 1.2, 5.2), dpi=90, layout="constrained")
     axes: NDArray[Any] = np.asarray(fig.subplots(2, cols, squeeze=False))
     im = shown = None
+    thresholds: set[float] = set()
     for k, f in enumerate(picked):
         axes[0, k].imshow(f.rgb)
         axes[0, k].set_title(f"t = {f.t:.0f} s", fontsize=9)
         if f.traversability is None or f.threshold is None:
-            shown = axes[1, k].imshow(f.depth, cmap="viridis_r", vmin=0.0, vmax=8.0)
+            shown = axes[1, k].imshow(f.depth, cmap=_DEPTH_CMAP, vmin=0.0, vmax=_DEPTH_RANGE[1])
             axes[1, k].set_title("no prediction: the depth fused", fontsize=8)
             continue
-        im = axes[1, k].imshow(f.traversability, cmap="RdYlGn", vmin=0.0, vmax=1.0)
+        im = axes[1, k].imshow(f.traversability, cmap=_TRAV_CMAP, vmin=0.0, vmax=1.0)
         axes[1, k].contour(f.traversability, levels=[f.threshold], colors="white", linewidths=0.7)
-        axes[1, k].set_title(f"threshold {f.threshold:.3g}", fontsize=8)
+        axes[1, k].set_title(f"threshold {format_threshold(f.threshold, 3)}", fontsize=8)
+        thresholds.add(float(f.threshold))
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
     axes[0, 0].set_ylabel("camera")
     axes[1, 0].set_ylabel("predicted traversability")
-    if im is not None:
-        fig.colorbar(im, ax=axes[1, :].tolist(), shrink=0.8, label="traversability")
-    elif shown is not None:
-        fig.colorbar(shown, ax=axes[1, :].tolist(), shrink=0.8, label="depth, m (overhangs cut)")
-    fig.suptitle(
+    _strip_colorbar(fig, axes[1, :].tolist(), im, shown, sorted(thresholds))
+    title = (
         "closed loop: camera frames and WVN's prediction (white: learner's threshold)"
         if im is not None
         else "closed loop: camera frames and the depth the map fused"
     )
+    fig.suptitle(textwrap.fill(title, width=round(10 * fig.get_figwidth())))  # ~10 chars/in
     return fig
 
 

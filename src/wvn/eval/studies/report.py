@@ -51,6 +51,16 @@ PAPER: dict[str, dict[str, dict[str, float]]] = {
 }
 """The paper's *GT* accuracies (Tab. II, III, V; its Grass is our grass-lake)."""
 
+MATRIX_CMAP = "viridis"
+"""Colour map of the adaptation matrices (Fig. 9), scaled to each panel's accuracies."""
+HEATMAP_CMAP = "magma"
+"""Colour map of the speed heatmaps (Fig. 10), scaled to each panel's accuracies."""
+
+
+def _accuracy_label(cmap: str, low: str, high: str) -> str:
+    """A colour bar's label: the map, the quantity and what its ends (this panel's range) mean."""
+    return f"{cmap}: GT pixel accuracy (%)\n{low} lowest .. {high} highest here"
+
 
 def _stat(values: Sequence[float]) -> dict[str, float]:
     v = [float(x) for x in values if x is not None and math.isfinite(float(x))]
@@ -320,7 +330,7 @@ def _matrices(agg: Mapping[str, Any], title: str) -> Figure:
                 for a in worlds
             ]
         )
-        im = ax.imshow(m, cmap="viridis", vmin=np.nanmin(m) - 1, vmax=np.nanmax(m) + 1)
+        im = ax.imshow(m, cmap=MATRIX_CMAP, vmin=np.nanmin(m) - 1, vmax=np.nanmax(m) + 1)
         for i in range(len(worlds)):
             for j in range(len(worlds)):
                 light = m[i, j] > (np.nanmin(m) + np.nanmax(m)) / 2
@@ -338,7 +348,8 @@ def _matrices(agg: Mapping[str, Any], title: str) -> Figure:
         ax.set_xlabel("test world")
         ax.set_ylabel("training world")
         ax.set_title(sub, fontsize=10)
-        fig.colorbar(im, ax=ax, label="GT pixel accuracy (%)", shrink=0.8)
+        label = _accuracy_label(MATRIX_CMAP, "dark purple", "yellow")
+        fig.colorbar(im, ax=ax, label=label, shrink=0.8)
     fig.suptitle(title)
     return fig
 
@@ -355,14 +366,14 @@ def _heatmaps(agg: Mapping[str, Any], title: str) -> Figure:
             m,
             aspect="auto",
             origin="lower",
-            cmap="magma",
+            cmap=HEATMAP_CMAP,
             extent=(steps[0] - 1, steps[-1] + 1, -0.5, len(cols) - 0.5),
         )
         ax.set_yticks(range(len(cols)), [f"{100 * float(c):.0f}%" for c in cols])
         ax.set_xlabel("learning step")
         ax.set_ylabel("share of the training demonstration")
         ax.set_title(DATASET_NAMES.get(ds, ds))
-        fig.colorbar(im, ax=ax, label="GT pixel accuracy (%)")
+        fig.colorbar(im, ax=ax, label=_accuracy_label(HEATMAP_CMAP, "black", "light yellow"))
     fig.suptitle(title)
     return fig
 
