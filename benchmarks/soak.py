@@ -8,6 +8,10 @@ learner takes ``--steps-per-image`` steps after it, and the mission is persisted
 A seeded fraction of the inputs is bad (``--fault-rate``: NaN twists, truncated images); they
 must be refused and counted, never end the run.
 
+The pieces are importable: :class:`SoakSettings` (the options), :class:`Soak` (the mission, one
+:class:`Window` per sample) and :func:`summarize`; ``tests/faults/test_faults_soak.py`` runs a
+short soak with them in CI.
+
 Every ``--sample-every`` simulated seconds the script records the process RSS, the mission
 graph's size, the store's size on disk, and the step times since the previous sample. At the
 end it prints the table and a summary: RSS growth over the second half of the run (the mission
@@ -29,7 +33,8 @@ import json
 import resource
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +132,36 @@ class World:
         return np.clip(img, 0, 255).astype(np.uint8)
 
 
+@dataclass(frozen=True)
+class SoakSettings:
+    """One soak run's settings: the command-line options of the same names (their defaults)."""
+
+    minutes: float = 3.0
+    """Wall-clock minutes to run."""
+    sim_minutes: float | None = None
+    """Also stop once this many simulated minutes have run (whichever comes first)."""
+    max_nodes: int = 1500
+    """``graph.max_mission_nodes``."""
+    snapshot_every: float = 5.0
+    """Seconds of mission time between snapshots."""
+    sample_every: float = 60.0
+    """Simulated seconds per sample (:class:`Window`)."""
+    steps_per_image: int = 2
+    """Learning steps after each image."""
+    radius: float = 60.0
+    """Route radius, m."""
+    fault_rate: float = 0.005
+    """Fraction of bad inputs (each proprioceptive sample and each image drawn apart)."""
+    seed: int = 0
+    malloc_trim: bool = False
+    """Call glibc ``malloc_trim(0)`` before each RSS sample."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> SoakSettings:
+        """The settings among the parsed command-line options."""
+        return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
+
+
 @dataclass
 class Window:
     """What happened between two samples."""
@@ -148,9 +183,14 @@ class Window:
 
 
 class Soak:
-    """Runs the mission and keeps one :class:`Window` per sample (bounded per window)."""
+    """Runs the mission and keeps one :class:`Window` per sample (bounded per window).
 
-    def __init__(self, args: argparse.Namespace, folder: Path) -> None:
+    Besides the windows it counts the bad inputs it made (:attr:`injected`, by kind), the
+    refusals (:attr:`drops`, by the error's text before its first colon) and the most mission
+    nodes the graph held after any image (:attr:`peak_nodes`).
+    """
+
+    def __init__(self, args: SoakSettings, folder: Path) -> None:
         self.args = args
         self.cfg = soak_config(args.max_nodes, args.snapshot_every)
         self.world = World(args.radius, args.seed)
@@ -160,6 +200,8 @@ class Soak:
         self.db = folder / "mission" / STORE_NAME
         self.windows: list[Window] = []
         self.drops: dict[str, int] = {}
+        self.injected: dict[str, int] = {}
+        self.peak_nodes = 0
         self._reset_window()
 
     def _reset_window(self) -> None:
@@ -174,12 +216,18 @@ class Soak:
         self.drops[key] = self.drops.get(key, 0) + 1
         self._drops += 1
 
+    def _inject(self, kind: str) -> None:
+        self.injected[kind] = self.injected.get(kind, 0) + 1
+
     def step(self, i: int) -> None:
         """Proprioceptive sample ``i`` (and its image, every ``IMAGE_EVERY``)."""
         t = i / RATE
         T = self.world.pose(t)
         twist = self.world.twist()
-        measured = [float("nan")] * 6 if self.faults.random() < self.args.fault_rate else twist
+        measured = twist
+        if self.faults.random() < self.args.fault_rate:
+            measured = [float("nan")] * 6
+            self._inject("NaN twist")
         try:
             self.pipe.add_proprioception(t, T, measured, twist)
         except InputError as exc:
@@ -189,6 +237,7 @@ class Soak:
         image = self.world.render(T)
         if self.faults.random() < self.args.fault_rate:
             image = image[: H // 2]  # truncated
+            self._inject("truncated image")
         if self.pipe.snapshot_due(t):
             info = self.pipe.snapshot({"sample": i}, mission_t=t)
             self._snap_ms.append(1e3 * info.seconds)
@@ -200,6 +249,7 @@ class Soak:
             self._drop(exc)
             return
         t1 = time.perf_counter()
+        self.peak_nodes = max(self.peak_nodes, len(self.pipe.mission_graph))
         self.pipe.train(self.args.steps_per_image)
         self._image_ms.append(1e3 * (t1 - t0))
         self._train_ms.append(1e3 * (time.perf_counter() - t1))
@@ -232,7 +282,9 @@ class Soak:
         self._reset_window()
         return w
 
-    def run(self) -> None:
+    def run(self, on_sample: Callable[[Window], None] | None = None) -> None:
+        """Step until ``minutes`` of wall time or ``sim_minutes`` of mission have passed (checked
+        at each sample); ``on_sample`` sees each :class:`Window` as it is taken."""
         limit = 60.0 * self.args.minutes
         every = int(self.args.sample_every * RATE)
         t0 = time.perf_counter()
@@ -243,8 +295,8 @@ class Soak:
             if i % every == 0:
                 wall = time.perf_counter() - t0
                 w = self.sample(i / RATE, wall)
-                if not self.args.quiet:
-                    print(_row(w), flush=True)
+                if on_sample is not None:
+                    on_sample(w)
                 sim_limit = self.args.sim_minutes
                 if wall >= limit or (sim_limit is not None and i / RATE >= 60.0 * sim_limit):
                     break
@@ -367,20 +419,25 @@ def plot(result: dict[str, Any], path: Path) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--minutes", type=float, default=3.0, help="wall-clock minutes to run")
+    d = SoakSettings()
+    p.add_argument("--minutes", type=float, default=d.minutes, help="wall-clock minutes to run")
     p.add_argument(
         "--sim-minutes",
         type=float,
-        default=None,
+        default=d.sim_minutes,
         help="also stop once this many simulated minutes have run (whichever comes first)",
     )
-    p.add_argument("--max-nodes", type=int, default=1500, help="graph.max_mission_nodes")
-    p.add_argument("--snapshot-every", type=float, default=5.0, help="s of mission time")
-    p.add_argument("--sample-every", type=float, default=60.0, help="simulated s per sample")
-    p.add_argument("--steps-per-image", type=int, default=2)
-    p.add_argument("--radius", type=float, default=60.0, help="route radius, m")
-    p.add_argument("--fault-rate", type=float, default=0.005, help="fraction of bad inputs")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-nodes", type=int, default=d.max_nodes, help="graph.max_mission_nodes")
+    p.add_argument(
+        "--snapshot-every", type=float, default=d.snapshot_every, help="s of mission time"
+    )
+    p.add_argument(
+        "--sample-every", type=float, default=d.sample_every, help="simulated s per sample"
+    )
+    p.add_argument("--steps-per-image", type=int, default=d.steps_per_image)
+    p.add_argument("--radius", type=float, default=d.radius, help="route radius, m")
+    p.add_argument("--fault-rate", type=float, default=d.fault_rate, help="fraction of bad inputs")
+    p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     p.add_argument("--quiet", action="store_true", help="no table while running")
     p.add_argument(
@@ -400,10 +457,10 @@ def main() -> None:
         return
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="wvn-soak-") as folder:
-        soak = Soak(args, Path(folder))
+        soak = Soak(SoakSettings.from_args(args), Path(folder))
         if not args.quiet:
             print(_HEADER, flush=True)
-        soak.run()
+        soak.run(None if args.quiet else lambda w: print(_row(w), flush=True))
         summary = summarize(soak)
         summary.update(per_node_cost(soak, Path(folder)))
         image_step = summary["image_ms_p50"] + summary["train_ms_p50"]

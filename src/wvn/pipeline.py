@@ -784,7 +784,8 @@ class WVNPipeline:
         every = self.cfg.persistence.snapshot_every
         if self.store is None or every <= 0:
             return False
-        return self._last_snapshot_t is None or t - self._last_snapshot_t >= every
+        # a tolerance as for d_mis: stamps 1.01 and 2.01 s are 1 s apart, though not in floats
+        return self._last_snapshot_t is None or t - self._last_snapshot_t >= every - 1e-9
 
     def snapshot(
         self,

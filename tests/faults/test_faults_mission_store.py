@@ -205,3 +205,15 @@ def test_out_of_range_filter_state_is_refused(tmp_path: Path) -> None:
         db.execute("UPDATE state SET data = ? WHERE key = 'pipeline'", (json.dumps(own).encode(),))
     with pytest.raises(MissionStoreError, match="scorer state is not finite or out of range"):
         WVNPipeline.resume(tmp_path / "m")
+
+
+def test_a_snapshot_is_due_every_period_of_stamps_not_of_their_float_difference(
+    tmp_path: Path,
+) -> None:
+    pipe = trained(config(persistence={"snapshot_every": 1.0}))
+    assert not pipe.snapshot_due(0.0)  # no store yet
+    pipe.persist(tmp_path / "due", auto=False)
+    assert pipe.snapshot_due(1.01)
+    pipe.snapshot(mission_t=1.01)
+    assert not pipe.snapshot_due(1.9)
+    assert 2.01 - 1.01 < 1.0 and pipe.snapshot_due(2.01)  # 0.9999999999999998 in floats
