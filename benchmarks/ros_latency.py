@@ -7,8 +7,10 @@ walking along a path in a small analytic world (odometry and command at 20 Hz, i
 rate (camera info, images, odometry, command, with the log's stamps; the camera extrinsic from
 its static transform). The latency of an image is the time from its publication here to the
 arrival of its traversability image (transport both ways, decoding, waiting for the worker,
-inference, encoding). Throughput: traversability images received per second; the learning
-steps per second and the node's own receive-to-publish latency come from its diagnostics topic.
+inference, encoding); its latency from the stamp also counts any delay in publishing it after
+the moment its stamp stands for (playback falling behind). Throughput: traversability images
+received per second; the learning steps per second and the node's own receive-to-publish
+latency come from its diagnostics topic.
 
 Usage:
     python benchmarks/ros_latency.py [--preset realtime] [--rate 10] [--duration 20]
@@ -111,7 +113,9 @@ class Driver(Node):
         self.pub_odom = self.create_publisher(Odometry, TOPICS["odometry"], qos)
         self.pub_cmd = self.create_publisher(TwistStamped, TOPICS["command"], qos)
         self.sent: dict[tuple[int, int], float] = {}
+        self.due: dict[tuple[int, int], float] = {}
         self.latencies: list[float] = []
+        self.stamp_latencies: list[float] = []
         self.arrivals: list[float] = []
         self.diagnostics: dict[str, str] = {}
         self.lock = threading.Lock()
@@ -124,6 +128,7 @@ class Driver(Node):
             sent = self.sent.get(key(msg.header))
             if sent is not None:
                 self.latencies.append(now - sent)
+                self.stamp_latencies.append(now - self.due[key(msg.header)])
                 self.arrivals.append(now)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -160,12 +165,15 @@ class Driver(Node):
         info.k = [float(v) for v in K.reshape(-1)]
         self.pub_info.publish(info)
 
-    def image(self, t: float, rgb: np.ndarray) -> None:
+    def image(self, t: float, rgb: np.ndarray, due: float | None = None) -> None:
+        """Publish an image stamped ``t``; ``due``: the monotonic time its stamp stands for (when
+        the camera took it, under real-rate playback), default now."""
         h = header(t, "camera")
         hh, ww = rgb.shape[:2]
         msg = Image(header=h, height=hh, width=ww, encoding="rgb8", step=3 * ww, data=rgb.tobytes())
         with self.lock:
-            self.sent[key(h)] = time.monotonic()
+            self.sent[key(h)] = now = time.monotonic()
+            self.due[key(h)] = now if due is None else due
         self.pub_image.publish(msg)
 
 
@@ -222,8 +230,10 @@ def bag_steps(path: Path, limit: float) -> tuple[list[Step], np.ndarray]:
     return steps, T_base_cam
 
 
-def play(driver: Driver, step: Step) -> None:
-    _, kind, ev = step
+def play(driver: Driver, step: Step, t0: float | None = None) -> None:
+    """Publish one playback step; ``t0``: the monotonic start of the playback (images then
+    carry the time their stamp was due, for the latency from the stamp)."""
+    offset, kind, ev = step
     if kind == "command":
         driver.command(ev.t, ev.twist)
     elif kind == "odometry":
@@ -231,7 +241,7 @@ def play(driver: Driver, step: Step) -> None:
     elif kind == "camera_info":
         driver.camera_info(ev.t, ev.K, ev.height, ev.width)
     else:
-        driver.image(ev.t, ev.image)
+        driver.image(ev.t, ev.image, None if t0 is None else t0 + offset)
 
 
 def write_params(path: Path, preset: str, learn: bool, T_base_cam: np.ndarray) -> None:
@@ -281,6 +291,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             rclpy.shutdown(context=ctx)
 
 
+def _ms(stat: Any, seconds: np.ndarray) -> float | None:
+    """``stat`` of ``seconds`` in ms (1 decimal), ``None`` when empty."""
+    return round(float(stat(seconds)) * 1e3, 1) if seconds.size else None
+
+
 def wait_ready(driver: Driver, proc: subprocess.Popen[bytes]) -> None:
     deadline = time.monotonic() + 120.0
     while not driver.ready():
@@ -300,7 +315,7 @@ def measure(
     n_images = n_warm = 0
     for step in steps:
         time.sleep(max(0.0, t0 + step[0] - time.monotonic()))
-        play(driver, step)
+        play(driver, step, t0)
         if step[1] == "image":
             n_images += 1
             n_warm += step[0] < args.warmup
@@ -308,10 +323,11 @@ def measure(
     elapsed = time.monotonic() - t0
     with driver.lock:
         lat = np.array(driver.latencies, dtype=np.float64)
+        from_stamp = np.array(driver.stamp_latencies, dtype=np.float64)
         arrivals = np.array(driver.arrivals, dtype=np.float64)
         diag = dict(driver.diagnostics)
     warm = np.searchsorted(arrivals, t0 + args.warmup)  # predictions after the warm-up
-    keep, window = lat[warm:], arrivals[warm:]
+    keep, window, stamped = lat[warm:], arrivals[warm:], from_stamp[warm:]
     rate = (len(window) - 1) / (window[-1] - window[0]) if len(window) > 1 else 0.0
     return {
         "source": str(args.bag) if args.bag else f"analytic walk {args.size[0]}x{args.size[1]}",
@@ -325,6 +341,8 @@ def measure(
         "latency_ms_median": round(float(np.median(keep)) * 1e3, 1) if keep.size else None,
         "latency_ms_p95": round(float(np.percentile(keep, 95)) * 1e3, 1) if keep.size else None,
         "latency_ms_max": round(float(keep.max()) * 1e3, 1) if keep.size else None,
+        "stamp_latency_ms_median": _ms(np.median, stamped),
+        "stamp_latency_ms_p95": _ms(lambda x: np.percentile(x, 95), stamped),
         "node_latency_ms_median": _float(diag.get("latency_ms_median")),
         "node_images_processed": _int(diag.get("images_processed")),
         "node_images_dropped_stale": _int(diag.get("images_dropped_stale")),
