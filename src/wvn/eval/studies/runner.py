@@ -41,7 +41,14 @@ from wvn.eval.studies.jobs import (
 )
 from wvn.eval.studies.report import aggregate, figure, markdown
 from wvn.eval.worlds import REPORT_SEEDS
-from wvn.jobs import JobRunner, add_job_arguments, make_runner, run_in_order, runner_from_args
+from wvn.jobs import (
+    JobRunner,
+    add_job_arguments,
+    default_jobs,
+    make_runner,
+    run_in_order,
+    runner_from_args,
+)
 from wvn.paths import check_output_folder
 
 __all__ = ["RESERVED_SEEDS", "WORLDS", "add_arguments", "params_from_args", "run", "run_study"]
@@ -235,7 +242,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=None, help="model seeds (default 5; quick 2)")
     p.add_argument("--out", type=Path, default=Path("out/eval"), help="output folder")
     p.add_argument("--quick", action="store_true", help="every study on tiny sizes (CI)")
-    add_job_arguments(p, "1, in this process")
+    add_job_arguments(p, "the CPUs of this machine")
     p.add_argument("--no-rugd", action="store_true", help="worlds only")
     p.add_argument(
         "--report-seeds",
@@ -310,7 +317,7 @@ def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
     studies = _studies(args.study, args.worlds, p)
     check_output_folder(args.out, "--out")  # before the jobs, not after them
     check_output_folder(p.cache_dir, "--cache-dir")
-    with runner_from_args(args, 1) as runner:
+    with runner_from_args(args, default_jobs()) as runner:
         for study in studies:
             result = run_study(
                 study, args.worlds, cfg, p, args.out, progress=not args.quiet, runner=runner
