@@ -919,11 +919,22 @@ def _metrics(
 
 
 def _file_bar(out: Path, total: int, progress: bool) -> Any:
-    """A tqdm bar on stderr counting the files written to ``out`` (hidden without ``progress``)."""
+    """A tqdm bar on stderr counting the files written to ``out`` (hidden without ``progress``);
+    a context manager, as tqdm's bars are."""
     from tqdm import tqdm
 
     desc = f"wvn demo: writing {out}"
     return tqdm(total=total, desc=desc, unit="file", disable=not progress, dynamic_ncols=True)
+
+
+def _counter(bar: Any) -> Callable[[str], None]:
+    """A ``written(name)`` callback that advances ``bar`` by one file, naming it."""
+
+    def written(name: str) -> None:
+        bar.set_postfix_str(name, refresh=False)
+        bar.update(1)
+
+    return written
 
 
 def _write_outputs(
@@ -933,32 +944,11 @@ def _write_outputs(
     pipe: WVNPipeline,
     rec: _Record,
     evaluate: _Evaluator,
-    progress: bool = False,
-) -> list[str]:
-    """Learning curve, overlays, world map, checkpoint and ``curve.json``; the overlays' names.
-    ``progress``: a bar on stderr counting the files."""
-    bar = _file_bar(out, len(_overlay_picks(cfg.demo, evaluate)) + 4, progress)
-
-    def written(name: str) -> None:
-        bar.set_postfix_str(name, refresh=False)
-        bar.update(1)
-
-    try:
-        return _write_files(out, cfg, sim, pipe, rec, evaluate, written)
-    finally:
-        bar.close()
-
-
-def _write_files(
-    out: Path,
-    cfg: WVNConfig,
-    sim: Simulator,
-    pipe: WVNPipeline,
-    rec: _Record,
-    evaluate: _Evaluator,
     written: Callable[[str], None],
 ) -> list[str]:
-    """:func:`_write_outputs`' files; each one's name goes to ``written`` once it is on disk."""
+    """Learning curve, overlays, world map, checkpoint and ``curve.json``; the overlays' names.
+    Each file's name goes to ``written`` once it is on disk (``len(_overlay_picks(...)) + 4``
+    in all)."""
     sc = cfg.sim
     steps, losses = _losses(cfg, pipe, rec)
     row = best_horizon_row(rec.demo_gts) if rec.demo_gts else horizon_row(sim.camera)
@@ -1036,7 +1026,9 @@ def run_demo(
             evaluate.points.pop(-2)
             evaluate.overlay_preds.pop(-2)
         metrics = _metrics(cfg, sim, pipe, rec, evaluate, route)
-        metrics["overlays"] = _write_outputs(out, cfg, sim, pipe, rec, evaluate, progress)
+        n_files = len(_overlay_picks(cfg.demo, evaluate)) + 4
+        with _file_bar(out, n_files, progress) as bar:
+            metrics["overlays"] = _write_outputs(out, cfg, sim, pipe, rec, evaluate, _counter(bar))
         metrics["wall_seconds"] = time.perf_counter() - wall0
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         return metrics
