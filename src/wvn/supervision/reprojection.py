@@ -490,7 +490,7 @@ class AuxiliaryImage:
         ids = segments[r0:r1, c0:c1][m]
         sums = np.bincount(ids, weights=values[m], minlength=n_segments)
         counts = np.bincount(ids, minlength=n_segments)
-        hit = _covered(counts, segments, n_segments, min_coverage)
+        hit = covered_segments(counts, segments, n_segments, min_coverage)
         labels = np.divide(sums, counts, out=np.zeros(n_segments), where=hit)
         return labels.astype(np.float32), hit
 
@@ -594,15 +594,15 @@ def update_auxiliary_images(
     return sizes
 
 
-def _covered(
-    counts: NDArray[np.intp], segments: NDArray[np.integer], n_segments: int, min_coverage: float
+def covered_segments(
+    counts: NDArray[np.intp], ids: NDArray[np.integer], n_segments: int, min_coverage: float
 ) -> NDArray[np.bool_]:
     """Which segments have ``counts`` (touched pixels or points) > 0 and at least
-    ``min_coverage`` of their ``segments`` pixels touched."""
+    ``min_coverage`` of their own (``ids``: the segment id of every pixel or point) touched."""
     hit = counts > 0
     if min_coverage > 0.0:
-        area = np.bincount(segments.ravel(), minlength=n_segments)
-        hit &= counts >= min_coverage * area
+        total = np.bincount(np.asarray(ids, dtype=np.int64).ravel(), minlength=n_segments)
+        hit &= counts >= min_coverage * total
     return hit
 
 

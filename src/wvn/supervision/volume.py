@@ -31,6 +31,7 @@ from wvn.config import RobotConfig
 from wvn.errors import InputError
 from wvn.geometry import check_pose
 from wvn.supervision.footprint import check_scores
+from wvn.supervision.reprojection import covered_segments
 
 __all__ = ["VolumeLabels", "depth_points", "swept_volume_scores"]
 
@@ -212,10 +213,6 @@ class VolumeLabels:
         ids = segments[self.rows[m], self.cols[m]].astype(np.int64)
         sums = np.bincount(ids, weights=self.values[m], minlength=n_segments)
         counts = np.bincount(ids, minlength=n_segments)
-        hit = counts > 0
-        if min_coverage > 0.0:
-            own = segments[self.rows, self.cols].astype(np.int64)
-            points = np.bincount(own, minlength=n_segments)
-            hit &= counts >= min_coverage * points
+        hit = covered_segments(counts, segments[self.rows, self.cols], n_segments, min_coverage)
         labels = np.divide(sums, counts, out=np.zeros(n_segments), where=hit)
         return labels.astype(np.float32), hit
