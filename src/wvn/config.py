@@ -181,8 +181,15 @@ class ScoreConfig:
     robot struggled through lands on the footprints after it. With a lag, each supervision node's
     score is revised by a Rauch-Tung-Striebel pass over the next ``smoother_lag`` seconds of
     proprioception; footprints are labelled after the robot walked on anyway."""
+    min_speed: float = 0.0
+    """A sample whose commanded and measured planar speeds are both below this, m/s, says
+    nothing about the ground (a robot told to stand or to turn on the spot tracks that perfectly
+    wherever it stands): it does not update the filter, and the score stays where the last
+    informative sample left it. 0: every sample updates, as in the paper."""
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.min_speed) and self.min_speed >= 0.0):
+            raise ConfigError(f"score.min_speed must be a finite speed >= 0, got {self.min_speed}")
         if not self.kf_initial_variance >= 0.0:
             raise ConfigError(
                 f"score.kf_initial_variance must be >= 0, got {self.kf_initial_variance}"

@@ -219,3 +219,44 @@ def test_smoothing_off_by_default_and_bad_lags_rejected() -> None:
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ConfigError, match="smoother_lag"):
             ScoreConfig(smoother_lag=bad)
+
+
+def _feed(
+    scorer: TraversabilityScorer, t0: float, n: int, cmd: list[float], meas: list[float]
+) -> float:
+    for i in range(n):
+        scorer.update(t0 + 0.02 * (i + 1), cmd, meas)
+    return t0 + 0.02 * n
+
+
+@pytest.mark.parametrize("hold", [[0.0, 0.0, 0.0], [0.0, 0.0, 0.6]])
+def test_min_speed_keeps_a_stall_through_standing_and_turning(hold: list[float]) -> None:
+    """Stuck in mud (1 m/s commanded, 0.05 measured), then told to stand or to turn on the spot:
+    the paper's filter scores the perfect tracking of that as traversable, with ``min_speed``
+    the stall's low score is kept."""
+    paper = TraversabilityScorer(ScoreConfig())
+    gated = TraversabilityScorer(ScoreConfig(min_speed=0.1))
+    for s in (paper, gated):
+        t = _feed(s, 0.0, 200, [1.0, 0.0, 0.0], [0.05, 0.0, 0.0])
+        assert s.score < 0.05
+        stuck = s.score
+        _feed(s, t, 200, hold, [0.0, 0.0, hold[2]])
+    assert paper.score > 0.95
+    assert gated.score == pytest.approx(stuck)
+
+
+def test_min_speed_still_sees_motion_nobody_commanded() -> None:
+    """Sliding at 1 m/s while told to stand is informative (the ground gives way): it updates."""
+    s = TraversabilityScorer(ScoreConfig(min_speed=0.1))
+    _feed(s, 0.0, 200, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+    assert s.score < 0.2
+    with pytest.raises(InputError, match="v_cmd"):  # bad input is refused whatever the speed
+        s.update(10.0, [float("nan"), 0.0, 0.0], [0.0, 0.0, 0.0])
+
+
+def test_min_speed_rejects_bad_values() -> None:
+    from wvn.errors import ConfigError
+
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="min_speed"):
+            ScoreConfig(min_speed=bad)

@@ -203,6 +203,11 @@ class TraversabilityScorer:
     def _score(self, error: float) -> float:
         return float(traversability_from_error(error, self.cfg.k, self.cfg.v_thr))
 
+    def _informative(self, cmd: NDArray[np.float64], meas: NDArray[np.float64]) -> bool:
+        """Whether the commanded or the measured planar speed reaches ``score.min_speed``."""
+        v_min = self.cfg.min_speed
+        return v_min == 0.0 or max(np.hypot(*cmd[:2]), np.hypot(*meas[:2])) >= v_min
+
     def update(self, t: float, v_cmd: ArrayLike, v_meas: ArrayLike) -> float:
         """Feed one commanded/measured twist pair; returns the traversability score in ``[0, 1]``.
 
@@ -210,6 +215,8 @@ class TraversabilityScorer:
             t: time of the sample, s; must not be older than the previous one.
             v_cmd: ``(3,)`` commanded twist in the base frame (vx, vy, wz); only vx, vy are used.
             v_meas: ``(3,)`` measured twist in the base frame (vx, vy, wz).
+
+        A sample under ``score.min_speed`` (commanded and measured) only advances the clock.
 
         Raises:
             InputError: non-finite or wrongly shaped twist, an error that overflows, non-finite
@@ -232,6 +239,9 @@ class TraversabilityScorer:
                 f"velocity error of v_cmd {cmd.tolist()} and v_meas {meas.tolist()} overflows; "
                 "the filter was not updated"
             )
+        if not self._informative(cmd, meas):
+            self._t_last = tf
+            return self.score
         x, P = self._kf.x, self._kf.P
         self._kf.predict(self.cfg.kf_process_noise * dt)
         P_prior = self._kf.P
