@@ -137,6 +137,39 @@ def test_eval_progress_names_its_phases_and_quiet_hides_it(tmp_path: Path, capsy
         assert "speed: recording" not in err
 
 
+@pytest.mark.sim
+def test_worlds_are_tested_on_views_of_seeds_never_driven(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("wvn.sim")
+    from wvn.config import load_config_dict
+    from wvn.eval.studies.data import (
+        FRAME_UNSEEN,
+        FRAME_VIEW,
+        featurize_world,
+        record_world,
+        render_views,
+    )
+    from wvn.eval.studies.jobs import QUICK_CONFIG, split_of
+
+    cfg = load_config_dict(QUICK_CONFIG)
+    data = featurize_world(cfg, "hilly", 0, tmp_path, test_seeds=(1,))
+    unseen = data.frames_of(FRAME_UNSEEN)
+    assert len(unseen) == cfg.sim.n_held_out == len(data.frames_of(FRAME_VIEW))
+    assert split_of(data, -1, 0.8).test.tolist() == unseen.tolist()
+    rec, _ = record_world(cfg, "hilly", 0, tmp_path)
+    views, _ = render_views(cfg, "hilly", 1, tmp_path)
+    assert views["view_rgb"].shape == rec.view_rgb.shape
+    assert not np.array_equal(views["view_rgb"], rec.view_rgb)  # another world: other scenes
+    assert len(list(tmp_path.glob("views_hilly_s1_*.npz"))) == 1  # cached once
+    own = featurize_world(cfg, "hilly", 0, tmp_path)  # no test seeds: the seed's own views
+    assert split_of(own, -1, 0.8).test.tolist() == own.frames_of(FRAME_VIEW).tolist()
+    # the recording's own seed is no unseen test seed, a report seed is reserved
+    for bad, msg in (("0", "is the recording's world seed"), (str(REPORT_SEEDS[0]), "reserved")):
+        assert main(["eval", "methods", "--test-seeds", bad, "--quiet"]) == 2
+        assert msg in capsys.readouterr().err
+
+
 # --- one quick run of every study (renders two tiny worlds) -------------------------------------
 
 QUICK = ["--quick", "--worlds", "hilly", "forest", "--no-rugd", "--quiet"]

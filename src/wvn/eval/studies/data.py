@@ -21,7 +21,9 @@ runs code; a file that does not load or lacks a key is rebuilt):
 
 Frames of a world: ``node`` (demonstration frames, in time order: the first
 ``train_fraction`` train, the rest validate against the binarised self-supervision labels, the
-paper's *SELF* metric) and ``view`` (held-out views, the paper's *GT* test). Frames of RUGD:
+paper's *SELF* metric), ``view`` (the held-out views of the same world seed) and ``unseen``
+(the held-out views of other seeds of the world, never driven, :func:`render_views`: the
+paper's *GT* test on scenes the learner has never seen). Frames of RUGD:
 every labelled frame, grouped by sequence (leave one sequence out), labelled with the traversable
 ground truth inside the path trapezoid (as :mod:`wvn.eval.offline`).
 """
@@ -51,6 +53,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FRAME_NODE",
+    "FRAME_UNSEEN",
     "FRAME_VIEW",
     "CacheError",
     "Recording",
@@ -59,6 +62,7 @@ __all__ = [
     "featurize_world",
     "load_npz",
     "record_world",
+    "render_views",
     "save_npz",
     "segment_counts",
     "settings_key",
@@ -67,7 +71,9 @@ __all__ = [
 FRAME_NODE = 0
 """Frame kind: a demonstration frame (a mission node): labelled by self-supervision."""
 FRAME_VIEW = 1
-"""Frame kind: a held-out test view: ground truth only."""
+"""Frame kind: a held-out view of the recording's world seed: ground truth only."""
+FRAME_UNSEEN = 2
+"""Frame kind: a held-out view of another seed of the world (never driven): ground truth only."""
 
 CACHE_VERSION = 1
 """Bumped whenever the content of a cache file changes meaning (old files are then rebuilt)."""
@@ -392,6 +398,51 @@ def record_world(
     return rec, key
 
 
+def view_settings(cfg: WVNConfig, world: str, seed: int) -> dict[str, Any]:
+    """Everything the held-out views of ``world`` / ``seed`` depend on: the world, the renderer,
+    the camera and the robot (not the demonstration)."""
+    d = config_to_dict(cfg)
+    sim = {k: v for k, v in d["sim"].items() if k not in ("world", "seed")}
+    return {"world": world, "seed": int(seed), "sim": sim, "camera": d["camera"],
+            "robot": d["robot"], "input_size": d["backbone"]["input_size"]}  # fmt: skip
+
+
+VIEW_KEYS = ("view_rgb", "view_gt")
+
+
+def _render_views(cfg: WVNConfig) -> dict[str, NDArray[Any]]:
+    from wvn.sim.operator import held_out_views
+    from wvn.sim.simulator import Simulator
+    from wvn.sim.worlds import build_world
+
+    world = build_world(cfg.sim.world, cfg.sim.seed, cfg.sim)
+    sim = Simulator(world, cfg)
+    try:
+        views = [sim.render_from(T) for T in held_out_views(world, cfg.robot.base_to_ground)]
+    finally:
+        sim.close()
+    return {
+        "view_rgb": np.stack([v.rgb for v in views]),
+        "view_gt": np.stack([v.gt for v in views]),
+    }
+
+
+def render_views(
+    cfg: WVNConfig,
+    world: str,
+    seed: int,
+    cache_dir: Path,
+    log: Callable[[str], None] | None = None,
+) -> tuple[dict[str, NDArray[Any]], str]:
+    """The held-out views (``view_rgb``, ``view_gt``) of ``world`` / ``seed`` without driving it
+    (cached under ``cache_dir``) and their key: the test frames of a seed the learner never saw."""
+    key = settings_key(view_settings(cfg, world, seed))
+    path = cache_dir / f"views_{world}_s{seed}_{key}.npz"
+    return _cached(
+        path, VIEW_KEYS, lambda: _render_views(_recording_config(cfg, world, seed)), log
+    ), key
+
+
 # --- stage 2: features --------------------------------------------------------------------------
 
 
@@ -412,7 +463,13 @@ def _extractor(cfg: WVNConfig, random_init: bool) -> Any:
     return FeatureExtractor(cfg.backbone, cfg.segmentation, backbone=backbone)
 
 
-def _features_of_world(rec: Recording, cfg: WVNConfig, random_init: bool) -> SegmentData:
+def _features_of_world(
+    rec: Recording,
+    cfg: WVNConfig,
+    random_init: bool,
+    unseen: Sequence[dict[str, NDArray[Any]]] = (),
+) -> SegmentData:
+    """Features of the recording's nodes and views, then of the ``unseen`` seeds' views."""
     from wvn.sim.terrain import GT_TRAVERSABLE, GT_UNKNOWN
 
     ex = _extractor(cfg, random_init)
@@ -425,6 +482,11 @@ def _features_of_world(rec: Recording, cfg: WVNConfig, random_init: bool) -> Seg
     images += [
         (FRAME_VIEW, i, rgb, g)
         for i, (rgb, g) in enumerate(zip(rec.view_rgb, rec.view_gt, strict=False))
+    ]
+    images += [
+        (FRAME_UNSEEN, i, rgb, g)
+        for v in unseen
+        for i, (rgb, g) in enumerate(zip(v["view_rgb"], v["view_gt"], strict=False))
     ]
     with torch.inference_mode():
         for f, (k, i, rgb, g) in enumerate(images):
@@ -507,16 +569,23 @@ def featurize_world(
     cache_dir: Path,
     random_init: bool = False,
     log: Callable[[str], None] | None = None,
+    test_seeds: Sequence[int] = (),
 ) -> SegmentData:
-    """:class:`SegmentData` of ``world`` / ``seed`` with ``cfg``'s backbone (both stages
-    cached)."""
+    """:class:`SegmentData` of ``world`` / ``seed`` with ``cfg``'s backbone, with the held-out
+    views of each of ``test_seeds`` as ``unseen`` frames (every stage cached)."""
     rec, rkey = record_world(cfg, world, seed, cache_dir, log)
-    key = settings_key({"recording": rkey, "backbone": backbone_settings(cfg, random_init)})
+    views = [render_views(cfg, world, s, cache_dir, log) for s in test_seeds]
+    parts = {"recording": rkey, "backbone": backbone_settings(cfg, random_init)}
+    if views:
+        parts["unseen"] = [k for _, k in views]
+    key = settings_key(parts)
     tag = cfg.backbone.name + ("-random" if random_init else "")
     path = cache_dir / f"features_{world}_s{seed}_{tag}_{key}.npz"
-    a = _cached(
-        path, SegmentData.KEYS, lambda: _features_of_world(rec, cfg, random_init).to_arrays(), log
-    )
+
+    def build() -> dict[str, NDArray[Any]]:
+        return _features_of_world(rec, cfg, random_init, [v for v, _ in views]).to_arrays()
+
+    a = _cached(path, SegmentData.KEYS, build, log)
     return SegmentData.from_arrays(a)
 
 

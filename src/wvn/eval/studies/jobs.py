@@ -30,6 +30,7 @@ from wvn.config import WVNConfig, config_to_dict, load_config_dict, merge_dicts
 from wvn.errors import InputError
 from wvn.eval.studies.data import (
     FRAME_NODE,
+    FRAME_UNSEEN,
     FRAME_VIEW,
     SegmentData,
     featurize_rugd,
@@ -84,6 +85,9 @@ class StudyParams:
     """Model seeds per dataset (``learning.seed`` 0..N-1; the paper's 5)."""
     world_seed: int = 0
     """World seed of every world's recording (a tuning seed of every world)."""
+    test_seeds: tuple[int, ...] = (100, 101, 102)
+    """World seeds whose held-out views are the worlds' test split (never driven: scenes the
+    learner has never seen); empty: the recording seed's own held-out views."""
     steps: int = 1000
     """Learning steps of every MLP (the paper's 1000)."""
     train_fraction: float = 0.8
@@ -144,6 +148,7 @@ QUICK_PARAMS: dict[str, Any] = {
     "speed_every": 2,
     "speed_fractions": (0.5, 1.0),
     "backbones": ("classical", "efficientnet_lite0:random"),
+    "test_seeds": (1,),
 }
 """``--quick``: tiny sizes of every study."""
 
@@ -179,7 +184,7 @@ def backbone_variant(cfg_dict: dict[str, Any], variant: str) -> tuple[dict[str, 
 
 @dataclass(frozen=True)
 class Job:
-    """One independent unit of work (``kind``: ``record``, ``extract`` or a study)."""
+    """One independent unit of work (``kind``: ``record``, ``views``, ``extract`` or a study)."""
 
     kind: str
     dataset: str
@@ -189,6 +194,7 @@ class Job:
     fold: int = -1
     """RUGD: the held-out sequence's index; worlds: -1."""
     seed: int = 0
+    """The model seed of a study's job; the world seed of a ``record`` or ``views`` job."""
     variant: str = ""
     """Backbone variant (features jobs and the feature study)."""
     worlds: tuple[str, ...] = field(default_factory=tuple)
@@ -211,7 +217,7 @@ def load_data(
         if p.rugd_root is None:
             raise InputError("RUGD was asked for but no RUGD folder is set")
         return featurize_rugd(cfg, Path(p.rugd_root), cache, random_init, _warn)
-    return featurize_world(cfg, dataset, p.world_seed, cache, random_init, _warn)
+    return featurize_world(cfg, dataset, p.world_seed, cache, random_init, _warn, p.test_seeds)
 
 
 def rugd_available(p: StudyParams) -> bool:
@@ -234,7 +240,8 @@ def data_jobs(
     reads what the first writes)."""
     d = config_to_dict(cfg)
     variants = list(p.backbones) if study == "features" else [""]
-    record = [Job("record", w, d, p) for w in worlds]
+    record = [Job("record", w, d, p, seed=p.world_seed) for w in worlds]
+    record += [Job("views", w, d, p, seed=s) for w in worlds for s in p.test_seeds]
     datasets = list(worlds) + ([RUGD] if uses_rugd(study, p) else [])
     feats = [Job("extract", ds, d, p, variant=v) for ds in datasets for v in variants]
     return record, feats
@@ -257,7 +264,9 @@ def split_of(data: SegmentData, fold: int, train_fraction: float) -> Split:
     if fold < 0:
         nodes = data.frames_of(FRAME_NODE)
         n = max(1, min(len(nodes) - 1, round(train_fraction * len(nodes))))
-        test = data.frames_of(FRAME_VIEW)
+        test = data.frames_of(FRAME_UNSEEN)
+        if test.size == 0:  # no test seeds: the recording seed's own views
+            test = data.frames_of(FRAME_VIEW)
         return Split(nodes[:n], nodes[n:], test, data.horizon_row)
     test = np.flatnonzero(data.group == fold)
     train = np.flatnonzero(data.group != fold)
@@ -464,12 +473,14 @@ def run_job(job: Job) -> list[dict[str, Any]]:
         from wvn.eval.studies.data import record_world
 
         record_world(
-            load_config_dict(job.config),
-            job.dataset,
-            job.params.world_seed,
-            Path(job.params.cache_dir),
-            _warn,
+            load_config_dict(job.config), job.dataset, job.seed, Path(job.params.cache_dir), _warn
         )
+        return []
+    if job.kind == "views":
+        from wvn.eval.studies.data import render_views
+
+        cfg = load_config_dict(job.config)
+        render_views(cfg, job.dataset, job.seed, Path(job.params.cache_dir), _warn)
         return []
     if job.kind == "extract":
         load_data(job.dataset, job.config, job.params, job.variant)
@@ -484,7 +495,9 @@ def describe(job: Job) -> str:
         parts.append(f"fold {job.fold}")
     if job.variant:
         parts.append(job.variant)
-    if job.kind not in ("record", "extract"):
+    if job.kind in ("record", "views"):
+        parts.append(f"world seed {job.seed}")
+    elif job.kind != "extract":
         parts.append(f"seed {job.seed}")
     return " ".join(parts)
 

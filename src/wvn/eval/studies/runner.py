@@ -109,10 +109,16 @@ def _caption(
 ) -> str:
     parts = []
     if worlds:
+        test = (
+            f"{cfg.sim.n_held_out} held-out views of each of the unseen world seeds "
+            f"{', '.join(map(str, p.test_seeds))}"
+            if p.test_seeds
+            else f"its {cfg.sim.n_held_out} held-out views"
+        )
         parts.append(
-            f"worlds {', '.join(worlds)} (world seed {p.world_seed}, {cfg.sim.demo_duration:g} "
-            f"s demonstration, {cfg.sim.image_height}x{cfg.sim.image_width} px renders, "
-            f"{cfg.sim.n_held_out} held-out views)"
+            f"worlds {', '.join(worlds)} (trained on world seed {p.world_seed}, "
+            f"{cfg.sim.demo_duration:g} s demonstration, {cfg.sim.image_height}x"
+            f"{cfg.sim.image_width} px renders; tested on {test})"
         )
     if uses_rugd(study, p):
         parts.append("RUGD leave one sequence out")
@@ -212,6 +218,8 @@ def _study(
 _FLAGS: dict[str, str] = {
     "steps": "learning steps of every MLP",
     "world_seed": "world seed of the recordings (the worlds' report seeds are reserved)",
+    "test_seeds": "world seeds whose held-out views are the worlds' test split (never driven); "
+    "none: the recording seed's own views",
     "train_fraction": "share of the demonstration that trains (the rest: SELF validation)",
     "max_train_segments": "training segments (drawn per seed) for RF/SVM; 0: all",
     "rf_trees": "trees of the random forest",
@@ -257,8 +265,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         flag = "--" + f.name.replace("_", "-")
         value = getattr(defaults, f.name)
         if isinstance(value, tuple):
-            kind: Any = float if f.name == "speed_fractions" else str
-            p.add_argument(flag, nargs="+", type=kind, default=None, help=_FLAGS[f.name])
+            kind: Any = {"speed_fractions": float, "test_seeds": int}.get(f.name, str)
+            n = "*" if f.name == "test_seeds" else "+"
+            p.add_argument(flag, nargs=n, type=kind, default=None, help=_FLAGS[f.name])
         else:
             kind = int if isinstance(value, int) else float if isinstance(value, float) else str
             p.add_argument(
@@ -281,10 +290,16 @@ def params_from_args(args: argparse.Namespace) -> StudyParams:
             "rows are skipped when it is missing, or give --no-rugd)"
         )
     p = StudyParams(**values)
-    if p.world_seed in RESERVED_SEEDS and not args.report_seeds:
+    reserved = sorted({p.world_seed, *p.test_seeds} & set(RESERVED_SEEDS))
+    if reserved and not args.report_seeds:
         raise InputError(
-            f"world seed {p.world_seed} is a reserved report seed {list(RESERVED_SEEDS)} "
+            f"world seed {reserved[0]} is a reserved report seed {list(RESERVED_SEEDS)} "
             "(docs/QUALITY.md); pass --report-seeds only for the final report"
+        )
+    if p.world_seed in p.test_seeds:
+        raise InputError(
+            f"test seed {p.world_seed} is the recording's world seed: its views are not unseen "
+            "(give other --test-seeds, or none for the recording's own views)"
         )
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {args.jobs}")
