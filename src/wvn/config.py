@@ -414,6 +414,13 @@ class LearningConfig:
     is taken as it is); 0 takes every batch's threshold as it is, as in the paper."""
     fixed_threshold: float = 0.5
     """Threshold used when ``threshold`` is ``fixed``."""
+    confidence_gate: float = 0.0
+    """A segment whose confidence is below this is predicted untraversable whatever its
+    traversability: its score is capped at ``threshold * confidence / confidence_gate`` (under the
+    threshold, falling to 0 with the confidence), in the mask and in the traversability every
+    consumer reads (map, planner, ROS). Terrain unlike anything walked on is not driven into on
+    the strength of a head that never saw it. 0: off, the paper (the confidence is reported, not
+    applied). Measured in docs/QUALITY.md."""
     positive_label: float = 0.0
     """For the threshold rules, a supervised segment counts as traversable (a positive) when its
     label is at least this, and as untraversable otherwise (the robot was slowed there: mud, deep
@@ -1249,6 +1256,10 @@ def validate(cfg: WVNConfig) -> None:
     _positive("learning.lr", cfg.learning.lr)
     if not 0.0 < cfg.learning.fpr < 1.0:
         raise ConfigError(f"learning.fpr must lie in (0, 1), got {cfg.learning.fpr}")
+    if not 0.0 <= cfg.learning.confidence_gate <= 1.0:
+        raise ConfigError(
+            f"learning.confidence_gate must lie in [0, 1], got {cfg.learning.confidence_gate}"
+        )
     if not 0.0 <= cfg.learning.threshold_momentum < 1.0:
         raise ConfigError(
             f"learning.threshold_momentum must lie in [0, 1), got {cfg.learning.threshold_momentum}"

@@ -12,6 +12,7 @@ from wvn.errors import InputError
 from wvn.learning.confidence import (
     ConfidenceGenerator,
     fit_positive_gaussian,
+    gate_traversability,
     gaussian_confidence,
     linear_confidence,
 )
@@ -100,3 +101,11 @@ def test_generator_linear_method_and_state_roundtrip() -> None:
     gen.reset()
     other.load_state_dict(gen.state_dict())
     assert other.stats is None
+
+
+def test_gate_caps_the_novel_under_the_threshold_in_proportion_to_their_confidence() -> None:
+    trav = torch.tensor([0.9, 0.9, 0.9, 0.05])
+    conf = torch.tensor([0.2, 0.1, 0.05, 0.05])
+    out = gate_traversability(trav, conf, threshold=0.3, gate=0.2)
+    assert torch.allclose(out, torch.tensor([0.9, 0.15, 0.075, 0.05]))
+    assert torch.equal(gate_traversability(trav, conf, 0.3, 0.0), trav)  # off

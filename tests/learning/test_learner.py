@@ -488,3 +488,25 @@ def test_ignored_segments_are_not_pulled_down_and_the_mask_is_checked() -> None:
 
     with pytest.raises(InputError, match=r"Batch\.ignored"):
         Learner(cfg_with(), E, bad).step()
+
+
+def test_confidence_gate_makes_the_novel_untraversable_and_keeps_the_rest(
+    trained: Learner,
+) -> None:
+    gated = Learner(cfg_with(dropout=0.0, confidence_gate=0.5), E, two_clusters)
+    gated.load_state_dict(trained.state_dict())
+    rng = np.random.default_rng(7)
+    # between the clusters: some confident, some novel, some of the novel scored high
+    x = np.concatenate([cluster(TRAV, 100, rng), cluster(0.5 * (TRAV + OTHER), 300, rng)])
+    plain, out = trained.predict(x), gated.predict(x)
+    novel = plain.confidence < 0.5
+    assert 0 < int(novel.sum()) < len(x)
+    assert torch.equal(out.confidence, plain.confidence)
+    assert not bool(out.traversable[novel].any())
+    assert bool((out.traversability[novel] < out.threshold).all())
+    kept = ~novel
+    assert torch.equal(out.traversability[kept], plain.traversability[kept])
+    assert torch.equal(out.traversable[kept], plain.traversable[kept])
+    assert bool(out.traversable[kept].any())
+    with pytest.raises(ConfigError, match="confidence_gate"):
+        cfg_with(confidence_gate=1.5)

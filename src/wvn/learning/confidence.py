@@ -38,6 +38,7 @@ __all__ = [
     "confidence_from_loss",
     "confidence_of",
     "fit_positive_gaussian",
+    "gate_traversability",
     "gaussian_confidence",
     "linear_confidence",
 ]
@@ -181,3 +182,21 @@ def confidence_of(loss: Tensor, stats: ConfidenceStats | None, cfg: ConfidenceCo
     if stats is None:
         return torch.zeros_like(loss)
     return confidence_from_loss(loss, stats.mu, stats.sigma, cfg)
+
+
+def gate_traversability(
+    traversability: Tensor, confidence: Tensor, threshold: float, gate: float
+) -> Tensor:
+    """``traversability`` with every segment of confidence under ``gate`` capped at
+    ``threshold * confidence / gate``: below the threshold (untraversable), the more so the more
+    novel; segments at or above ``gate`` are returned as they are. ``gate`` 0: unchanged.
+
+    Example:
+        >>> gate_traversability(torch.tensor([0.9, 0.9, 0.1]), torch.tensor([1.0, 0.05, 0.05]),
+        ...                     threshold=0.2, gate=0.1)
+        tensor([0.9000, 0.1000, 0.1000])
+    """
+    if gate <= 0.0:
+        return traversability
+    cap = threshold * confidence / gate
+    return torch.where(confidence < gate, torch.minimum(traversability, cap), traversability)

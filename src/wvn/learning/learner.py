@@ -54,7 +54,12 @@ from torch import Tensor
 
 from wvn.config import WVNConfig
 from wvn.errors import CheckpointError, ConfigError, InputError
-from wvn.learning.confidence import ConfidenceGenerator, ConfidenceStats, confidence_of
+from wvn.learning.confidence import (
+    ConfidenceGenerator,
+    ConfidenceStats,
+    confidence_of,
+    gate_traversability,
+)
 from wvn.learning.losses import reconstruction_loss, total_loss
 from wvn.learning.model import NetWeights, TraversabilityNet, check_features, net_forward
 from wvn.learning.threshold import (
@@ -446,6 +451,7 @@ class Learner:
                 conf = confidence_of(reconstruction_loss(reco, x), snap.stats, self.cfg.confidence)
         if objective == "anomaly":
             return Prediction(conf, conf, conf > ANOMALY_CONFIDENCE, ANOMALY_CONFIDENCE, snap.step)
+        trav = gate_traversability(trav, conf, snap.threshold, self.cfg.learning.confidence_gate)
         return Prediction(trav, conf, trav >= snap.threshold, snap.threshold, snap.step)
 
     # --- background thread ----------------------------------------------------------------------
