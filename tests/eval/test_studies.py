@@ -222,6 +222,12 @@ def test_quick_run_writes_every_study(quick_run: Path) -> None:
     assert set(adapt["hilly"]) == {
         f"{w}|{m}" for w in ("hilly", "forest") for m in ("none", "adapted")
     }
+    features = json.loads((out / "features.json").read_text())
+    pixel = [r for r in features["rows"] if r["column"] == "classical@pixel|trav"]
+    assert len(pixel) == 2 * 2  # 2 worlds x 2 seeds, per-pixel blocks instead of superpixels
+    slic = [r for r in features["rows"] if r["column"] == "classical|trav"]
+    assert [r["accuracy"] for r in pixel] != [r["accuracy"] for r in slic]
+    assert "| classical@pixel |" in (out / "features.md").read_text()
     speed = json.loads((out / "speed.json").read_text())["summary"]["hilly"]["1"]
     assert speed["steps"] == [2, 4, 6, 8, 10]
     assert re.search(r"\| 100 % \|", (out / "speed.md").read_text())
@@ -289,3 +295,17 @@ def test_ray_missing_names_the_extra(
     assert main(["eval", "speed", "--no-rugd", "--worlds", "hilly", "--ray", "local"]) == 2
     err = capsys.readouterr().err
     assert "--ray local needs Ray, the optional extra 'ray'" in err and ".[ray]" in err
+
+
+def test_backbone_variants_name_weights_and_segmentation() -> None:
+    from wvn.errors import InputError
+    from wvn.eval.studies.jobs import PIXEL_STRIDE, backbone_variant
+
+    d, random_init = backbone_variant({}, "efficientnet_lite2:random@pixel")
+    assert random_init and d["backbone"]["name"] == "efficientnet_lite2"
+    assert d["segmentation"] == {"method": "pixel", "pixel_stride": PIXEL_STRIDE}
+    d, random_init = backbone_variant({}, "classical")
+    assert not random_init and "segmentation" not in d and d["backbone"]["layers"] == [3]
+    for bad in ("efficientnet_lite2@dense", "efficientnet_lite2:frozen"):
+        with pytest.raises(InputError, match="backbone variant must be"):
+            backbone_variant({}, bad)

@@ -112,8 +112,10 @@ class StudyParams:
         "efficientnet_lite2",
         "classical",
         "efficientnet_lite2:random",
+        "efficientnet_lite2@pixel",
     )
-    """Backbones of the feature study (``NAME:random``: random weights, the control)."""
+    """Backbones of the feature study (``NAME:random``: random weights, the control;
+    ``NAME@pixel``: per-pixel features instead of superpixels, :func:`backbone_variant`)."""
     feature_objectives: tuple[str, ...] = ("trav",)
     """Objectives (:data:`OBJECTIVES`) of the feature study's MLPs (the paper's: ``trav``)."""
     rugd_studies: tuple[str, ...] = ("methods", "objective", "features")
@@ -147,7 +149,7 @@ QUICK_PARAMS: dict[str, Any] = {
     "speed_steps": 10,
     "speed_every": 2,
     "speed_fractions": (0.5, 1.0),
-    "backbones": ("classical", "efficientnet_lite0:random"),
+    "backbones": ("classical", "efficientnet_lite0:random", "classical@pixel"),
     "test_seeds": (1,),
 }
 """``--quick``: tiny sizes of every study."""
@@ -167,15 +169,28 @@ QUICK_CONFIG: dict[str, Any] = {
 """``--quick``: a tiny renderer, backbone and network (CI)."""
 
 
+PIXEL_STRIDE = 16
+"""Block size of the ``@pixel`` variants: one segment per feature of the backbones' stride 16
+(bilinear upsampling to finer blocks would add no information)."""
+
+
 def backbone_variant(cfg_dict: dict[str, Any], variant: str) -> tuple[dict[str, Any], bool]:
-    """The configuration of backbone ``variant`` (``NAME`` or ``NAME:random``) and whether its
-    weights are random."""
-    name, _, flag = variant.partition(":")
-    if flag not in ("", "random"):
-        raise InputError(f"backbone variant must be NAME or NAME:random, got {variant!r}")
+    """The configuration of backbone ``variant`` (``NAME``, ``NAME:random``, either with
+    ``@pixel``) and whether its weights are random. ``@pixel``: per-pixel features, every
+    ``PIXEL_STRIDE`` x ``PIXEL_STRIDE`` block its own segment (``segmentation.method: pixel``)
+    instead of the SLIC superpixels; labels and scores follow the blocks."""
+    base, at, seg = variant.partition("@")
+    name, _, flag = base.partition(":")
+    if flag not in ("", "random") or (at and seg != "pixel"):
+        raise InputError(
+            f"backbone variant must be NAME, NAME:random, NAME@pixel or NAME:random@pixel, got "
+            f"{variant!r}"
+        )
     d = merge_dicts(cfg_dict, {"backbone": {"name": name}})
     if name == "classical":
         d = merge_dicts(d, {"backbone": {"layers": [3]}})
+    if seg == "pixel":
+        d = merge_dicts(d, {"segmentation": {"method": "pixel", "pixel_stride": PIXEL_STRIDE}})
     return d, flag == "random"
 
 
@@ -240,7 +255,10 @@ def data_jobs(
     reads what the first writes)."""
     d = config_to_dict(cfg)
     variants = list(p.backbones) if study == "features" else [""]
-    record = [Job("record", w, d, p, seed=p.world_seed) for w in worlds]
+    # one recording per segmentation the variants use (the labels follow the segments)
+    pixel = any(v.endswith("@pixel") for v in variants)
+    segs = [d] + ([backbone_variant(d, "classical@pixel")[0]] if pixel else [])
+    record = [Job("record", w, c, p, seed=p.world_seed) for w in worlds for c in segs]
     record += [Job("views", w, d, p, seed=s) for w in worlds for s in p.test_seeds]
     datasets = list(worlds) + ([RUGD] if uses_rugd(study, p) else [])
     feats = [Job("extract", ds, d, p, variant=v) for ds in datasets for v in variants]

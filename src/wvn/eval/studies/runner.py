@@ -228,7 +228,8 @@ _FLAGS: dict[str, str] = {
     "speed_steps": "learning steps of the speed study",
     "speed_every": "the speed study scores every N steps",
     "speed_fractions": "shares of the training demonstration of the speed study",
-    "backbones": "feature-study backbones, NAME or NAME:random",
+    "backbones": "feature-study backbones, NAME, NAME:random (random weights) or NAME@pixel "
+    "(per-pixel features, 16 x 16 px blocks instead of superpixels)",
     "feature_objectives": "objectives of the feature study (trav: the paper's; also wvn ...)",
     "rugd_studies": "studies with a RUGD row (of methods, objective, features)",
     "rugd_root": "RUGD folder (rows of Tab. II-IV); the default's rows are skipped when it is "
