@@ -181,11 +181,13 @@ class ScoreConfig:
     robot struggled through lands on the footprints after it. With a lag, each supervision node's
     score is revised by a Rauch-Tung-Striebel pass over the next ``smoother_lag`` seconds of
     proprioception; footprints are labelled after the robot walked on anyway."""
-    min_speed: float = 0.0
+    min_speed: float = 0.1
     """A sample whose commanded and measured planar speeds are both below this, m/s, says
     nothing about the ground (a robot told to stand or to turn on the spot tracks that perfectly
     wherever it stands): it does not update the filter, and the score stays where the last
-    informative sample left it. 0: every sample updates, as in the paper."""
+    informative sample left it. 0: every sample updates, as in the paper. 0.1 lifted the worlds'
+    tuning seeds from 0.901 to 0.908 (docs/QUALITY.md, "Novelty as a gate, and samples that say
+    nothing about the ground")."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_speed) and self.min_speed >= 0.0):

@@ -110,18 +110,22 @@ def _read_twists(path: Path) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.shared_data
 def test_real_anymal_twists(shared_data: Path) -> None:
     """46 s of ANYmal C: tracking for 4-8 s (score high), stuck against -0.9 m/s for 20-27 s
-    (measured ~0.1 m/s: score low), standing still 38-43 s (score high again)."""
+    (measured ~0.1 m/s: score low), standing still 38-43 s (the paper's filter: score high again;
+    with ``min_speed``, the default, standing says nothing and the score stays where it was)."""
     assets = shared_data / "wvn_assets"
     t_meas, v_meas = _read_twists(assets / "twist_measurements__current_robot_twist_short.csv")
     t_cmd, v_cmd = _read_twists(assets / "twist_measurements__desired_robot_twist_short.csv")
     # zero-order hold of the latest command, as an online node would see it
     idx = np.clip(np.searchsorted(t_cmd, t_meas, side="right") - 1, 0, None)
-    scorer = TraversabilityScorer(ScoreConfig())
+    scorer = TraversabilityScorer(ScoreConfig(min_speed=0.0))
+    gated = TraversabilityScorer(ScoreConfig())
     scores = np.empty(len(t_meas))
     smoothed = np.empty(len(t_meas))
+    held = np.empty(len(t_meas))
     for i in range(len(t_meas)):
         scores[i] = scorer.update(t_meas[i], v_cmd[idx[i]], v_meas[i])
         smoothed[i] = scorer.error
+        held[i] = gated.update(t_meas[i], v_cmd[idx[i]], v_meas[i])
     raw = velocity_error(v_cmd[idx, :2], v_meas[:, :2])
     rel = t_meas - t_cmd[0]
 
@@ -135,6 +139,12 @@ def test_real_anymal_twists(shared_data: Path) -> None:
     assert scores[stuck].mean() < 0.2
     assert scores[standing].mean() > 0.95
     assert np.all(scores >= 0.0) and np.all(scores <= 1.0)
+    # min_speed: the same while moving; standing keeps one value, that of the last motion
+    assert held[tracking].min() > 0.95 and held[stuck].mean() < 0.2
+    assert np.ptp(held[standing]) == 0.0
+    cmd_speed = np.hypot(*v_cmd[idx, :2].T)
+    moving = (np.maximum(cmd_speed, np.hypot(*v_meas[:, :2].T)) >= 0.1) & (rel < 38)
+    assert held[standing][0] == held[np.flatnonzero(moving)[-1]]
     # the filter smooths: far less variance than the raw Eq. 1 error while stuck
     assert smoothed[stuck].var() < 0.1 * raw[stuck].var()
 
@@ -234,8 +244,8 @@ def test_min_speed_keeps_a_stall_through_standing_and_turning(hold: list[float])
     """Stuck in mud (1 m/s commanded, 0.05 measured), then told to stand or to turn on the spot:
     the paper's filter scores the perfect tracking of that as traversable, with ``min_speed``
     the stall's low score is kept."""
-    paper = TraversabilityScorer(ScoreConfig())
-    gated = TraversabilityScorer(ScoreConfig(min_speed=0.1))
+    paper = TraversabilityScorer(ScoreConfig(min_speed=0.0))
+    gated = TraversabilityScorer(ScoreConfig())  # the default min_speed, 0.1 m/s
     for s in (paper, gated):
         t = _feed(s, 0.0, 200, [1.0, 0.0, 0.0], [0.05, 0.0, 0.0])
         assert s.score < 0.05
