@@ -50,6 +50,8 @@ from wvn.errors import InputError
 
 if TYPE_CHECKING:
     from wvn.features.extractor import ExtractedFeatures
+    from wvn.sim.simulator import Simulator
+    from wvn.sim.worlds import World
 
 __all__ = [
     "FRAME_NODE",
@@ -327,7 +329,6 @@ def _drive(cfg: WVNConfig) -> Recording:
     from wvn.sim.operator import (
         best_horizon_row,
         demonstrate,
-        held_out_views,
     )
     from wvn.sim.simulator import Simulator
     from wvn.sim.worlds import build_world
@@ -359,15 +360,15 @@ def _drive(cfg: WVNConfig) -> Recording:
         nodes = sorted((n for n in pipe.mission_graph.nodes() if n.id in rgb), key=lambda n: n.t)
         if not nodes:
             raise InputError(f"the demonstration of {sc.world}/{sc.seed} made no mission node")
-        views = [sim.render_from(T) for T in held_out_views(world, cfg.robot.base_to_ground)]
+        views = _held_out_arrays(sim, world, cfg)
         return Recording(
             node_rgb=np.stack([rgb[n.id] for n in nodes]),
             node_gt=np.stack([gt[n.id] for n in nodes]),
             node_labels=np.concatenate([np.asarray(n.labels, np.float32) for n in nodes]),
             node_n_segments=np.array([len(n.labels) for n in nodes], dtype=np.int32),
             node_checksum=np.array([checks[n.id] for n in nodes], dtype=np.int64),
-            view_rgb=np.stack([v.rgb for v in views]),
-            view_gt=np.stack([v.gt for v in views]),
+            view_rgb=views["view_rgb"],
+            view_gt=views["view_gt"],
             horizon_row=best_horizon_row(demo_gts),
         )
     finally:
@@ -410,21 +411,27 @@ def view_settings(cfg: WVNConfig, world: str, seed: int) -> dict[str, Any]:
 VIEW_KEYS = ("view_rgb", "view_gt")
 
 
-def _render_views(cfg: WVNConfig) -> dict[str, NDArray[Any]]:
+def _held_out_arrays(sim: Simulator, world: World, cfg: WVNConfig) -> dict[str, NDArray[Any]]:
+    """``view_rgb`` and ``view_gt`` of ``world``'s held-out views, rendered by ``sim``."""
     from wvn.sim.operator import held_out_views
+
+    views = [sim.render_from(T) for T in held_out_views(world, cfg.robot.base_to_ground)]
+    return {
+        "view_rgb": np.stack([v.rgb for v in views]),
+        "view_gt": np.stack([v.gt for v in views]),
+    }
+
+
+def _render_views(cfg: WVNConfig) -> dict[str, NDArray[Any]]:
     from wvn.sim.simulator import Simulator
     from wvn.sim.worlds import build_world
 
     world = build_world(cfg.sim.world, cfg.sim.seed, cfg.sim)
     sim = Simulator(world, cfg)
     try:
-        views = [sim.render_from(T) for T in held_out_views(world, cfg.robot.base_to_ground)]
+        return _held_out_arrays(sim, world, cfg)
     finally:
         sim.close()
-    return {
-        "view_rgb": np.stack([v.rgb for v in views]),
-        "view_gt": np.stack([v.gt for v in views]),
-    }
 
 
 def render_views(
