@@ -300,6 +300,14 @@ class GraphConfig:
     overlap: Literal["min", "max", "last"] = "min"
     """How overlapping footprints combine in the auxiliary image ``S``: ``min`` (pessimistic, as the
     reference's ``fmin`` of footprint masks), ``max``, or ``last`` (newer footprints overwrite)."""
+    keep_footprints: bool = False
+    """Online labelling: a mission image keeps every footprint reprojected into it while it can be
+    relabelled, the lowest score a pixel ever got winning (as the swept volume's points do),
+    instead of the footprints of the current supervision graph only (the paper: ``S`` is the
+    current ``N_sup`` ring buffer's, and a segment the buffer no longer reaches keeps its last
+    label). Without it a footprint's front half that reached into a mud patch before the robot
+    stalled there labels the patch traversable once the stalled footprints have left the ring
+    buffer (:class:`~wvn.supervision.reprojection.AuxiliaryImage`)."""
     min_coverage: float = 0.0
     """Online labelling: a segment takes the footprints' (or swept volume's) score only when they
     cover at least this share of its pixels (points); a segment they touch less keeps what it had

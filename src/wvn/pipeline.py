@@ -713,12 +713,12 @@ class WVNPipeline:
         first, or when the configured size or overlap rule changed)."""
         aux = self.mission_graph.relabel_state(node)
         h, w = self.cfg.backbone.input_size
-        overlap = self.cfg.graph.overlap
+        overlap, keep = self.cfg.graph.overlap, self.cfg.graph.keep_footprints
         if not (
             isinstance(aux, AuxiliaryImage)
-            and (aux.height, aux.width, aux.overlap) == (h, w, overlap)
+            and (aux.height, aux.width, aux.overlap, aux.keep) == (h, w, overlap, keep)
         ):
-            aux = AuxiliaryImage(node.K, node.T_world_cam, h, w, overlap)
+            aux = AuxiliaryImage(node.K, node.T_world_cam, h, w, overlap, keep=keep)
             self.mission_graph.set_relabel_state(node, aux)
         return aux
 

@@ -164,6 +164,39 @@ def test_min_coverage_leaves_segments_touched_at_their_edge_unlabelled() -> None
     assert not hit.any() and not labels.any()
 
 
+@pytest.mark.parametrize("overlap", ["min", "last"])
+def test_kept_footprints_stay_painted_after_leaving_the_track(overlap: Any) -> None:
+    """``keep``: S is that of every polygon any update gave the view, not the current track's.
+
+    A low-scored stretch (stuck in mud) is painted, then leaves the ring buffer while a high-scored
+    footprint reaching over the same pixels is painted: without ``keep`` those pixels turn high,
+    with it the lowest score stays, and the state survives a round trip through its arrays."""
+    robot = RobotConfig(length=0.8, width=0.4)
+    T_view = pose(0.0) @ T_BASE_CAM
+    poses = np.stack([pose(x) for x in (1.0, 1.1, 1.2, 1.5, 1.8)])
+    low = footprint_track(poses[:3], [0.1, 0.1, 0.1], robot)  # stuck at 1.0-1.2 m
+    later = footprint_track(poses[3:], [0.9, 0.9], robot)  # the ring buffer moved on
+    img = {k: AuxiliaryImage(CAMERA.K, T_view, H, W, overlap, keep=k) for k in (False, True)}
+    for aux in img.values():
+        aux.update(*low)
+        assert aux.touched.any() and aux.S[aux.touched].max() == pytest.approx(0.1)
+        aux.update(*later)
+    S_track = reproject_track(*later, CAMERA.K, T_view, H, W, overlap)[0]
+    assert np.array_equal(img[False].S, S_track)  # the paper: the current track only
+    kept = img[True]
+    both = np.concatenate([low[0], later[0]]), np.concatenate([low[1], later[1]])
+    assert np.array_equal(kept.S, reproject_track(*both, CAMERA.K, T_view, H, W, overlap)[0])
+    assert (kept.touched & ~img[False].touched).sum() > 10  # the stuck stretch stays painted
+    low_under_high = (S_track > 0.5) & (kept.S < 0.5)  # the high footprint's rear half
+    assert low_under_high.sum() > 10 if overlap == "min" else not low_under_high.any()
+    back = AuxiliaryImage.from_arrays(kept.to_arrays())
+    assert back.keep and np.array_equal(back.S, kept.S)
+    back.update(*footprint_track(poses[3:], [0.9, 0.9], robot))
+    assert np.array_equal(back.S, kept.S)  # nothing new, nothing lost
+    old = {k: v for k, v in img[False].to_arrays().items() if k != "keep"}
+    assert not AuxiliaryImage.from_arrays(old).keep  # states written before the option
+
+
 def test_auxiliary_image_errors() -> None:
     T = pose(0.0) @ T_BASE_CAM
     with pytest.raises(InputError, match="overlap must be"):

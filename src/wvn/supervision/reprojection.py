@@ -369,11 +369,18 @@ class AuxiliaryImage:
     the whole track when a polygon it painted has left the track or scored higher (a min cannot
     forget), and for the other overlap rules always.
 
+    With ``keep`` (``graph.keep_footprints``) ``S`` is instead that of every polygon any update
+    gave it: a footprint that left the supervision graph's ring buffer stays painted (older
+    than the current track, and with the score it last had), so the lowest score a pixel ever
+    got wins across the whole time the view can be relabelled, as the swept volume's points do
+    (:class:`~wvn.supervision.volume.VolumeLabels`).
+
     Args:
         K: ``(3, 3)`` intrinsics of the ``height x width`` image.
         T_world_cam: ``(4, 4)`` pose of the optical frame.
         height, width: image size, px.
         overlap, near: as in :func:`reproject_track`.
+        keep: keep the polygons that left the track (see above).
 
     Raises:
         InputError: bad ``K``, pose, size or overlap rule.
@@ -387,12 +394,14 @@ class AuxiliaryImage:
         width: int,
         overlap: Overlap = "min",
         near: float = 0.05,
+        keep: bool = False,
     ) -> None:
         self.K = _check_K(K)
         self._T_cam_world = invert(check_pose(T_world_cam, "T_world_cam"))
         self.height, self.width = _check_view(height, width, overlap)
         self.overlap: Overlap = overlap
         self.near = float(near)
+        self.keep = bool(keep)
         self._values = np.full((self.height, self.width), np.inf, np.float32)  # inf: untouched
         self._box = (0, 0, 0, 0)  # rows r0:r1, columns c0:c1 holding every touched pixel
         self._painted: dict[bytes, float] = {}  # polygon vertices -> score painted
@@ -420,6 +429,7 @@ class AuxiliaryImage:
             "K": self.K.copy(),
             "T_cam_world": self._T_cam_world.copy(),
             "size_near": np.array([self.height, self.width, self.near], np.float64),
+            "keep": np.array(self.keep),
             "overlap": np.array(self.overlap),
             "values": self._values.copy(),
             "box": np.array(self._box, np.int64),
@@ -441,7 +451,8 @@ class AuxiliaryImage:
             if overlap not in ("min", "max", "last"):
                 raise ValueError(f"unknown overlap rule {overlap!r}")
             rule: Overlap = "min" if overlap == "min" else "max" if overlap == "max" else "last"
-            aux = cls(arrays["K"], invert(T_cam_world), int(h), int(w), rule, near)
+            keep = bool(arrays["keep"]) if "keep" in arrays else False  # states written before
+            aux = cls(arrays["K"], invert(T_cam_world), int(h), int(w), rule, near, keep)
             values = np.asarray(arrays["values"], np.float32)
             box = tuple(int(v) for v in arrays["box"])
             keys = np.asarray(arrays["painted_keys"], np.uint8)
@@ -500,17 +511,25 @@ class AuxiliaryImage:
         current: dict[bytes, float] = {}
         for key, score in zip(keys, tau.tolist(), strict=True):
             current[key] = min(current.get(key, np.inf), score)
+        left = {k: v for k, v in self._painted.items() if k not in current} if self.keep else {}
         restart = self.overlap != "min" or any(
-            current.get(key, np.inf) > score for key, score in self._painted.items()
+            current.get(key, np.inf) > score
+            for key, score in self._painted.items()
+            if key not in left
         )
         if restart:
-            todo = np.arange(len(keys))
+            if left:  # repaint what left the track too, oldest first
+                width = polys.shape[1] if polys.shape[0] else -1
+                old = [np.frombuffer(k, np.float64).reshape(width, 3) for k in left]
+                polys = np.concatenate([np.stack(old), polys.reshape(-1, *old[0].shape)])
+                tau = np.concatenate([np.array(list(left.values())), tau])
+            todo = np.arange(len(tau))
         else:
             todo = np.array(
                 [i for i, key in enumerate(keys) if tau[i] < self._painted.get(key, np.inf)], int
             )
         cam = polys[todo] @ self._T_cam_world[:3, :3].T + self._T_cam_world[:3, 3]
-        return _Plan(tau[todo], cam, _project(cam, self.K), restart, current)
+        return _Plan(tau[todo], cam, _project(cam, self.K), restart, {**left, **current})
 
     def _fill(self, plan: _Plan, pixels: Sequence[FloatArray | None]) -> None:
         self._painted = plan.painted
