@@ -630,6 +630,11 @@ class SimConfig:
     """Linear damping on the robot while it stands in water, N per m/s."""
     tall_grass_damping: float = 10.0
     """Linear damping on the robot while it pushes through tall grass, N per m/s."""
+    ground_contact: Literal["centre", "footprint"] = "centre"
+    """Where the ground's damping acts: the class under the base's centre (``centre``), or the
+    mean over a 3 x 3 grid of points spanning the robot's footprint (``footprint``: a robot whose
+    front half is in mud is held by half the mud's damping, as its front legs are, so the
+    footprints of a robot skirting a mud patch carry the slowing they caused)."""
     twist_noise: float = 0.02
     """Standard deviation of the noise on the measured twist, m/s and rad/s."""
     position_drift: float = 0.0
@@ -686,6 +691,11 @@ class SimConfig:
             raise ConfigError(f"sim.hfov_deg must be < 170, got {self.hfov_deg}")
         if self.world_size < 10:
             raise ConfigError(f"sim.world_size must be >= 10 m, got {self.world_size}")
+        if self.ground_contact not in ("centre", "footprint"):
+            raise ConfigError(
+                f"sim.ground_contact must be one of ['centre', 'footprint'], got "
+                f"{self.ground_contact!r}"
+            )
 
 
 @dataclass

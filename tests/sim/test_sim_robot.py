@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
 
 from wvn.config import SimConfig, WVNConfig
-from wvn.errors import InputError
+from wvn.errors import ConfigError, InputError
 from wvn.sim import Simulator, TerrainClass, WorldObject, build_world
 from wvn.supervision.score import TraversabilityScorer, velocity_error
 
@@ -76,6 +78,27 @@ def test_mud_slows_the_robot_hard(sim: Simulator) -> None:
     settled = rows[inside][5:]
     assert settled[:, 1].max() < 0.15  # held near 0.08 m/s under a 1 m/s command
     assert settled[-1, 2] < 0.1  # Eq. 1-2: the score labels it untraversable
+
+
+def test_footprint_contact_holds_a_robot_by_the_share_of_it_in_mud(sim: Simulator) -> None:
+    """``sim.ground_contact``: at the centre, mud acts only once the base's centre is in it; over
+    the footprint, the front row of contacts in mud already holds the robot back."""
+    cfg = dataclasses.replace(
+        sim.cfg, sim=dataclasses.replace(sim.cfg.sim, ground_contact="footprint")
+    )
+    spread = Simulator(sim.world, cfg)
+    edge = MUD.x - MUD.radius
+    half = sim.cfg.robot.length / 2
+    for s, fast in ((sim, True), (spread, False)):
+        rows = _drive(s, _pose(-4.0, MUD.y), 4.0)
+        front_in = (rows[:, 0] > edge - half + 0.1) & (rows[:, 3] != TerrainClass.MUD)
+        assert front_in.sum() >= (1 if fast else 3)
+        vx = rows[front_in, 1]
+        assert (vx.min() > 0.9) if fast else (vx[2:].max() < 0.4)
+        inside = rows[rows[:, 3] == TerrainClass.MUD]
+        assert inside[-1, 1] < 0.15  # both are held in the mud
+    with pytest.raises(ConfigError, match=r"sim\.ground_contact must be one of"):
+        SimConfig(ground_contact="legs")  # type: ignore[arg-type]
 
 
 def test_yaw_rate_and_lateral_commands_are_tracked_in_the_base_frame(sim: Simulator) -> None:

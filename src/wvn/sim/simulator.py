@@ -92,6 +92,17 @@ def robot_mjcf(cfg: WVNConfig) -> tuple[str, str]:
     return body, ""
 
 
+def _contact_points(cfg: WVNConfig) -> tuple[FloatArray, FloatArray]:
+    """Where the ground acts on the robot, in the base frame: its centre (``sim.ground_contact``
+    ``centre``), or a 3 x 3 grid spanning its footprint (``footprint``: the legs or wheels are
+    spread over it, so a robot with its front in mud is held by the mud in proportion)."""
+    if cfg.sim.ground_contact == "centre":
+        return np.zeros(1), np.zeros(1)
+    hl, hw = 0.5 * cfg.robot.length, 0.5 * cfg.robot.width
+    gx, gy = np.meshgrid(np.linspace(-hl, hl, 3), np.linspace(-hw, hw, 3))
+    return gx.ravel(), gy.ravel()
+
+
 class Simulator:
     """Owns a world's ``mujoco.MjModel``, ``MjData`` and offscreen renderer.
 
@@ -136,11 +147,11 @@ class Simulator:
         self._geom_class[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, GROUND_GEOM)] = (
             _GROUND
         )
-        self._damping = {
-            int(TerrainClass.MUD): s.mud_damping,
-            int(TerrainClass.WATER): s.water_damping,
-            int(TerrainClass.TALL_GRASS): s.tall_grass_damping,
-        }
+        self._damping_of_class = np.zeros(len(TerrainClass) + 1)  # the last: anything else
+        self._damping_of_class[int(TerrainClass.MUD)] = s.mud_damping
+        self._damping_of_class[int(TerrainClass.WATER)] = s.water_damping
+        self._damping_of_class[int(TerrainClass.TALL_GRASS)] = s.tall_grass_damping
+        self._contacts = _contact_points(cfg)
         self._renderer: mujoco.Renderer | None = None
         self._rng = np.random.default_rng(s.seed)
         self._drift = np.zeros(2)
@@ -193,6 +204,14 @@ class Simulator:
         for _ in range(n):
             self._substep(cmd)
 
+    def _ground_damping(self, x: float, y: float, c: float, sn: float) -> float:
+        """Linear damping, N per m/s, of the ground under the robot at ``(x, y)`` heading
+        ``(cos, sin)``: the mean over its contact points (``sim.ground_contact``)."""
+        px, py = self._contacts
+        cls = self.world.class_at(x + c * px - sn * py, y + sn * px + c * py)
+        cls = np.minimum(np.asarray(cls, np.intp), len(self._damping_of_class) - 1)
+        return float(self._damping_of_class[cls].mean())
+
     def _substep(self, cmd: FloatArray) -> None:
         s, m, d = self.cfg.sim, self.model, self.data
         qx, qy, qyaw, qz = (self._q[k] for k in ("x", "y", "yaw", "z"))
@@ -205,7 +224,7 @@ class Simulator:
         if norm > s.max_force:
             force *= s.max_force / norm
         torque = float(np.clip(s.kv_angular * (cmd[2] - d.qvel[vyaw]), -s.max_torque, s.max_torque))
-        damping = self._damping.get(int(self.world.class_at(x, y)), 0.0)
+        damping = self._ground_damping(x, y, c, sn)
         m.dof_damping[vx] = m.dof_damping[vy] = (
             damping  # implicit in the integrator: stable when large
         )
