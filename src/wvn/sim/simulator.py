@@ -151,7 +151,7 @@ class Simulator:
         self._damping_of_class[int(TerrainClass.MUD)] = s.mud_damping
         self._damping_of_class[int(TerrainClass.WATER)] = s.water_damping
         self._damping_of_class[int(TerrainClass.TALL_GRASS)] = s.tall_grass_damping
-        self._contacts = _contact_points(cfg)
+        self._contacts = _contact_points(self.cfg)
         self._renderer: mujoco.Renderer | None = None
         self._rng = np.random.default_rng(s.seed)
         self._drift = np.zeros(2)
