@@ -288,12 +288,14 @@ class GraphConfig:
     (3 m), the supervision graph's length, as in the paper; 6 m (the reference implementation
     used 3, 5 and 10) labels the meadow a few metres ahead as well, which lifted the far ground's
     scores in the worlds (docs/QUALITY.md, "Far ground")."""
-    swept_volume: bool = False
+    swept_volume: bool = True
     """Where an image comes with a depth image, label its pixels whose 3-D point lies in the
-    volume the robot's body later swept (:mod:`wvn.supervision.volume`: occlusion-aware, and it
-    labels tall grass walked through above the footprint) instead of reprojecting the footprint;
-    images without depth always use the footprint. Off by default: in the worlds it ranked better
-    on hilly 0 and worse on hilly 1 (AUROC 0.924 / 0.840 against 0.914 / 0.936, docs/QUALITY.md)."""
+    volume the robot's body later swept (:mod:`wvn.supervision.volume`: occlusion-aware, it
+    labels tall grass walked through above the footprint, and a point keeps the lowest score any
+    track gave it) instead of reprojecting the footprint; images without depth always use the
+    footprint. On since 2026-12-24: the worlds' seven tuning seeds 0.911 (footprints 0.908), worst
+    0.897 (0.864), tall grass 0.95 traversable (0.87) (docs/QUALITY.md, "Mud labelled by
+    footprints that never felt it"); ``false`` gives the paper's footprint reprojection."""
     volume_stride: int = 4
     """Pixel step, at the model input size, of the grid of depth points labelled by the swept
     volume (4: ~12.5k points at 448 x 448)."""
