@@ -330,3 +330,57 @@ def test_pipeline_labels_equal_the_full_recomputation(overlap: str, monkeypatch:
     assert any(m.labels.min() < m.labels.max() for m in pipe.mission_graph.nodes())
     # the full recomputation fills every polygon of the track into every node in range
     assert 0 < sum(filled) < (0.2 if overlap == "min" else 1.0) * full
+
+
+def test_pipeline_keeps_footprints_that_left_the_ring_buffer() -> None:
+    """``graph.keep_footprints``: after every new mission node, each node's labels equal those of
+    reprojecting every footprint any track in its relabelling window held (lowest score per
+    polygon), and on this walk some labels differ from the current-track rule's."""
+    base = {
+        "backbone": {"name": "classical", "input_size": [H, W]},
+        "graph": {"n_sup": 12, "d_sup": 0.1, "d_mis": 0.2, "reproject_range": None},
+        "robot": {"length": 0.6, "width": 0.4},
+    }
+    kept = WVNPipeline(
+        load_config_dict({**base, "graph": {**base["graph"], "keep_footprints": True}})
+    )
+    plain = WVNPipeline(load_config_dict(base))
+    rng = np.random.default_rng(5)
+    cells = rng.uniform((0, 0), (H, W), (25, 2))
+    v, u = np.mgrid[0:H, 0:W]
+    seg = ((v[..., None] - cells[:, 0]) ** 2 + (u[..., None] - cells[:, 1]) ** 2).argmin(-1)
+    seen: dict[int, dict[bytes, float]] = {}  # node id -> polygon -> lowest score painted
+    segs: dict[int, np.ndarray] = {}
+    differ = False
+    for k, (T, v_meas, v_cmd) in enumerate(walk(3, 110)):
+        for pipe in (kept, plain):
+            pipe.add_proprioception(0.05 * k, T, [v_meas, 0, 0], [v_cmd, 0, 0])
+        if not kept.mission_graph.should_add(T):
+            continue
+        node = _node(kept.mission_graph, k, T, np.roll(seg, k, axis=1))
+        _node(plain.mission_graph, k, T, np.roll(seg, k, axis=1))
+        segs[node.id] = np.roll(seg, k, axis=1)
+        seen[node.id] = {}
+        poses, scores = kept.supervision_graph.track()
+        if len(scores) >= 2:
+            polygons, poly_scores = footprint_track(poses, scores, kept.cfg.robot)
+            for m in kept.mission_graph.nodes_in_range(T[:3, 3], kept.reproject_range):
+                if m.segments is not None:
+                    for p, s in zip(polygons, poly_scores, strict=True):
+                        seen[m.id][p.tobytes()] = min(seen[m.id].get(p.tobytes(), 1.0), s)
+        in_range = [m for m in kept.mission_graph.nodes() if m.segments is not None]
+        kept._update_labels(T)
+        plain._update_labels(T)
+        for m in in_range:
+            if not seen[m.id]:
+                continue
+            polys = np.stack([np.frombuffer(p).reshape(-1, 3) for p in seen[m.id]])
+            S, touched = reproject_track(
+                polys, np.array(list(seen[m.id].values())), m.K, m.T_world_cam, H, W
+            )
+            n = m.features.shape[0]
+            hit = np.bincount(segs[m.id][touched], minlength=n) > 0
+            expected = np.where(hit, segment_labels(S, touched, segs[m.id], n), 0.0)
+            np.testing.assert_allclose(m.labels, expected, atol=1e-6)
+            differ |= not np.array_equal(m.labels, plain.mission_graph.get(m.id).labels)
+    assert differ
