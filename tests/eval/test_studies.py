@@ -261,12 +261,20 @@ def test_serial_equals_parallel_and_the_cache_is_reused(quick_run: Path) -> None
 @pytest.mark.slow
 def test_a_corrupt_cache_file_is_rebuilt(quick_run: Path) -> None:
     cache = quick_run / "cache"
-    victim = next(p for p in sorted(cache.iterdir()) if p.name.startswith("features_hilly"))
-    victim.write_bytes(victim.read_bytes()[:100])  # truncated
+    # every hilly feature file (per segment and per pixel): the speed study reads one of them
+    victims = {
+        p: p.read_bytes() for p in sorted(cache.iterdir()) if p.name.startswith("features_hilly")
+    }
+    for p, blob in victims.items():
+        p.write_bytes(blob[:100])  # truncated
     args = ["eval", "speed", *QUICK, "--out", str(quick_run / "re"), "--cache-dir", str(cache)]
     assert main(args) == 0
-    assert load_npz(victim, SegmentData.KEYS)["features"].size > 0
+    rebuilt = [p for p in victims if p.stat().st_size > 100]
+    assert len(rebuilt) == 1 and load_npz(rebuilt[0], SegmentData.KEYS)["features"].size > 0
     assert _rows(quick_run / "re" / "speed.json") == _rows(quick_run / "par" / "speed.json")
+    for p, blob in victims.items():  # the others as they were, for the tests after this one
+        if p not in rebuilt:
+            p.write_bytes(blob)
 
 
 @pytest.mark.sim
