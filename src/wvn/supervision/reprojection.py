@@ -519,9 +519,8 @@ class AuxiliaryImage:
         )
         if restart:
             if left:  # repaint what left the track too, oldest first
-                width = polys.shape[1] if polys.shape[0] else -1
-                old = [np.frombuffer(k, np.float64).reshape(width, 3) for k in left]
-                polys = np.concatenate([np.stack(old), polys.reshape(-1, *old[0].shape)])
+                old = np.stack([np.frombuffer(k, np.float64).reshape(-1, 3) for k in left])
+                polys = np.concatenate([old, polys.reshape(-1, *old.shape[1:])])
                 tau = np.concatenate([np.array(list(left.values())), tau])
             todo = np.arange(len(tau))
         else:
