@@ -39,9 +39,24 @@ def test_auroc_known_values() -> None:
     assert auroc(np.array([[0.2, 0.9]]), np.array([[0, 1]])) == 1.0  # any shape, e.g. images
 
 
+def test_auroc_equals_sklearn_with_ties_on_large_arrays() -> None:
+    from sklearn.metrics import roc_auc_score
+
+    rng = np.random.default_rng(3)
+    for dtype in (np.float32, np.float64):
+        s = np.round(rng.random(20000), 2).astype(dtype)  # 101 distinct values: many ties
+        y = rng.random(20000) < 0.3 + 0.4 * s
+        assert auroc(s, y) == pytest.approx(roc_auc_score(y, s), abs=1e-12)
+    ints = rng.integers(0, 5, 500)
+    y = rng.random(500) < 0.5
+    assert auroc(ints, y.astype(np.uint8)) == pytest.approx(roc_auc_score(y, ints), abs=1e-12)
+
+
 def test_auroc_single_class_is_nan_and_bad_inputs_raise() -> None:
     assert math.isnan(auroc(np.array([0.2, 0.3]), np.array([1, 1])))
     with pytest.raises(InputError, match=r"\(2,\) and \(3,\)"):
         auroc(np.zeros(2), np.zeros(3))
     with pytest.raises(InputError, match="labels must be bool or 0/1"):
         auroc(np.zeros(2), np.array([0, 3]))
+    with pytest.raises(InputError, match="scores must be finite"):
+        auroc(np.array([0.1, np.nan]), np.array([0, 1]))

@@ -716,6 +716,10 @@ class DemoConfig:
     the 2 Hz camera, ~3800 over the 2-minute demonstration (a step costs ~8 ms on this CPU)."""
     eval_every: int = 50
     """Evaluate on the held-out views every this many learning steps (the learning curve)."""
+    prefetch_features: bool = True
+    """Extract the next camera frame's features in a worker thread while this frame is fed and
+    learned from (the simulation runs one frame ahead; :mod:`wvn.sim.lookahead`). The results are
+    the same either way; it only saves wall time (``false``: everything in one thread)."""
     n_overlays: int = 5
     """Overlay PNGs written, at evaluation points spread evenly over the run (the last included)."""
     overlay_views: int = 4

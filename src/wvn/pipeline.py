@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from wvn.config import WVNConfig, config_to_dict, load_config_dict
 from wvn.errors import CheckpointError, ConfigError, InputError
-from wvn.features.extractor import ExtractedFeatures, FeatureExtractor
+from wvn.features.extractor import ExtractedFeatures, FeatureExtractor, resize_image
 from wvn.geometry import CameraInfo, check_image, check_pose, check_vector
 from wvn.graphs import MissionGraph, MissionNode, SupervisionGraph
 from wvn.learning import Batch, Learner, StepResult
@@ -247,6 +247,7 @@ class WVNPipeline:
         camera: CameraInfo | None,
         T_world_base: object,
         depth: object | None = None,
+        extracted: ExtractedFeatures | None = None,
     ) -> ImageResult:
         """Feed one camera frame: predict it and, every ``d_mis``, store it as a mission node.
 
@@ -258,11 +259,14 @@ class WVNPipeline:
             depth: optional ``(H, W)`` z-depth of the same view, m (not finite or <= 0: no
                 return). With ``graph.swept_volume`` a mission node made from this frame is
                 labelled by the volume the robot later sweeps, not by the reprojected footprint.
+            extracted: the features of this very image from :meth:`extract`, computed ahead
+                (e.g. in another thread while the learner trains); ``None`` extracts them here.
+                The result is the same either way.
 
         Raises:
             InputError: a corrupt/empty/oversized image, a missing camera info, a size mismatch
-                with the camera info, a depth image of another size, a bad pose or timestamp. No
-                state changes then.
+                with the camera info, a depth image of another size, a bad pose or timestamp,
+                ``extracted`` of another image or another backbone. No state changes then.
         """
         rgb = check_image(image, max_pixels=self.cfg.limits.max_image_pixels)
         if camera is None:
@@ -275,9 +279,12 @@ class WVNPipeline:
         depth_m = _check_depth(depth, rgb.shape[:2])
         pose = self._check_pose(T_world_base)
         t = _check_time(t)
+        if extracted is not None:
+            self._check_extracted(extracted, rgb)
         self._begin_inference()
         try:
-            extracted = self.extractor(rgb)
+            if extracted is None:
+                extracted = self.extractor(rgb)
             prediction = self._predict_extracted(extracted, rgb.shape[:2])
             node: MissionNode | None = None
             relabelled = 0
@@ -340,6 +347,39 @@ class WVNPipeline:
         self.mission_graph.add(node)
         self.mission_graph.freeze(node)
         return node
+
+    def extract(self, image: object) -> ExtractedFeatures:
+        """Segments and per-segment features of an ``(H, W, 3)`` RGB image, for
+        :meth:`add_image`'s ``extracted``. Changes no state: it may run in another thread while
+        this pipeline learns or takes other frames (e.g. the next frame's features computed
+        while the learner trains on the last one); calls run one at a time.
+
+        Raises:
+            InputError: a corrupt, empty or oversized image.
+        """
+        rgb = check_image(image, max_pixels=self.cfg.limits.max_image_pixels)
+        self._set_threads()
+        return self.extractor(rgb)
+
+    def _check_extracted(self, ex: object, rgb: NDArray[np.uint8]) -> None:
+        """Raise unless ``ex`` is this extractor's output for image ``rgb``."""
+        if not isinstance(ex, ExtractedFeatures):
+            raise InputError(
+                f"extracted must be the ExtractedFeatures of WVNPipeline.extract, got "
+                f"{type(ex).__name__}"
+            )
+        n, dim = ex.n_segments, self.extractor.feature_dim
+        if tuple(ex.features.shape) != (n, dim) or ex.segments.shape != ex.image.shape[:2]:
+            raise InputError(
+                f"extracted features are {tuple(ex.features.shape)} on segments of shape "
+                f"{tuple(ex.segments.shape)}; this pipeline's backbone gives ({n}, {dim}) on the "
+                f"image's {ex.image.shape[:2]}: were they extracted by another pipeline?"
+            )
+        if not np.array_equal(ex.image, resize_image(rgb, self.cfg.backbone.input_size)):
+            raise InputError(
+                "extracted features are not of this image: pass WVNPipeline.extract(image) of the "
+                "same image, or extracted=None"
+            )
 
     # ------------------------------------------------------------------ prediction
     def predict(self, image: object) -> Prediction:

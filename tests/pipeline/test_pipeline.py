@@ -8,6 +8,7 @@ the rest low.
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -86,16 +87,27 @@ def walk(
     rate: float = 20.0,
     image_every: int = 4,
     train_per_image: int = 0,
+    extract_ahead: bool = False,
 ) -> list:
+    """Walk along the path; ``extract_ahead``: each image's features come from
+    :meth:`WVNPipeline.extract` in a worker thread, submitted one image ahead."""
     results = []
     n = int(distance / speed * rate)
+    ahead: dict[int, Future] = {}
+    pool = ThreadPoolExecutor(1) if extract_ahead else None
     for i in range(n):
         t = i / rate
         T = pose(speed * t)
         pipe.add_proprioception(t, T, [speed, 0, 0], [speed, 0, 0])
         if i % image_every == 0:
             img, _ = render(T, seed=i)
-            results.append(pipe.add_image(t, img, CAMERA, T))
+            extracted = None
+            if pool is not None:
+                for j in (i, i + image_every):  # this image (first only) and the next one
+                    if j not in ahead and j < n:
+                        ahead[j] = pool.submit(pipe.extract, render(pose(speed * j / rate), j)[0])
+                extracted = ahead.pop(i).result()
+            results.append(pipe.add_image(t, img, CAMERA, T, extracted=extracted))
             if train_per_image:
                 pipe.train(train_per_image)
     return results
@@ -168,6 +180,37 @@ def test_bad_inputs_are_rejected_and_nothing_is_lost() -> None:
     )
     pipe.train(2)
     assert pipe.learner.steps == steps + 2
+
+
+def test_features_extracted_ahead_in_a_thread_give_the_same_run() -> None:
+    plain, ahead = WVNPipeline(small_config()), WVNPipeline(small_config())
+    walk(plain, distance=3.0, train_per_image=5)
+    walk(ahead, distance=3.0, train_per_image=5, extract_ahead=True)
+    assert ahead.learner.steps == plain.learner.steps > 0
+    img, _ = render(pose(2.0), seed=5)
+    p, q = plain.predict(img), ahead.predict(img)
+    np.testing.assert_array_equal(p.traversability, q.traversability)
+    np.testing.assert_array_equal(p.confidence, q.confidence)
+
+
+def test_features_of_another_image_or_backbone_are_refused() -> None:
+    pipe = WVNPipeline(small_config())
+    walk(pipe, distance=3.0, train_per_image=5)
+    state = (len(pipe.mission_graph), len(pipe.supervision_graph), pipe.learner.steps)
+    img, _ = render(pose(3.0), seed=1)
+    other, _ = render(pose(3.2), seed=2)
+    with pytest.raises(InputError, match="not of this image"):
+        pipe.add_image(10.0, img, CAMERA, pose(3.0), extracted=pipe.extract(other))
+    smaller = WVNPipeline(small_config(backbone={"input_size": [H // 2, W // 2]}))
+    with pytest.raises(InputError, match="not of this image"):
+        pipe.add_image(10.0, img, CAMERA, pose(3.0), extracted=smaller.extract(img))
+    with pytest.raises(InputError, match="ExtractedFeatures"):
+        pipe.add_image(10.0, img, CAMERA, pose(3.0), extracted=np.zeros((4, 4)))
+    with pytest.raises(InputError, match="empty or too small"):
+        pipe.extract(np.zeros((0, 0, 3), np.uint8))
+    assert (len(pipe.mission_graph), len(pipe.supervision_graph), pipe.learner.steps) == state
+    res = pipe.add_image(10.0, img, CAMERA, pose(3.0), extracted=pipe.extract(img))
+    assert res.prediction.traversability.shape == (H, W)
 
 
 def test_save_load_gives_identical_predictions(tmp_path: Path) -> None:

@@ -153,7 +153,8 @@ class FeatureExtractor:
     """Image -> (segments, per-segment features). Runs on ``backbone_cfg.device``.
 
     With ``parallel_segmentation`` the segmentation runs in a helper thread while the backbone
-    runs in the caller's (OpenCV and torch release the GIL); the result is the same.
+    runs in the caller's (OpenCV and torch release the GIL); the result is the same. Calls from
+    several threads run one at a time (a lock), each with the same result as alone.
     """
 
     def __init__(
@@ -173,6 +174,7 @@ class FeatureExtractor:
         self.standardizer = (
             FeatureStandardizer(self.feature_dim) if backbone_cfg.standardize else None
         )
+        self._call_lock = threading.Lock()
         self.last_timings: dict[str, float] = {}
         """Seconds the last call spent in ``resize``, ``backbone``, ``segmentation`` (waiting for
         it, with ``parallel_segmentation``) and ``pooling``, and the CPU seconds of the

@@ -65,6 +65,7 @@ from wvn.sim.diagnostics import (
     per_class_scores,
 )
 from wvn.sim.layout import BLOCKING_KINDS, resample_polyline
+from wvn.sim.lookahead import look_ahead
 from wvn.sim.operator import (
     DemonstrationOperator,
     Glance,
@@ -717,10 +718,14 @@ def _on_frame(
     frame: Frame,
     T_world_base: NDArray[np.float64],
     outputs: Outputs | None = None,
+    extracted: ExtractedFeatures | None = None,
 ) -> None:
-    """Feed one camera frame (odometry pose ``T_world_base``), then learn or evaluate; the
-    prediction and the graphs go to the live view (``outputs``)."""
-    res = pipe.add_image(rec.t, frame.rgb, frame.camera, T_world_base, depth=frame.depth)
+    """Feed one camera frame (odometry pose ``T_world_base``; its features if already
+    ``extracted``), then learn or evaluate; the prediction and the graphs go to the live view
+    (``outputs``)."""
+    res = pipe.add_image(
+        rec.t, frame.rgb, frame.camera, T_world_base, depth=frame.depth, extracted=extracted
+    )
     if outputs:
         outputs.image(rec.t, 0, frame.rgb, res.prediction, frame.camera, T_world_base)
         if outputs.graphs_due(rec.t):
@@ -769,14 +774,15 @@ def _demonstrate(
     if dc.learning == "thread":
         pipe.start_learning()
     evaluate(rec.t)  # the untrained model
-    for sample in demonstrate(sim, operator, sc.demo_duration):
+    samples = demonstrate(sim, operator, sc.demo_duration)
+    for tick in look_ahead(samples, sim, pipe.extract if dc.prefetch_features else None):
+        sample = tick.sample
         rec.t = t = sample.t
         score = pipe.add_proprioception(t, sample.T_world_base, sample.twist, command)
         if outputs:
             outputs.score(t, score)
-        xy = sim.pose()[:2, 3]
         rec.ground.add(
-            int(sim.world.class_at(xy[0], xy[1])),
+            tick.ground_class,
             score,
             float(np.hypot(*command[:2])),
             float(np.hypot(*sample.twist[:2])),
@@ -784,7 +790,10 @@ def _demonstrate(
         command = sample.command
         rec.trajectory.append(sample.T_world_base[:2, 3].copy())
         if sample.frame is not None:
-            _on_frame(pipe, dc, rec, evaluate, sample.frame, sample.T_world_base, outputs)
+            extracted = None if tick.features is None else tick.features.result()
+            _on_frame(
+                pipe, dc, rec, evaluate, sample.frame, sample.T_world_base, outputs, extracted
+            )
             if evaluate.last is not None:
                 bar.set_postfix_str(
                     f"learning steps={pipe.learner.steps}, held-out pixel acc="
