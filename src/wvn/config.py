@@ -750,6 +750,11 @@ class DemoConfig:
     With ``glance_entry`` the robot then wades in and is slowed, which labels it. Empty: none."""
     glance_range: float = 6.0
     """Longest spur of a glance, m."""
+    glance_start: Literal["nearest", "first"] = "nearest"
+    """Where on the route a landmark's glance leaves it: ``nearest``, the route point nearest to
+    the landmark; ``first``, the first route point from which a spur within ``glance_range``
+    reaches it, so that the landmark is shown as soon as the robot is near enough (on grass-lake
+    73 and 74 the point nearest the lake lay beyond what 120 s of demonstration reach)."""
     glance_clearance: float = 0.7
     """Where a glance's spur stops short of the shore (the first mud or water on its line), m;
     the robot's footprints there should not reach the water in the frames that see it."""

@@ -20,6 +20,8 @@ from wvn.eval.visualize import figure_to_rgb
 from wvn.sim import TerrainClass, build_world
 from wvn.sim.demo import (
     EvalPoint,
+    _landmarks,
+    _spur,
     demo_config,
     demonstration_glances,
     demonstration_route,
@@ -216,6 +218,42 @@ def test_glances_walk_up_to_the_lake_and_back() -> None:
         load_config_dict({"demo": {"glance_hold": 0}})
     with pytest.raises(ConfigError, match=r"demo\.glance_entry must lie in \(0, 3\) m"):
         load_config_dict({"demo": {"glance_entry": -1}})
+
+
+def _spur_base(spurred: np.ndarray, route: np.ndarray, index: int) -> int:
+    """The route point the only spur of ``spurred`` leaves from (its hold at ``index``)."""
+    k = (len(spurred) - len(route) + 1) // 2
+    return index - k
+
+
+@pytest.mark.parametrize("glance_range", [6.0, 8.0])
+def test_a_first_glance_leaves_the_route_where_the_lake_first_comes_in_reach(
+    glance_range: float,
+) -> None:
+    earlier = 0
+    for seed in (0, 1, 2):
+        world, cfg = _layout_world("grass-lake", seed)
+        nearest = dataclasses.replace(
+            cfg.demo, glance_kinds=("water",), glance_entry=None, glance_range=glance_range
+        )
+        first = dataclasses.replace(nearest, glance_start="first")
+        route = demonstration_route(world, nearest)
+        lx, ly, _ = world.layout.lake
+        bases = []
+        for dc in (nearest, first):
+            spurred, (g,) = demonstration_glances(world, route, dc)
+            assert g.target == pytest.approx((lx, ly))
+            bases.append(_spur_base(spurred, route, g.index))
+        assert bases[1] <= bases[0], seed
+        earlier += bases[1] < bases[0]
+        spacing = float(np.mean(np.linalg.norm(np.diff(route, axis=0), axis=1)))
+        ((_, x, y, r),) = _landmarks(world, {"water"})
+        for i in range(bases[1]):  # no route point before it has a spur to the lake
+            gap = np.hypot(route[i, 0] - x, route[i, 1] - y) - r
+            assert gap > glance_range or _spur(world, route[i], (x, y), first, spacing) is None
+    assert earlier >= 1  # on some seed the lake is shown before its nearest point is reached
+    with pytest.raises(ConfigError, match=r"demo\.glance_start"):
+        load_config_dict({"demo": {"glance_start": "last"}})
 
 
 def test_mud_entry_steps_the_route_into_mud_or_up_to_it() -> None:

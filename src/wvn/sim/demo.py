@@ -363,7 +363,8 @@ def demonstration_glances(
     """``route`` with the operator's glances: for every landmark of ``dc.glance_kinds`` (in that
     order: the first kinds take the route first), up to
     ``dc.glances_per_landmark`` straight spurs from the route points nearest to it (at least a
-    third of the route apart) that walk toward its centre (see :func:`_spur`) and back; returns
+    third of the route apart; ``dc.glance_start`` ``first``: the first such points along the
+    route instead) that walk toward its centre (see :func:`_spur`) and back; returns
     the route with the spurs and a :class:`Glance` at each spur's hold point,
     ``dc.glance_clearance`` short of the shore, facing the landmark's centre for
     ``dc.glance_hold`` seconds (wading to the spur's end after it, with ``dc.glance_entry``)."""
@@ -376,7 +377,10 @@ def demonstration_glances(
     for _, x, y, r in landmarks:
         chosen = 0
         gap = np.hypot(route[:, 0] - x, route[:, 1] - y) - r
-        for i in np.argsort(gap, kind="stable"):
+        order = np.argsort(gap, kind="stable")
+        if dc.glance_start == "first":
+            order = np.sort(order[gap[order] <= dc.glance_range])
+        for i in order:
             if chosen >= dc.glances_per_landmark or gap[i] > dc.glance_range:
                 break
             if any(min(abs(int(i) - j), n - abs(int(i) - j)) < n / 3 for j in spurs):
