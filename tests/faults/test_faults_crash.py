@@ -97,14 +97,20 @@ def start(args: list[str], stderr: Path) -> subprocess.Popen[bytes]:
         )  # fmt: skip
 
 
-def kill_after(proc: subprocess.Popen[bytes], out: Path, target: int, delay: float) -> None:
-    """SIGKILL ``proc`` ``delay`` s after the store in ``out`` holds ``target`` snapshots."""
+def kill_after(proc: subprocess.Popen[bytes], out: Path, target: int, fraction: float) -> None:
+    """SIGKILL ``proc`` once the store in ``out`` holds ``target`` snapshots, ``fraction`` of
+    the wall time between its last two snapshots later: a random moment between snapshots on a
+    machine of any speed."""
     deadline = time.monotonic() + 240.0
-    while snapshots(out) < target:
+    reached = {}  # snapshot count -> when it was first seen
+    while (n := snapshots(out)) < target:
+        reached.setdefault(n, time.monotonic())
         assert proc.poll() is None, f"wvn run ended (rc {proc.returncode}) before the kill"
         assert time.monotonic() < deadline, "no snapshot progress within 240 s"
-        time.sleep(0.02)
-    time.sleep(delay)
+        time.sleep(0.002)
+    now = time.monotonic()
+    interval = now - reached.get(target - 1, now)
+    time.sleep(fraction * interval)
     assert proc.poll() is None, "wvn run finished before it could be killed"
     proc.send_signal(signal.SIGKILL)
     assert proc.wait(30) == -signal.SIGKILL
@@ -195,12 +201,13 @@ def test_sigkill_three_times_then_resume_ends_as_the_uninterrupted_run(
     reference = WVNPipeline.resume(ref, auto=False)
     out = tmp / "killed"
     args = [str(walk["bag"]), "--out", str(out), "--config", str(walk["cfg"])]
-    target = 0
     for kill in range(3):
-        target += int(rng.integers(7, 11) if kill == 0 else rng.integers(4, 7))
+        # a few snapshots past those the store holds already (a fast machine writes many
+        # between a kill's target and the kill)
+        target = snapshots(out) + int(rng.integers(7, 11) if kill == 0 else rng.integers(4, 7))
         err = tmp / f"stderr_{kill}.txt"
         proc = start([*args, "--resume"] if kill else args, err)
-        kill_after(proc, out, target, float(rng.uniform(0.0, 0.4)))
+        kill_after(proc, out, target, float(rng.uniform(0.0, 1.0)))
         check_intact(out, reference, walk["steps"], reached_at_most(err))
     proc = start([*args, "--resume"], tmp / "stderr_final.txt")
     assert proc.wait(240) == 0, (tmp / "stderr_final.txt").read_text()[-2000:]

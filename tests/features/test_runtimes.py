@@ -156,15 +156,20 @@ def test_classical_backbone_runs_in_onnxruntime(tmp_path: Path) -> None:
     assert _max_diff(net, reference, frames) <= TOL
 
 
-def test_openvino_classical_graph_fails_the_check_and_torch_runs(
-    tmp_path: Path, caplog: pytest.LogCaptureFixture
+@pytest.mark.parametrize("runtime", ["onnxruntime", "openvino"])
+def test_a_runtime_that_fails_the_start_check_is_refused_and_torch_runs(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, runtime: str
 ) -> None:
-    """OpenVINO computes the exported classical graph 0.5 off: the start check refuses it."""
-    pytest.importorskip("openvino")
+    """Float32 rounding puts every runtime's Lite0 features 1e-7..1e-4 from torch's: under a
+    tolerance of 1e-9 the start check refuses the runtime (torch runs, the error is logged); under
+    the default one the same cached graph is accepted. (The check once caught OpenVINO computing
+    the exported classical graph 0.5 off on another CPU; on some CPUs it matches.)"""
+    pytest.importorskip(runtime)
     with caplog.at_level(logging.ERROR):
-        net = build_backbone(_cfg(tmp_path, name="classical", runtime="openvino"))
+        net = build_backbone(_cfg(tmp_path, runtime=runtime, runtime_tolerance=1e-9))
     assert net.runtime == "torch"
     assert "differ from torch's" in caplog.text and "running torch" in caplog.text
+    assert build_backbone(_cfg(tmp_path, runtime=runtime)).runtime == runtime
 
 
 def test_vit_shape_exports(tmp_path: Path) -> None:
