@@ -377,9 +377,11 @@ def demonstration_glances(
     for _, x, y, r in landmarks:
         chosen = 0
         gap = np.hypot(route[:, 0] - x, route[:, 1] - y) - r
-        order = np.argsort(gap, kind="stable")
+        order: NDArray[np.intp]
         if dc.glance_start == "first":
-            order = np.sort(order[gap[order] <= dc.glance_range])
+            order = np.flatnonzero(gap <= dc.glance_range)  # along the route
+        else:
+            order = np.argsort(gap, kind="stable")  # nearest first
         for i in order:
             if chosen >= dc.glances_per_landmark or gap[i] > dc.glance_range:
                 break
