@@ -311,10 +311,12 @@ def test_cli_demo_picks_the_world_and_reports_errors(
     cfg.write_text(yaml.safe_dump(small(sim={"demo_duration": 2.0, "n_held_out": 2})))
     out = tmp_path / "forest"
     args = ["demo", "--config", str(cfg), "--quiet"]
-    thread = ["--set", "demo.learning=thread"]
+    # the background learner's steps depend on the machine: 6 s of demonstration leave it the
+    # wall time of ~9 frames after the first supervised node (2 s left it too little to be sure)
+    thread = ["--set", "demo.learning=thread", "--set", "sim.demo_duration=6.0"]
     assert main([*args, *thread, "--world", "forest", "--seed", "3", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
-    assert (m["world"], m["seed"], m["demo_seconds"], m["held_out_views"]) == ("forest", 3, 2.0, 2)
+    assert (m["world"], m["seed"], m["demo_seconds"], m["held_out_views"]) == ("forest", 3, 6.0, 2)
     assert m["learning"] == "thread" and m["learning_steps"] >= 1
     curve = json.loads((out / "curve.json").read_text())
     assert len(curve["losses"]["total"]) == m["learning_steps"]
