@@ -748,13 +748,22 @@ class DemoConfig:
     and back (``water``: the lake, which no detour reaches: the route passes it side-on, several
     metres off; ``mud``: the patches seen from their middle, as the held-out views see them).
     With ``glance_entry`` the robot then wades in and is slowed, which labels it. Empty: none."""
-    glance_range: float = 6.0
-    """Longest spur of a glance, m."""
+    glance_range: float = 8.0
+    """Longest spur of a glance, m (the lake lies inside the route's loop, its shore >= 5.35 m
+    from the path's axis; 6 m until 2026-12-25 left 11 of 57 grass-lake layouts without a lake
+    glance)."""
     glance_start: Literal["nearest", "first"] = "nearest"
     """Where on the route a landmark's glance leaves it: ``nearest``, the route point nearest to
     the landmark; ``first``, the first route point from which a spur within ``glance_range``
     reaches it, so that the landmark is shown as soon as the robot is near enough (on grass-lake
     73 and 74 the point nearest the lake lay beyond what 120 s of demonstration reach)."""
+    glance_reach: float | None = 0.4
+    """Fraction of the distance the demonstration would drive at full speed (``sim.demo_speed``
+    x ``sim.demo_duration``) within which every glance leaves the route: only route points that
+    far along it are candidates, so no glance is planned where the robot comes too late to
+    learn from it, or never (detours, glances and mud slow it to ~0.7 of its speed). With this
+    and 8 m spurs the robot stood in the lake on 51 of 57 grass-lake layouts, against 37 before
+    (docs/QUALITY.md, "The lake shown early"). ``None``: anywhere on the route."""
     glance_clearance: float = 0.7
     """Where a glance's spur stops short of the shore (the first mud or water on its line), m;
     the robot's footprints there should not reach the water in the frames that see it."""
@@ -791,6 +800,10 @@ class DemoConfig:
                 raise ConfigError(
                     f"demo.{name} must be among {sorted(kinds)}, got {list(getattr(self, name))}"
                 )
+        if self.glance_reach is not None and not 0.0 < self.glance_reach <= 1.0:
+            raise ConfigError(
+                f"demo.glance_reach must lie in (0, 1] or be None, got {self.glance_reach}"
+            )
         for name in ("glance_range", "glance_clearance", "glance_hold"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"demo.{name} must be > 0, got {getattr(self, name)}")

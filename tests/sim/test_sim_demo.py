@@ -24,6 +24,7 @@ from wvn.sim.demo import (
     _spur,
     demo_config,
     demonstration_glances,
+    demonstration_operator,
     demonstration_route,
     horizon_accuracy,
     learning_curve_figure,
@@ -254,6 +255,50 @@ def test_a_first_glance_leaves_the_route_where_the_lake_first_comes_in_reach(
     assert earlier >= 1  # on some seed the lake is shown before its nearest point is reached
     with pytest.raises(ConfigError, match=r"demo\.glance_start"):
         load_config_dict({"demo": {"glance_start": "last"}})
+
+
+def test_glances_leave_the_route_only_within_the_reach_of_the_demonstration() -> None:
+    """With a reach, a spur leaves from the nearest route point within that distance along the
+    route that has a valid spur, and none where no such point has; the operator built from the
+    config takes ``glance_reach`` of the distance the demonstration drives at full speed."""
+    moved = 0
+    for seed in (0, 1, 2):
+        world, cfg = _layout_world("grass-lake", seed)
+        dc = dataclasses.replace(cfg.demo, glance_kinds=("water",), glance_entry=None)
+        route = demonstration_route(world, dc)
+        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))]
+        spacing = float(np.mean(np.diff(arc)))
+        spurred, (g,) = demonstration_glances(world, route, dc)
+        free = _spur_base(spurred, route, g.index)
+        lx, ly, lr = world.layout.lake
+        gap = np.hypot(route[:, 0] - lx, route[:, 1] - ly) - lr
+        reach = 0.5 * float(arc[free])  # the unconstrained spur lies beyond it
+        valid = [
+            i
+            for i in np.flatnonzero((arc <= reach) & (gap <= dc.glance_range))
+            if _spur(world, route[i], (lx, ly), dc, spacing) is not None
+        ]
+        spurred, glances = demonstration_glances(world, route, dc, reach=reach)
+        if valid:
+            base = _spur_base(spurred, route, glances[0].index)
+            assert arc[base] <= reach < arc[free]
+            assert base == min(valid, key=lambda i: gap[i])  # the nearest valid one in reach
+            moved += 1
+        else:
+            assert glances == [] and np.array_equal(spurred, route)
+        assert demonstration_glances(world, route, dc, reach=0.0)[1] == []
+    assert moved >= 1
+    world, cfg = _layout_world("grass-lake", 1)
+    part = dataclasses.replace(cfg, demo=dataclasses.replace(cfg.demo, glance_reach=0.4))
+    reach = 0.4 * part.sim.demo_speed * part.sim.demo_duration
+    route = demonstration_route(world, part.demo)
+    spurred, glances = demonstration_glances(world, route, part.demo, reach=reach)
+    op = demonstration_operator(world, part)
+    assert op.glances == glances and np.array_equal(op.route, spurred)
+    anywhere = dataclasses.replace(cfg, demo=dataclasses.replace(cfg.demo, glance_reach=None))
+    assert op.glances != demonstration_operator(world, anywhere).glances  # it constrains here
+    with pytest.raises(ConfigError, match=r"demo\.glance_reach must lie in \(0, 1\]"):
+        load_config_dict({"demo": {"glance_reach": 1.5}})
 
 
 def test_mud_entry_steps_the_route_into_mud_or_up_to_it() -> None:

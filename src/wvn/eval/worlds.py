@@ -62,9 +62,10 @@ SPENT_SEEDS: tuple[int, ...] = (
 TUNING_SEEDS: dict[str, tuple[int, ...]] = {
     "hilly": (0, 1, 2),
     "forest": (0, 3),
-    "grass-lake": (0, 1),
+    "grass-lake": (0, 1, 200, 201, 202, 203),
 }
-"""Seeds every choice (route, physics, configuration) is made and diagnosed on, per world."""
+"""Seeds every choice (route, physics, configuration) is made and diagnosed on, per world
+(grass-lake 200-203 added on 2026-12-25: two seeds could not tell one route rule from another)."""
 
 WORLDS = ("hilly", "forest", "grass-lake")
 

@@ -358,7 +358,7 @@ def _spur(
 
 
 def demonstration_glances(
-    world: World, route: NDArray[np.float64], dc: DemoConfig
+    world: World, route: NDArray[np.float64], dc: DemoConfig, reach: float | None = None
 ) -> tuple[NDArray[np.float64], list[Glance]]:
     """``route`` with the operator's glances: for every landmark of ``dc.glance_kinds`` (in that
     order: the first kinds take the route first), up to
@@ -367,23 +367,23 @@ def demonstration_glances(
     route instead) that walk toward its centre (see :func:`_spur`) and back; returns
     the route with the spurs and a :class:`Glance` at each spur's hold point,
     ``dc.glance_clearance`` short of the shore, facing the landmark's centre for
-    ``dc.glance_hold`` seconds (wading to the spur's end after it, with ``dc.glance_entry``)."""
+    ``dc.glance_hold`` seconds (wading to the spur's end after it, with ``dc.glance_entry``).
+    With ``reach``, m, only route points within that distance of the route's start leave."""
     route = np.asarray(route, dtype=np.float64)
     n = len(route)
-    spacing = float(np.mean(np.linalg.norm(np.diff(route, axis=0), axis=1)))
+    steps = np.linalg.norm(np.diff(route, axis=0), axis=1)
+    spacing = float(np.mean(steps))
+    reached = np.r_[0.0, np.cumsum(steps)] <= (np.inf if reach is None else reach)
     spurs: dict[int, tuple[NDArray[np.float64], int, tuple[float, float]]] = {}
     landmarks = _landmarks(world, set(dc.glance_kinds))
     landmarks.sort(key=lambda lm: dc.glance_kinds.index(lm[0]))  # in the order of the kinds
     for _, x, y, r in landmarks:
         chosen = 0
         gap = np.hypot(route[:, 0] - x, route[:, 1] - y) - r
-        order: NDArray[np.intp]
-        if dc.glance_start == "first":
-            order = np.flatnonzero(gap <= dc.glance_range)  # along the route
-        else:
-            order = np.argsort(gap, kind="stable")  # nearest first
+        near = np.flatnonzero(reached & (gap <= dc.glance_range))  # along the route
+        order = near if dc.glance_start == "first" else near[np.argsort(gap[near], kind="stable")]
         for i in order:
-            if chosen >= dc.glances_per_landmark or gap[i] > dc.glance_range:
+            if chosen >= dc.glances_per_landmark:
                 break
             if any(min(abs(int(i) - j), n - abs(int(i) - j)) < n / 3 for j in spurs):
                 continue
@@ -407,8 +407,10 @@ def demonstration_glances(
 def demonstration_operator(world: World, cfg: WVNConfig) -> DemonstrationOperator:
     """The operator of ``wvn demo`` in ``world``: :func:`demonstration_route` with the spurs of
     its :func:`demonstration_glances`, at ``cfg.sim``'s speed, lookahead and yaw-rate limit."""
-    route, glances = demonstration_glances(world, demonstration_route(world, cfg.demo), cfg.demo)
     sc = cfg.sim
+    dc = cfg.demo
+    reach = None if dc.glance_reach is None else dc.glance_reach * sc.demo_speed * sc.demo_duration
+    route, glances = demonstration_glances(world, demonstration_route(world, dc), dc, reach)
     return DemonstrationOperator(route, sc.demo_speed, sc.lookahead, sc.max_yaw_rate, glances)
 
 
