@@ -136,6 +136,11 @@ class DemonstrationOperator:
         )
         return self._laps * length + self._i / len(self.route) * length
 
+    @property
+    def glances_begun(self) -> int:
+        """Glances begun so far, the one in progress included (they run in route order)."""
+        return self._glance + (self._phase != "wait")
+
     def _enter(self, phase: str, t: float) -> None:
         self._phase, self._since = phase, t
 
