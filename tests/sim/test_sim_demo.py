@@ -20,13 +20,13 @@ from wvn.eval.visualize import figure_to_rgb
 from wvn.sim import TerrainClass, build_world
 from wvn.sim.demo import (
     EvalPoint,
-    _landmarks,
     _spur,
     demo_config,
     demonstration_glances,
     demonstration_operator,
     demonstration_route,
     horizon_accuracy,
+    landmarks_of,
     learning_curve_figure,
     plot_learning_curve,
     run_demo,
@@ -248,7 +248,7 @@ def test_a_first_glance_leaves_the_route_where_the_lake_first_comes_in_reach(
         assert bases[1] <= bases[0], seed
         earlier += bases[1] < bases[0]
         spacing = float(np.mean(np.linalg.norm(np.diff(route, axis=0), axis=1)))
-        ((_, x, y, r),) = _landmarks(world, {"water"})
+        ((_, x, y, r),) = landmarks_of(world, {"water"})
         for i in range(bases[1]):  # no route point before it has a spur to the lake
             gap = np.hypot(route[i, 0] - x, route[i, 1] - y) - r
             assert gap > glance_range or _spur(world, route[i], (x, y), first, spacing) is None

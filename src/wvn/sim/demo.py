@@ -92,6 +92,7 @@ __all__ = [
     "demonstration_operator",
     "demonstration_route",
     "horizon_accuracy",
+    "landmarks_of",
     "learning_curve_figure",
     "plot_learning_curve",
     "predict_view",
@@ -190,7 +191,7 @@ def _bump(n: int, centre: int, half: int) -> NDArray[np.float64]:
     return np.where(np.abs(ds) < half, 0.5 * (1.0 + np.cos(np.pi * ds / max(half, 1))), 0.0)
 
 
-def _landmarks(world: World, kinds: set[str]) -> list[tuple[str, float, float, float]]:
+def landmarks_of(world: World, kinds: set[str]) -> list[tuple[str, float, float, float]]:
     """``(kind, x, y, edge radius)`` of the world's objects of ``kinds`` (and its lake, ``water``,
     with the mud ring of its shore)."""
     out: list[tuple[str, float, float, float]] = [
@@ -300,7 +301,7 @@ def demonstration_route(world: World, dc: DemoConfig) -> NDArray[np.float64]:
         return False
 
     candidates = []
-    for kind, x, y, r in _landmarks(world, kinds):
+    for kind, x, y, r in landmarks_of(world, kinds):
         d = np.hypot(route[:, 0] - x, route[:, 1] - y)
         i = int(np.argmin(d))
         gap = float(d[i]) - r
@@ -375,7 +376,7 @@ def demonstration_glances(
     spacing = float(np.mean(steps))
     reached = np.r_[0.0, np.cumsum(steps)] <= (np.inf if reach is None else reach)
     spurs: dict[int, tuple[NDArray[np.float64], int, tuple[float, float]]] = {}
-    landmarks = _landmarks(world, set(dc.glance_kinds))
+    landmarks = landmarks_of(world, set(dc.glance_kinds))
     landmarks.sort(key=lambda lm: dc.glance_kinds.index(lm[0]))  # in the order of the kinds
     for _, x, y, r in landmarks:
         chosen = 0

@@ -15,10 +15,8 @@ import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-
 from wvn.config import WVNConfig, load_config
-from wvn.sim.demo import _landmarks, demo_config, demonstration_operator
+from wvn.sim.demo import demo_config, demonstration_operator, landmarks_of
 from wvn.sim.diagnostics import CLASS_NAMES
 from wvn.sim.operator import demonstrate
 from wvn.sim.simulator import Simulator
@@ -55,7 +53,7 @@ def rehearse(cfg: WVNConfig, world: str, seed: int) -> Rehearsal:
     cfg = demo_config(cfg, world, seed)
     w = build_world(world, seed, cfg.sim)
     op = demonstration_operator(w, cfg)
-    kinds = {(x, y): kind for kind, x, y, _ in _landmarks(w, set(cfg.demo.glance_kinds))}
+    kinds = {(x, y): kind for kind, x, y, _ in landmarks_of(w, set(cfg.demo.glance_kinds))}
     visits = [GlanceVisit(kinds.get(g.target, "?"), g.target) for g in op.glances]
     seconds = dict.fromkeys(CLASS_NAMES.values(), 0.0)
     dt = 1.0 / cfg.sim.control_rate
@@ -64,8 +62,8 @@ def rehearse(cfg: WVNConfig, world: str, seed: int) -> Rehearsal:
             for v in visits[: op.glances_begun]:
                 if v.started is None:
                     v.started = round(s.t, 2)
-            x, y = s.T_world_base[0, 3], s.T_world_base[1, 3]
-            name = CLASS_NAMES.get(int(w.class_at(np.array([x]), np.array([y]))[0]))
+            xy = sim.pose()[:2, 3]  # the true pose, as the demo's ground log
+            name = CLASS_NAMES.get(int(w.class_at(xy[0], xy[1])))
             if name is not None:
                 seconds[name] += dt
     return Rehearsal(
