@@ -750,8 +750,8 @@ class DemoConfig:
     With ``glance_entry`` the robot then wades in and is slowed, which labels it. Empty: none."""
     glance_range: float = 8.0
     """Longest spur of a glance, m (the lake lies inside the route's loop, its shore >= 5.35 m
-    from the path's axis; 6 m until 2026-12-25 left 11 of 57 grass-lake layouts without a lake
-    glance)."""
+    from the path's axis, so shorter spurs often cannot reach it; 6 m until 2026-12-25,
+    docs/QUALITY.md, "The lake shown early")."""
     glance_start: Literal["nearest", "first"] = "nearest"
     """Where on the route a landmark's glance leaves it: ``nearest``, the route point nearest to
     the landmark; ``first``, the first route point from which a spur within ``glance_range``
