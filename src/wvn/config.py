@@ -78,6 +78,11 @@ class BackboneConfig:
     """``(height, width)`` the image is resized to before feature extraction and segmentation."""
     standardize: bool = True
     """Standardise each feature channel (running statistics frozen after warm-up) before pooling."""
+    image_standardize: float = 0.0
+    """Strength ``a`` in [0, 1] of a per-image standardisation of the dense features before
+    pooling: each channel becomes ``(f - a m) / (1 - a + a s)`` with ``m`` and ``s`` its mean
+    and standard deviation over the image's feature cells. 1 is instance normalisation (a
+    scene's overall shift in appearance is taken out); 0: off. Measured in docs/QUALITY.md."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
     layers: tuple[int, ...] = (5, 6)
@@ -114,6 +119,10 @@ class BackboneConfig:
     def __post_init__(self) -> None:
         if not self.layers or any(not 1 <= s <= 7 for s in self.layers):
             raise ConfigError(f"backbone.layers must be stages in 1..7, got {self.layers}")
+        if not 0.0 <= self.image_standardize <= 1.0:
+            raise ConfigError(
+                f"backbone.image_standardize must lie in [0, 1], got {self.image_standardize}"
+            )
         if not self.runtime_tolerance > 0.0:
             raise ConfigError(
                 f"backbone.runtime_tolerance must be > 0, got {self.runtime_tolerance}"
@@ -392,6 +401,13 @@ class LearningConfig:
     it the ranking on unseen sequences decays with every step after ~200 (docs/QUALITY.md)."""
     batch_size: int = 8
     """Valid mission nodes sampled per update step."""
+    max_epochs: float | None = None
+    """Learning waits once it has drawn this many samples per mission node that has been
+    supervised (``samples drawn >= max_epochs x nodes ever valid``), and goes on as new nodes
+    are supervised: the heads stop fitting data they have seen enough of. A 2-minute demo in the
+    worlds ends near 180 per node; 12 RUGD frames give that in ~200 steps, after which the
+    ranking on unseen sequences decays. ``None``: no bound, as in the paper. Measured in
+    docs/QUALITY.md."""
     fpr: float = 0.15
     """False-positive rate at which the adaptive threshold is read off the self-supervised ROC."""
     threshold_update_every: int = 10
@@ -1320,6 +1336,8 @@ def validate(cfg: WVNConfig) -> None:
         raise ConfigError(f"learning.max_history must be >= 1, got {cfg.learning.max_history}")
     if cfg.learning.batch_size < 1:
         raise ConfigError(f"learning.batch_size must be >= 1, got {cfg.learning.batch_size}")
+    if cfg.learning.max_epochs is not None and not cfg.learning.max_epochs > 0:
+        raise ConfigError(f"learning.max_epochs must be > 0 or None, got {cfg.learning.max_epochs}")
     if not cfg.learning.hidden or any(n < 1 for n in cfg.learning.hidden):
         raise ConfigError(f"learning.hidden must be positive sizes, got {cfg.learning.hidden}")
     if not 0.0 <= cfg.confidence.momentum < 1.0:

@@ -126,6 +126,7 @@ class WVNPipeline:
         self.supervision_graph = SupervisionGraph(self.cfg.graph)
         self.mission_graph = MissionGraph(self.cfg.graph)
         self.learner = Learner(self.cfg, self.extractor.feature_dim, self._batch_source)
+        self._samples_drawn = 0  # mission nodes handed to the learner (``learning.max_epochs``)
         self._next_id = 0
         self._ground: tuple[bytes, NDArray[np.float64]] | None = None  # (camera key, distances)
         self._clock = _Clock(self.cfg.limits.max_time_jump)
@@ -445,6 +446,7 @@ class WVNPipeline:
         self.supervision_graph.reset()
         self._clock = _Clock(self.cfg.limits.max_time_jump)
         self.mission_graph = MissionGraph(self.cfg.graph)
+        self._samples_drawn = 0
 
     def _observe(self, ex: ExtractedFeatures) -> None:
         """Feed the feature statistics with a new mission image until learning starts."""
@@ -456,11 +458,23 @@ class WVNPipeline:
         else:
             std.observe(ex.features)
 
+    def epochs_spent(self) -> bool:
+        """Whether learning waits for new supervised nodes: ``learning.max_epochs`` samples per
+        node that has been valid are drawn (``False`` before the first batch, and always
+        without the bound)."""
+        budget = self.cfg.learning.max_epochs
+        if budget is None or self._samples_drawn == 0:
+            return False
+        return self._samples_drawn >= budget * self.mission_graph.num_ever_valid
+
     def _batch_source(self, k: int, rng: np.random.Generator) -> Batch | None:
         self._yield_to_inference()
+        if self.epochs_spent():
+            return None
         nodes = self.mission_graph.sample(k, rng)
         if not nodes:
             return None
+        self._samples_drawn += len(nodes)
         feats = torch.cat([n.features.float() for n in nodes])
         labels = torch.cat([torch.as_tensor(n.labels, dtype=torch.float32) for n in nodes])
         fraction = self.cfg.learning.calibration_fraction

@@ -120,6 +120,9 @@ def test_relabel_sample_and_range() -> None:
     assert node5 is not None
     g.update_labels(node5, np.zeros(4))  # no longer valid
     assert g.num_valid == 2 and 5 not in {n.id for n in g.sample(8, rng)}
+    assert g.num_ever_valid == 3  # node 5 was valid once
+    g.update_labels(node5, [0.0, 0.9, 0.0, 0.0])
+    assert g.num_valid == 3 and g.num_ever_valid == 3  # and is not counted twice
     with pytest.raises(InputError, match=r"lie in \[0, 1\]"):
         g.update_labels(node5, [0.0, 2.0, 0.0, 0.0])
     with pytest.raises(InputError, match="not in this graph"):
@@ -171,7 +174,7 @@ def test_freeze_out_of_range_and_eviction() -> None:
     for i in range(10):
         g.add(_node(i, 0.2 * i, labels=np.full(4, 0.5, np.float32)))
     assert len(g) == 6 and [n.id for n in g.nodes()] == [4, 5, 6, 7, 8, 9]
-    assert g.num_valid == 6
+    assert g.num_valid == 6 and g.num_ever_valid == 10  # evicted nodes still count as data
     assert [n.id for n in g.nodes_in_range([0.6, 0.0, 0.0], 0.25)] == [4]  # 3 was evicted
     assert g.should_add(_at(2.0)) and not g.should_add(_at(1.9))
     frozen = g.freeze_out_of_range([1.8, 0.0, 0.0], 0.45)

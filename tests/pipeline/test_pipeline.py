@@ -254,6 +254,35 @@ def test_offline_path_with_given_supervision() -> None:
         pipe.add_labelled_image(img, np.zeros((10, 10)))
 
 
+def test_max_epochs_bounds_learning_until_new_nodes_are_supervised() -> None:
+    """``learning.max_epochs`` 20 with 4 supervised images and batch 8: learning waits once 80
+    node samples are drawn (20 of 4-node batches), and goes on, for the same budget per node,
+    when two more images arrive; without the bound every step is taken."""
+    pipe = WVNPipeline(small_config(learning={"max_epochs": 20.0, "batch_size": 8}))
+
+    def add(i: int) -> None:
+        img, gt = render(pose(0.5 * i), seed=i)
+        pipe.add_labelled_image(img, (gt == 1).astype(np.float32))
+
+    for i in range(4):
+        add(i)
+    assert not pipe.epochs_spent()
+    assert len(pipe.train(100)) == 20
+    assert pipe.learner.steps == 20 and pipe.epochs_spent()
+    assert pipe.train(5) == []
+    for i in range(4, 6):
+        add(i)
+    assert not pipe.epochs_spent()
+    pipe.train(100)
+    assert pipe.learner.steps == 20 + 40 // 6 + 1  # 120 samples in all: 6-node batches
+    pipe.reset()
+    assert not pipe.epochs_spent()
+    free = WVNPipeline(small_config(learning={"max_epochs": None}))
+    img, gt = render(pose(0.0))
+    free.add_labelled_image(img, (gt == 1).astype(np.float32))
+    assert len(free.train(200)) == 200 and not free.epochs_spent()
+
+
 def test_background_learning_while_inferring() -> None:
     pipe = WVNPipeline(small_config())
     walk(pipe, distance=2.0)

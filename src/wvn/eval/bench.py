@@ -27,6 +27,7 @@ faster two threads of GIL-free work ran than one: ~2 on two free cores).
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import os
@@ -313,6 +314,9 @@ def _drive(
 
 
 def _build_pipeline(cfg: WVNConfig, random_init: bool) -> WVNPipeline:
+    """The pipeline of ``cfg``, learning without ``learning.max_epochs``: the bench times learning
+    steps, so the learner must never wait for new data."""
+    cfg = dataclasses.replace(cfg, learning=dataclasses.replace(cfg.learning, max_epochs=None))
     if not random_init:
         return WVNPipeline(cfg)
     torch.manual_seed(0)  # the same random weights every run: one exported graph in the cache

@@ -19,11 +19,18 @@ import torch
 from numpy.typing import NDArray
 
 from wvn.config import BackboneConfig, SegmentationConfig
+from wvn.errors import InputError
 from wvn.features.backbones import Backbone, build_backbone
 from wvn.features.pooling import segment_mean
 from wvn.features.segmentation import segment
 
-__all__ = ["ExtractedFeatures", "FeatureExtractor", "FeatureStandardizer", "resize_image"]
+__all__ = [
+    "ExtractedFeatures",
+    "FeatureExtractor",
+    "FeatureStandardizer",
+    "resize_image",
+    "standardize_image",
+]
 
 
 def resize_image(image: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
@@ -72,6 +79,29 @@ class ExtractedFeatures:
     segments: torch.Tensor
     features: torch.Tensor
     n_segments: int
+
+
+def standardize_image(
+    dense: torch.Tensor, strength: float = 1.0, eps: float = 1e-6
+) -> torch.Tensor:
+    """``(E, h, w)`` dense features relative to the image they come from: each channel ``f``
+    becomes ``(f - a m) / (1 - a + a (s + eps))``, with ``m`` and ``s`` its mean and standard
+    deviation over the ``h w`` cells and ``a = strength`` (1: zero mean and unit spread per
+    channel; 0: unchanged).
+
+    Example:
+        >>> f = torch.tensor([[[1.0, 3.0]], [[2.0, 6.0]]])  # two channels, 1 x 2 cells
+        >>> standardize_image(f, eps=0.0).squeeze(1).tolist()
+        [[-1.0, 1.0], [-1.0, 1.0]]
+    """
+    if dense.ndim != 3:
+        raise InputError(f"dense features must be (E, h, w), got shape {tuple(dense.shape)}")
+    if not 0.0 <= strength <= 1.0:
+        raise InputError(f"strength must lie in [0, 1], got {strength}")
+    flat = dense.reshape(dense.shape[0], -1)
+    mean = flat.mean(1)[:, None, None]
+    std = flat.std(1, unbiased=False)[:, None, None]
+    return (dense - strength * mean) / (1.0 - strength + strength * (std + eps))
 
 
 class FeatureStandardizer:
@@ -215,6 +245,8 @@ class FeatureExtractor:
             t2 = time.perf_counter()
             seg_np, seg_cpu = _timed_segment(small, self.segmentation_cfg)
         t3 = time.perf_counter()
+        if self.backbone_cfg.image_standardize > 0.0:
+            dense = standardize_image(dense, strength=self.backbone_cfg.image_standardize)
         segments = torch.from_numpy(seg_np.astype(np.int64))
         n = int(segments.max()) + 1
         feats = segment_mean(dense, segments, n)

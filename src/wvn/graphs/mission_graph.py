@@ -214,6 +214,7 @@ class MissionGraph:
         self._relabel: dict[int, RelabelState] = {}
         self._valid: list[int] = []
         self._valid_pos: dict[int, int] = {}
+        self._ever_valid: set[int] = set()
         self._last_position: NDArray[np.float64] | None = None
         self._shared_K: NDArray[np.float64] | None = None
         # base positions in insertion order, for vectorised range queries
@@ -298,6 +299,7 @@ class MissionGraph:
         if valid and node_id not in self._valid_pos:
             self._valid_pos[node_id] = len(self._valid)
             self._valid.append(node_id)
+            self._ever_valid.add(node_id)
         elif not valid and node_id in self._valid_pos:
             i = self._valid_pos.pop(node_id)
             last = self._valid.pop()
@@ -337,6 +339,13 @@ class MissionGraph:
         """Number of nodes with at least one nonzero label."""
         with self._lock:
             return len(self._valid)
+
+    @property
+    def num_ever_valid(self) -> int:
+        """Number of nodes that have been valid at some time, evicted ones included (it never
+        falls while the mission goes on: a measure of how much supervised data it has given)."""
+        with self._lock:
+            return len(self._ever_valid)
 
     def sample(self, k: int, rng: np.random.Generator) -> list[MissionNode]:
         """``min(k, num_valid)`` distinct valid nodes, drawn uniformly with ``rng``."""
