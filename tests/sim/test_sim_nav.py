@@ -164,9 +164,10 @@ def test_contact_with_a_trunk_is_a_collision_and_place_keeps_the_clock() -> None
     first = [e.collision for e in events].index(True)
     assert 1.5 < 0.1 * (first + 1) < 3.0  # it reaches the trunk after ~2.4 m
     assert monitor.collisions == 1 and monitor.stalls == 1
+    assert sim.in_contact() and sim.contact_bodies() == ["tree_trunk"]  # pressed against it
     t = sim.time
     sim.place(_pose(-2.0, 0.0))
-    assert sim.time == t and not sim.in_contact()
+    assert sim.time == t and not sim.in_contact() and sim.contact_bodies() == []
     assert np.allclose(sim.pose()[:2, 3], [-2.0, 0.0]) and np.allclose(sim.twist(), 0.0)
 
 
@@ -255,6 +256,7 @@ def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path, capsys) ->
     assert m["interventions"] == len(m["per_intervention"])
     assert m["recoveries"] == sum(m["recovery_behaviours"].values())
     assert set(m["recovery_behaviours"]) == {"spin", "back_up", "relax"}
+    assert sum(m["collisions_by_body"].values()) >= m["collisions"]  # each touched >= 1 kind
     assert (out / "topdown.png").stat().st_size > 10_000
     assert (out / "camera_strip.png").stat().st_size > 10_000
     assert main(["nav", "--config", str(cfg), "--task", "path", "--world", "flat", "--out",

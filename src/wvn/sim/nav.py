@@ -204,6 +204,8 @@ class NavLoop:
         self.local_goal: FloatArray | None = None
         self.collision_xy: list[FloatArray] = []
         """Where each collision began, m."""
+        self.collision_bodies: list[list[str]] = []
+        """What each collision touched as it began (:meth:`Simulator.contact_bodies`)."""
         self.ground_seconds: dict[str, float] = {}
         """Simulated seconds the robot's centre spent on each ground class (``CLASS_NAMES``)."""
 
@@ -249,6 +251,7 @@ class NavLoop:
         events = self.monitor.update(sim.time, sim.in_contact(), commanded, measured)
         if events.collision:
             self.collision_xy.append(after.copy())
+            self.collision_bodies.append(sim.contact_bodies())
         return events
 
     def _on_frame(self, t: float, T_world_base: FloatArray) -> None:

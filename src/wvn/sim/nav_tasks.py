@@ -422,6 +422,15 @@ def _path_metrics(loop: NavLoop, interventions: list[Intervention]) -> dict[str,
     }
 
 
+def _collisions_by_body(bodies: list[list[str]]) -> dict[str, int]:
+    """Collisions per kind of obstacle touched (a collision touching two kinds counts in both)."""
+    counts: dict[str, int] = {}
+    for kinds in bodies:
+        for k in kinds:
+            counts[k] = counts.get(k, 0) + 1
+    return dict(sorted(counts.items()))
+
+
 def _common_metrics(
     cfg: WVNConfig, loop: NavLoop, taught: Teaching | None, walls: tuple[float, float]
 ) -> dict[str, Any]:
@@ -440,6 +449,7 @@ def _common_metrics(
         "nav_sim_seconds": loop.sim_time,
         "distance_m": loop.distance,
         "stalls": loop.monitor.stalls,
+        "collisions_by_body": _collisions_by_body(loop.collision_bodies),
         "recoveries": len(loop.recoveries),
         "recovery_behaviours": loop.planner.recovery.counts(),
         "ground_seconds": {k: round(v, 2) for k, v in sorted(loop.ground_seconds.items())},

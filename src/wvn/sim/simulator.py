@@ -14,6 +14,7 @@ any pose: RGB, metric depth, per-pixel terrain classes and the ground-truth trav
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from types import TracebackType
 
@@ -188,6 +189,23 @@ class Simulator:
             return False
         geoms = d.contact.geom[:ncon]
         return bool(np.any(geoms == self._body_geom))
+
+    def contact_bodies(self) -> list[str]:
+        """Kinds of the obstacles the robot's body touches now, sorted, each once: the geom's
+        name without its numbers (``fir_trunk``, ``tree_trunk``, ``bush``, ``rock``); empty when
+        it touches none."""
+        d = self.data
+        ncon = int(d.ncon)
+        if ncon == 0:
+            return []
+        pairs = np.asarray(d.contact.geom[:ncon])
+        mine = (pairs == self._body_geom).any(axis=1)
+        others = np.where(pairs[mine, 0] == self._body_geom, pairs[mine, 1], pairs[mine, 0])
+        kinds = set()
+        for g in others:
+            name = mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or "unnamed"
+            kinds.add(re.sub(r"_+", "_", re.sub(r"\d+", "", name)).strip("_") or "unnamed")
+        return sorted(kinds)
 
     def _base_height(self, x: float, y: float) -> float:
         ground = float(self.world.height_at(x, y))
