@@ -806,6 +806,12 @@ class WVNPipeline:
                     f"{saved.backbone.input_size}, this pipeline uses {self.cfg.backbone.name} at "
                     f"{self.cfg.backbone.input_size}"
                 )
+            if saved.backbone.image_standardize != self.cfg.backbone.image_standardize:
+                raise CheckpointError(
+                    f"checkpoint {path} was written with backbone.image_standardize "
+                    f"{saved.backbone.image_standardize}, this pipeline uses "
+                    f"{self.cfg.backbone.image_standardize}: its heads read other features"
+                )
         std = extra.get("standardizer")
         if std is not None:
             _check_standardizer(std, self.extractor.feature_dim, path)
