@@ -27,6 +27,7 @@ import json
 import math
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -424,11 +425,7 @@ def _path_metrics(loop: NavLoop, interventions: list[Intervention]) -> dict[str,
 
 def _collisions_by_body(bodies: list[list[str]]) -> dict[str, int]:
     """Collisions per kind of obstacle touched (a collision touching two kinds counts in both)."""
-    counts: dict[str, int] = {}
-    for kinds in bodies:
-        for k in kinds:
-            counts[k] = counts.get(k, 0) + 1
-    return dict(sorted(counts.items()))
+    return dict(sorted(Counter(k for kinds in bodies for k in kinds).items()))
 
 
 def _common_metrics(
