@@ -78,11 +78,15 @@ class BackboneConfig:
     """``(height, width)`` the image is resized to before feature extraction and segmentation."""
     standardize: bool = True
     """Standardise each feature channel (running statistics frozen after warm-up) before pooling."""
-    image_standardize: float = 0.0
+    image_standardize: float = 0.25
     """Strength ``a`` in [0, 1] of a per-image standardisation of the dense features before
     pooling: each channel becomes ``(f - a m) / (1 - a + a s)`` with ``m`` and ``s`` its mean
     and standard deviation over the image's feature cells. 1 is instance normalisation (a
-    scene's overall shift in appearance is taken out); 0: off. Measured in docs/QUALITY.md."""
+    scene's overall shift in appearance is taken out); 0: off. 0.25 (with
+    ``learning.max_epochs`` 150) lifts unseen RUGD sequences from 0.923 to 0.941 and the worlds'
+    tuning seeds from 0.896 to 0.905; stronger values lose mud and the lake in the worlds, where
+    a view's statistics follow what fills it (docs/QUALITY.md, "Features relative to their
+    image")."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
     layers: tuple[int, ...] = (5, 6)
@@ -401,13 +405,13 @@ class LearningConfig:
     it the ranking on unseen sequences decays with every step after ~200 (docs/QUALITY.md)."""
     batch_size: int = 8
     """Valid mission nodes sampled per update step."""
-    max_epochs: float | None = None
+    max_epochs: float | None = 150.0
     """Learning waits once it has drawn this many samples per mission node that has been
     supervised (``samples drawn >= max_epochs x nodes ever valid``), and goes on as new nodes
     are supervised: the heads stop fitting data they have seen enough of. A 2-minute demo in the
     worlds ends near 180 per node; 12 RUGD frames give that in ~200 steps, after which the
-    ranking on unseen sequences decays. ``None``: no bound, as in the paper. Measured in
-    docs/QUALITY.md."""
+    ranking on unseen sequences decays (with it the accuracy is the same at 200 and 3000 steps).
+    ``None``: no bound, as in the paper. Measured in docs/QUALITY.md."""
     fpr: float = 0.15
     """False-positive rate at which the adaptive threshold is read off the self-supervised ROC."""
     threshold_update_every: int = 10

@@ -18,6 +18,8 @@ from wvn.eval.rugd_offline import best_horizon_row, run_rugd_offline
 def test_default_backbone_learns_traversability_on_rugd(shared_data: Path, tmp_path: Path) -> None:
     r = run_rugd_offline(shared_data / "rugd", load_config_dict({}), steps=200, out_dir=tmp_path)
     assert r["steps"] == 200
+    # learning.max_epochs 150 bounds the steps taken on the 8 training frames
+    assert 0 < r["learning_steps"] <= 200
     assert r["pixel_accuracy"] >= 0.80
     assert r["auroc_lower_half"] >= 0.80
     assert 0.0 < r["threshold"] < 1.0

@@ -228,8 +228,9 @@ def test_save_load_gives_identical_predictions(tmp_path: Path) -> None:
     other = WVNPipeline(small_config(backbone={"input_size": [64, 64]}))
     with pytest.raises(CheckpointError, match="written for backbone"):
         other.load(path)
-    relative = WVNPipeline(small_config(backbone={"image_standardize": 0.5}))
-    with pytest.raises(CheckpointError, match=r"image_standardize 0\.0"):
+    written = pipe.cfg.backbone.image_standardize
+    relative = WVNPipeline(small_config(backbone={"image_standardize": 1.0 - written}))
+    with pytest.raises(CheckpointError, match=rf"image_standardize {written}"):
         relative.load(path)
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(CheckpointError, match="truncated"):

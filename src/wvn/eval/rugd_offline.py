@@ -14,7 +14,8 @@ Fixed split (``--protocol fixed-split``):
   inside a bottom-centre trapezoid (:func:`wvn.eval.feature_study.path_trapezoid`): the robot's
   path ahead. It enters the mission graph through :meth:`WVNPipeline.add_labelled_image`, the same
   path online supervision takes: per-segment mean of ``S`` over touched pixels, others 0;
-- ``steps`` learning steps of the full method (confidence-weighted loss, adaptive threshold);
+- up to ``steps`` learning steps of the full method (confidence-weighted loss, adaptive
+  threshold; ``learning.max_epochs`` may stop it earlier: ``learning_steps`` is what it took);
 - metrics on the test frames, void pixels excluded: pixel accuracy of the thresholded mask over
   whole frames (the paper's metric), pixel accuracy and AUROC of the traversability score over the
   lower half of each frame (where ground and obstacles mix), and, for scale, the best fixed
@@ -118,7 +119,8 @@ def run_rugd_offline(
     result: dict[str, Any] = {
         "backbone": cfg.backbone.name,
         "input_size": list(cfg.backbone.input_size),
-        "steps": len(history),
+        "steps": steps,
+        "learning_steps": len(history),
         "threshold": float(pipe.learner.threshold),
         "pixel_accuracy": _mean(f["pixel_accuracy"] for f in per_frame),
         "pixel_accuracy_lower_half": _mean(f["pixel_accuracy_lower_half"] for f in per_frame),
