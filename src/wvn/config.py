@@ -1064,6 +1064,16 @@ class PlannerConfig:
     robot_radius: float = 0.4
     """Radius of the disc the robot occupies, m: a pose nearer an obstacle collides, and the cells
     within it around the robot are free."""
+    footprint_discs: int = 1
+    """Discs the rollouts check the body with: 1, one disc of ``robot_radius`` round its centre;
+    ``n > 1``, ``n`` discs whose centres split the body's length (``robot.length``) into equal
+    parts, each of the radius that covers its part of the ``robot.length x robot.width`` box plus
+    ``footprint_margin``: a long, narrow body passes gaps its half-length disc does not, and its
+    corners (outside that disc) keep a margin. The cost-to-go then runs through cells that
+    radius from obstacles."""
+    footprint_margin: float = 0.15
+    """Clearance added to each footprint disc's radius when ``footprint_discs > 1``, m (the map's
+    cells quantise an obstacle's edge by up to half a cell, 0.05 m at 0.1 m)."""
     clearance: float = 0.8
     """Distance to obstacles below which a trajectory is penalised, m."""
     horizon: float = 1.5
@@ -1155,7 +1165,9 @@ class PlannerConfig:
                 f"planner.recovery_behaviours must be among {list(known)}, got "
                 f"{list(self.recovery_behaviours)}"
             )
-        for name in ("median_size", "rollout_steps", "n_vx", "n_wz", "n_vy"):
+        if not self.footprint_margin >= 0.0:
+            raise ConfigError(f"planner.footprint_margin must be >= 0, got {self.footprint_margin}")
+        for name in ("median_size", "rollout_steps", "n_vx", "n_wz", "n_vy", "footprint_discs"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"planner.{name} must be >= 1, got {getattr(self, name)}")
         if not self.blind_radius >= 0.0:

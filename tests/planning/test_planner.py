@@ -8,7 +8,13 @@ import pytest
 from wvn.config import MapConfig, PlannerConfig
 from wvn.errors import InputError
 from wvn.mapping import LocalMap, add_geometric_layers
-from wvn.planning import LocalPlanner, SignedDistanceField, carrot_goal, rollout
+from wvn.planning import (
+    LocalPlanner,
+    SignedDistanceField,
+    carrot_goal,
+    footprint_discs,
+    rollout,
+)
 
 DT = 0.1
 
@@ -148,3 +154,42 @@ def test_bad_inputs() -> None:
         planner.command(sdf, (0.0, 0.0), DT, (1.0, 0.0))
     with pytest.raises(InputError, match="dt"):
         planner.command(sdf, (0.0, 0.0, 0.0), 0.0, (1.0, 0.0))
+
+
+def test_footprint_discs_cover_the_body_box() -> None:
+    cfg = PlannerConfig(footprint_discs=3, footprint_margin=0.1)
+    offsets, radius = footprint_discs(cfg, (0.8, 0.3))
+    assert offsets == pytest.approx([-0.8 / 3, 0.0, 0.8 / 3])
+    assert radius == pytest.approx(np.hypot(0.4 / 3, 0.15) + 0.1)
+    # every point of the box lies within radius - margin of a disc centre
+    x, y = np.meshgrid(np.linspace(-0.4, 0.4, 41), np.linspace(-0.15, 0.15, 7))
+    reach = np.min(np.hypot(x[..., None] - offsets, y[..., None]), axis=-1)
+    assert reach.max() <= radius - 0.1 + 1e-9
+    assert footprint_discs(cfg, None) == (pytest.approx([0.0]), cfg.robot_radius)
+    assert footprint_discs(PlannerConfig(), (0.8, 0.3))[1] == PlannerConfig().robot_radius
+    with pytest.raises(InputError, match="body length and width"):
+        footprint_discs(cfg, (0.8, 0.0))
+
+
+def test_a_long_narrow_body_passes_a_gap_its_disc_does_not() -> None:
+    """A wall across the way with a 0.76 m gap: the 0.4 m disc cannot pass it (0.8 m), the
+    0.8 x 0.3 m body's three discs (0.35 m with the default margin) can, and every point of the
+    box keeps clear of the wall on the way."""
+    m = open_field()
+    block(m, (1.5, 1.9), (-9.0, -0.38))
+    block(m, (1.5, 1.9), (0.38, 9.0))
+    goal = (4.0, 0.0)
+    disc = PlannerConfig(recovery_behaviours=())
+    poses, _ = drive(LocalPlanner(disc), m, goal, 150)
+    assert np.hypot(poses[:, 0] - 4.0, poses[:, 1]).min() > disc.goal_tolerance
+    assert poses[:, 0].max() < 1.5  # stayed before the wall
+    body = PlannerConfig(footprint_discs=3, recovery_behaviours=())
+    planner = LocalPlanner(body, body=(0.8, 0.3))
+    poses, _ = drive(planner, m, goal, 150)
+    assert np.hypot(poses[:, 0] - 4.0, poses[:, 1]).min() <= body.goal_tolerance
+    sdf = SignedDistanceField.from_map(m, body)
+    x, y = np.meshgrid(np.linspace(-0.4, 0.4, 9), np.linspace(-0.15, 0.15, 4))
+    c, s_ = np.cos(poses[:, 2, None]), np.sin(poses[:, 2, None])
+    px = poses[:, 0, None] + c * x.ravel() - s_ * y.ravel()
+    py = poses[:, 1, None] + s_ * x.ravel() + c * y.ravel()
+    assert sdf.at(np.stack([px, py], axis=-1)).min() > 0.0

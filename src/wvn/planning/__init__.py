@@ -2,7 +2,7 @@
 smart carrot (paper IV-B, IV-C), and the recovery behaviours when the planner is stuck."""
 
 from wvn.planning.costmap import SignedDistanceField, obstacle_mask, signed_distance
-from wvn.planning.planner import LocalPlanner, carrot_goal, rollout, wrap_angle
+from wvn.planning.planner import LocalPlanner, carrot_goal, footprint_discs, rollout, wrap_angle
 from wvn.planning.recovery import BEHAVIOURS, Recovery, RecoveryEvent
 
 __all__ = [
@@ -12,6 +12,7 @@ __all__ = [
     "RecoveryEvent",
     "SignedDistanceField",
     "carrot_goal",
+    "footprint_discs",
     "obstacle_mask",
     "rollout",
     "signed_distance",

@@ -3,7 +3,9 @@
 The planner (after Mattamala et al. 2022, which also plans on an SDF) scores candidate body twists
 ``(vx, vy, wz)``, each rolled out for ``planner.horizon`` s from the last commanded twist, reaching
 its candidate at the largest accelerations as the commanded twist will. A rollout that passes
-nearer than ``robot_radius`` to an obstacle is refused. The others cost ``w_goal`` times the least
+nearer than ``robot_radius`` to an obstacle is refused (with ``footprint_discs > 1`` and the
+body's size: one on which any disc of the body's footprint, :func:`footprint_discs`, would
+overlap one). The others cost ``w_goal`` times the least
 cost-to-go along them (shortest path length to the goal through the cells ``robot_radius`` from
 obstacles, so convex obstacles make no local minimum), plus ``w_time`` times the time to that
 point, plus ``w_clearance`` times their mean missing clearance (``clearance - sdf`` where
@@ -34,7 +36,7 @@ from wvn.mapping.local_map import LocalMap
 from wvn.planning.costmap import SignedDistanceField
 from wvn.planning.recovery import Recovery
 
-__all__ = ["LocalPlanner", "carrot_goal", "rollout", "wrap_angle"]
+__all__ = ["LocalPlanner", "carrot_goal", "footprint_discs", "rollout", "wrap_angle"]
 
 
 def wrap_angle(a: FloatArray | float) -> FloatArray:
@@ -79,6 +81,28 @@ def rollout(
     return np.stack([x + np.cumsum(dx, axis=1), y + np.cumsum(dy, axis=1), headings], axis=-1)
 
 
+def footprint_discs(
+    cfg: PlannerConfig, body: tuple[float, float] | None
+) -> tuple[FloatArray, float]:
+    """Offsets along the body's x axis, m, and radius of the discs the rollouts check: one disc
+    of ``robot_radius`` without ``body`` (length, width, m) or with ``footprint_discs`` 1; else
+    ``footprint_discs`` discs that cover the ``length x width`` box, each ``footprint_margin``
+    wider.
+
+    Raises:
+        InputError: a body length or width that is not > 0.
+    """
+    n = cfg.footprint_discs
+    if body is None or n == 1:
+        return np.zeros(1), cfg.robot_radius
+    length, width = (float(v) for v in body)
+    if not (length > 0 and width > 0):
+        raise InputError(f"body length and width must be > 0 m, got {length} and {width}")
+    part = length / n
+    offsets = -0.5 * length + part * (np.arange(n) + 0.5)
+    return offsets, math.hypot(0.5 * part, 0.5 * width) + cfg.footprint_margin
+
+
 def carrot_goal(sdf: SignedDistanceField, pose: ArrayLike, cfg: PlannerConfig) -> FloatArray | None:
     """Smart carrot: the world ``(x, y)`` of the cell in the forward arc with the largest signed
     distance (ties: nearest the arc's axis, then farthest ahead); ``None`` if no cell of the arc
@@ -101,10 +125,22 @@ def carrot_goal(sdf: SignedDistanceField, pose: ArrayLike, cfg: PlannerConfig) -
 
 class LocalPlanner:
     """Twist toward a local goal that keeps clearance, within the velocity and acceleration
-    limits; keeps the last commanded twist."""
+    limits; keeps the last commanded twist.
 
-    def __init__(self, cfg: PlannerConfig | None = None) -> None:
+    Args:
+        cfg: the planner's settings.
+        body: the robot's footprint ``(length, width)``, m, for ``footprint_discs > 1``
+            (``robot.length``, ``robot.width``); ``None``: the disc of ``robot_radius``.
+    """
+
+    def __init__(
+        self, cfg: PlannerConfig | None = None, body: tuple[float, float] | None = None
+    ) -> None:
         self.cfg = cfg if cfg is not None else PlannerConfig()
+        self.disc_offsets, self.disc_radius = footprint_discs(self.cfg, body)
+        """The footprint the rollouts check: disc centres along the body's x axis, m, and
+        their radius, m (the cost-to-go keeps the smaller of it and ``robot_radius``)."""
+        self._passage = min(self.cfg.robot_radius, self.disc_radius)
         self.twist = np.zeros(3)
         """Last commanded body twist ``(vx, vy, wz)``, m/s and rad/s."""
         self.goal: FloatArray | None = None
@@ -192,7 +228,7 @@ class LocalPlanner:
         """Cost-to-go grid toward ``goal`` (``None`` without a goal or within its tolerance)."""
         if goal is None or float(np.hypot(*(goal - pose[:2]))) <= self.cfg.goal_tolerance:
             return None
-        return sdf.cost_to_go(goal, self.cfg.robot_radius, pose[:2])
+        return sdf.cost_to_go(goal, self._passage, pose[:2])
 
     def _command(
         self,
@@ -213,7 +249,7 @@ class LocalPlanner:
             distance = float(np.hypot(*(goal - pose[:2])))
             if distance > self.cfg.goal_tolerance:
                 if grid is None:
-                    grid = sdf.cost_to_go(goal, self.cfg.robot_radius, pose[:2])
+                    grid = sdf.cost_to_go(goal, self._passage, pose[:2])
                 desired = self._best_twist(sdf, pose, goal, grid, unknown)
                 # slow down so as to stop at the goal
                 speed = float(np.hypot(*desired[:2]))
@@ -236,7 +272,7 @@ class LocalPlanner:
         dt = c.horizon / c.rollout_steps
         poses = rollout(pose, self.candidates, dt, c.rollout_steps, self.twist, accel)
         d = sdf.at(poses[..., :2])
-        safe = d.min(axis=1) >= c.robot_radius
+        safe = self._body_distance(sdf, poses).min(axis=1) >= self.disc_radius
         if unknown is not None:
             safe &= unknown.at(poses[..., :2]).min(axis=1) >= c.recovery_unknown_clearance
         ctg = sdf.lookup(
@@ -261,6 +297,15 @@ class LocalPlanner:
         )
         cost = np.where(safe, cost, np.inf)
         return np.asarray(self.candidates[int(np.argmin(cost))], dtype=np.float64)
+
+    def _body_distance(self, sdf: SignedDistanceField, poses: FloatArray) -> FloatArray:
+        """Least signed distance over the footprint's disc centres at rollout ``poses``
+        ``(C, T, 3)``: ``(C, T)``."""
+        if len(self.disc_offsets) == 1 and self.disc_offsets[0] == 0.0:
+            return sdf.at(poses[..., :2])
+        axis = np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1)
+        centres = poses[..., None, :2] + self.disc_offsets[:, None] * axis[..., None, :]
+        return sdf.at(centres).min(axis=-1)
 
     def _limit(self, desired: FloatArray, dt: float) -> FloatArray:
         c = self.cfg

@@ -187,7 +187,10 @@ class NavLoop:
         size = sim.world.size + cfg.map.size
         self.overview = LocalMap(dataclasses.replace(cfg.map, size=size)) if overview else None
         layer = METHOD_LAYERS[cfg.nav.method]
-        self.planner = LocalPlanner(dataclasses.replace(cfg.planner, layer=layer))  # type: ignore[arg-type]
+        self.planner = LocalPlanner(
+            dataclasses.replace(cfg.planner, layer=layer),  # type: ignore[arg-type]
+            body=(cfg.robot.length, cfg.robot.width),
+        )
         self.monitor = EventMonitor(cfg.nav)
         self.command = np.zeros(3)
         self.dt = 1.0 / cfg.sim.control_rate
