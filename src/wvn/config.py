@@ -1115,6 +1115,10 @@ class PlannerConfig:
     """Smart carrot: farthest candidate goal ahead of the robot, m."""
     carrot_half_angle: float = 0.6
     """Smart carrot: half-angle of the forward arc of candidate goals, rad."""
+    carrot_clearance: float | None = None
+    """Smart carrot: signed distances beyond this count as equal, m, so that of the cells this
+    clear of obstacles the one nearest the arc's axis (the direction asked, e.g. along a path)
+    wins; ``None``: the cell farthest from obstacles, however clear the others are."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
         "spin",
         "back_up",
@@ -1164,6 +1168,11 @@ class PlannerConfig:
             raise ConfigError(
                 f"planner.recovery_behaviours must be among {list(known)}, got "
                 f"{list(self.recovery_behaviours)}"
+            )
+        if self.carrot_clearance is not None and not self.carrot_clearance > self.robot_radius:
+            raise ConfigError(
+                "planner.carrot_clearance must be > planner.robot_radius or None, got "
+                f"{self.carrot_clearance}"
             )
         if not self.footprint_margin >= 0.0:
             raise ConfigError(f"planner.footprint_margin must be >= 0, got {self.footprint_margin}")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from wvn.config import MapConfig, PlannerConfig
-from wvn.errors import InputError
+from wvn.errors import ConfigError, InputError
 from wvn.mapping import LocalMap, add_geometric_layers
 from wvn.planning import (
     LocalPlanner,
@@ -193,3 +193,23 @@ def test_a_long_narrow_body_passes_a_gap_its_disc_does_not() -> None:
     px = poses[:, 0, None] + c * x.ravel() - s_ * y.ravel()
     py = poses[:, 1, None] + s_ * x.ravel() + c * y.ravel()
     assert sdf.at(np.stack([px, py], axis=-1)).min() > 0.0
+
+
+def test_carrot_clearance_keeps_to_the_asked_direction_where_all_is_clear() -> None:
+    """An obstacle 1.5 m left of the arc's axis: the farthest cell from it lies right of the
+    axis; with 1 m of clearance counted as enough, the carrot stays on the axis, and where the
+    obstacle is nearer than that it still moves away."""
+    m = open_field()
+    block(m, (0.0, 4.0), (1.5, 4.0))
+    sdf = SignedDistanceField.from_map(m, PlannerConfig(), (0.0, 0.0))
+    free = carrot_goal(sdf, (0.0, 0.0, 0.0), PlannerConfig())
+    assert free is not None and free[1] < -0.5
+    capped = PlannerConfig(carrot_clearance=1.0)
+    on_axis = carrot_goal(sdf, (0.0, 0.0, 0.0), capped)
+    assert on_axis is not None and abs(on_axis[1]) <= 0.1
+    block(m, (0.0, 4.0), (0.7, 1.5))  # the obstacle now 0.7 m from the axis
+    sdf = SignedDistanceField.from_map(m, capped, (0.0, 0.0))
+    away = carrot_goal(sdf, (0.0, 0.0, 0.0), capped)
+    assert away is not None and away[1] < -0.2 and sdf.at(away[None, :])[0] >= 1.0 - 0.1
+    with pytest.raises(ConfigError, match="carrot_clearance"):
+        PlannerConfig(carrot_clearance=0.3)

@@ -105,8 +105,8 @@ def footprint_discs(
 
 def carrot_goal(sdf: SignedDistanceField, pose: ArrayLike, cfg: PlannerConfig) -> FloatArray | None:
     """Smart carrot: the world ``(x, y)`` of the cell in the forward arc with the largest signed
-    distance (ties: nearest the arc's axis, then farthest ahead); ``None`` if no cell of the arc
-    keeps ``robot_radius`` from obstacles."""
+    distance, up to ``carrot_clearance`` (ties: nearest the arc's axis, then farthest ahead);
+    ``None`` if no cell of the arc keeps ``robot_radius`` from obstacles."""
     x, y, yaw = _pose(pose)
     xs, ys = sdf.cell_centers()
     dx, dy = xs[:, None] - x, ys[None, :] - y
@@ -116,7 +116,8 @@ def carrot_goal(sdf: SignedDistanceField, pose: ArrayLike, cfg: PlannerConfig) -
     ok = arc & (off_axis <= cfg.carrot_half_angle) & (sdf.values > cfg.robot_radius)
     if not ok.any():
         return None
-    values = np.minimum(sdf.values, 1e6)  # inf (no obstacle) compares equal
+    cap = 1e6 if cfg.carrot_clearance is None else cfg.carrot_clearance
+    values = np.minimum(sdf.values, cap)  # inf (no obstacle) compares equal
     i, j = np.nonzero(ok)
     order = np.lexsort((-dist[i, j], np.round(off_axis[i, j], 9), -values[i, j]))
     best = order[0]
