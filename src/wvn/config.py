@@ -1064,13 +1064,16 @@ class PlannerConfig:
     robot_radius: float = 0.4
     """Radius of the disc the robot occupies, m: a pose nearer an obstacle collides, and the cells
     within it around the robot are free."""
-    footprint_discs: int = 1
+    footprint_discs: int = 3
     """Discs the rollouts check the body with: 1, one disc of ``robot_radius`` round its centre;
     ``n > 1``, ``n`` discs whose centres split the body's length (``robot.length``) into equal
     parts, each of the radius that covers its part of the ``robot.length x robot.width`` box plus
     ``footprint_margin``: a long, narrow body passes gaps its half-length disc does not, and its
     corners (outside that disc) keep a margin. The cost-to-go then runs through cells that
-    radius from obstacles."""
+    radius from obstacles. 3 (0.35 m discs for the 0.8 x 0.3 m body): forest 3 and 4 (tuning
+    seeds) 7 + 8 of 8 goals with 1 collision against 7 + 7 with 6 for the 0.4 m disc
+    (docs/NAV.md, "The body as three discs"). Planners built without the body's size (a bare
+    :class:`~wvn.planning.LocalPlanner`) use the disc."""
     footprint_margin: float = 0.15
     """Clearance added to each footprint disc's radius when ``footprint_discs > 1``, m (the map's
     cells quantise an obstacle's edge by up to half a cell, 0.05 m at 0.1 m)."""
@@ -1115,10 +1118,12 @@ class PlannerConfig:
     """Smart carrot: farthest candidate goal ahead of the robot, m."""
     carrot_half_angle: float = 0.6
     """Smart carrot: half-angle of the forward arc of candidate goals, rad."""
-    carrot_clearance: float | None = None
+    carrot_clearance: float | None = 1.0
     """Smart carrot: signed distances beyond this count as equal, m, so that of the cells this
     clear of obstacles the one nearest the arc's axis (the direction asked, e.g. along a path)
-    wins; ``None``: the cell farthest from obstacles, however clear the others are."""
+    wins; ``None``: the cell farthest from obstacles, however clear the others are (on open
+    meadow beside a path, somewhere off it). 1.0: hilly 0's path task (tuning) 1 intervention in
+    200 m against 4 (docs/NAV.md, "A carrot that keeps to the path")."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
         "spin",
         "back_up",

@@ -166,7 +166,8 @@ def test_footprint_discs_cover_the_body_box() -> None:
     reach = np.min(np.hypot(x[..., None] - offsets, y[..., None]), axis=-1)
     assert reach.max() <= radius - 0.1 + 1e-9
     assert footprint_discs(cfg, None) == (pytest.approx([0.0]), cfg.robot_radius)
-    assert footprint_discs(PlannerConfig(), (0.8, 0.3))[1] == PlannerConfig().robot_radius
+    one = PlannerConfig(footprint_discs=1)
+    assert footprint_discs(one, (0.8, 0.3)) == (pytest.approx([0.0]), one.robot_radius)
     with pytest.raises(InputError, match="body length and width"):
         footprint_discs(cfg, (0.8, 0.0))
 
@@ -179,8 +180,8 @@ def test_a_long_narrow_body_passes_a_gap_its_disc_does_not() -> None:
     block(m, (1.5, 1.9), (-9.0, -0.38))
     block(m, (1.5, 1.9), (0.38, 9.0))
     goal = (4.0, 0.0)
-    disc = PlannerConfig(recovery_behaviours=())
-    poses, _ = drive(LocalPlanner(disc), m, goal, 150)
+    disc = PlannerConfig(footprint_discs=1, recovery_behaviours=())
+    poses, _ = drive(LocalPlanner(disc, body=(0.8, 0.3)), m, goal, 150)
     assert np.hypot(poses[:, 0] - 4.0, poses[:, 1]).min() > disc.goal_tolerance
     assert poses[:, 0].max() < 1.5  # stayed before the wall
     body = PlannerConfig(footprint_discs=3, recovery_behaviours=())
@@ -202,7 +203,7 @@ def test_carrot_clearance_keeps_to_the_asked_direction_where_all_is_clear() -> N
     m = open_field()
     block(m, (0.0, 4.0), (1.5, 4.0))
     sdf = SignedDistanceField.from_map(m, PlannerConfig(), (0.0, 0.0))
-    free = carrot_goal(sdf, (0.0, 0.0, 0.0), PlannerConfig())
+    free = carrot_goal(sdf, (0.0, 0.0, 0.0), PlannerConfig(carrot_clearance=None))
     assert free is not None and free[1] < -0.5
     capped = PlannerConfig(carrot_clearance=1.0)
     on_axis = carrot_goal(sdf, (0.0, 0.0, 0.0), capped)
