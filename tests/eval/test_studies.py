@@ -13,7 +13,16 @@ import pytest
 from sklearn.metrics import roc_auc_score
 
 from wvn.cli import main
-from wvn.eval.studies.data import CacheError, SegmentData, _cached, load_npz, save_npz
+from wvn.config import load_config_dict
+from wvn.eval.studies.data import (
+    CacheError,
+    SegmentData,
+    _cached,
+    backbone_settings,
+    load_npz,
+    save_npz,
+    settings_key,
+)
 from wvn.eval.studies.models import Fitted
 from wvn.eval.studies.scoring import (
     best_row,
@@ -317,3 +326,16 @@ def test_backbone_variants_name_weights_and_segmentation() -> None:
     for bad in ("efficientnet_lite2@dense", "efficientnet_lite2:frozen"):
         with pytest.raises(InputError, match="backbone variant must be"):
             backbone_variant({}, bad)
+
+
+def test_feature_cache_key_follows_the_feature_settings() -> None:
+    """A cached feature file is reused only for the settings that made it: the per-image
+    standardisation and the layers change the key, the learning settings do not."""
+    base = load_config_dict({})
+    key = settings_key(backbone_settings(base, False))
+    assert settings_key(backbone_settings(base, False)) == key
+    for change in ({"backbone": {"image_standardize": 0.0}}, {"backbone": {"layers": [5]}}):
+        assert settings_key(backbone_settings(load_config_dict(change), False)) != key
+    assert settings_key(backbone_settings(base, True)) != key
+    same = load_config_dict({"learning": {"lr": 0.01}})
+    assert settings_key(backbone_settings(same, False)) == key

@@ -456,7 +456,15 @@ def render_views(
 def backbone_settings(cfg: WVNConfig, random_init: bool) -> dict[str, Any]:
     """The backbone settings the features depend on."""
     b = config_to_dict(cfg)["backbone"]
-    keep = ("name", "weights", "input_size", "layers", "feature_stride", "padding")
+    keep = (
+        "name",
+        "weights",
+        "input_size",
+        "layers",
+        "feature_stride",
+        "padding",
+        "image_standardize",
+    )
     return {**{k: b[k] for k in keep}, "random_init": bool(random_init)}
 
 
