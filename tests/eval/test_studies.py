@@ -151,7 +151,6 @@ def test_worlds_are_tested_on_views_of_seeds_never_driven(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     pytest.importorskip("wvn.sim")
-    from wvn.config import load_config_dict
     from wvn.eval.studies.data import (
         FRAME_UNSEEN,
         FRAME_VIEW,
