@@ -12,12 +12,13 @@ import pytest
 pytest.importorskip("wvn.sim")  # sets MUJOCO_GL before mujoco is imported; skips without mujoco
 
 from wvn.cli import main
-from wvn.config import NavConfig, SimConfig, WVNConfig, load_config_dict
+from wvn.config import MapConfig, NavConfig, SimConfig, WVNConfig, load_config_dict
 from wvn.errors import ConfigError, InputError
+from wvn.mapping import LocalMap
 from wvn.pipeline import WVNPipeline
 from wvn.sim import Simulator, WorldObject, build_world, sim_camera
 from wvn.sim.demo import teach
-from wvn.sim.nav import EventMonitor, NavLoop, calibrated, without_overhangs
+from wvn.sim.nav import EventMonitor, NavLoop, calibrated, layer_mark, without_overhangs
 from wvn.sim.nav_tasks import (
     Goal,
     PathTracker,
@@ -165,10 +166,38 @@ def test_contact_with_a_trunk_is_a_collision_and_place_keeps_the_clock() -> None
     assert 1.5 < 0.1 * (first + 1) < 3.0  # it reaches the trunk after ~2.4 m
     assert monitor.collisions == 1 and monitor.stalls == 1
     assert sim.in_contact() and sim.contact_bodies() == ["tree_trunk"]  # pressed against it
+    points = sim.contact_points()  # on the trunk's surface, 0.2 m from its axis at (3, 0)
+    assert len(points) >= 1
+    np.testing.assert_allclose(np.hypot(points[:, 0] - 3.0, points[:, 1]), 0.2, atol=0.02)
+    # the loop records it: one tick of a fresh loop begins pressed against the trunk; without a
+    # pipeline the wvn layer it plans on was never filled, so the trunk was not seen there
+    loop = NavLoop(sim, None, overview=False)
+    assert loop.step(goal=(6.0, 0.0)).collision
+    [record] = loop.collisions
+    assert record.bodies == ["tree_trunk"] and record.layer_mark == "unknown"
     t = sim.time
     sim.place(_pose(-2.0, 0.0))
     assert sim.time == t and not sim.in_contact() and sim.contact_bodies() == []
+    assert sim.contact_points().shape == (0, 2)
     assert np.allclose(sim.pose()[:2, 3], [-2.0, 0.0]) and np.allclose(sim.twist(), 0.0)
+
+
+def test_layer_mark_tells_an_obstacle_seen_from_one_missed() -> None:
+    m = LocalMap(MapConfig(size=4.0, resolution=0.1), center=(0.0, 0.0))
+    trav = m.layers["traversability"]
+    xs, ys = m.cell_centers()
+    trav[np.abs(xs) < 1.0, :] = 0.9  # seen ground, x in (-1, 1)
+    trav[(np.abs(xs[:, None] - 0.5) < 0.06) & (np.abs(ys[None, :]) < 0.06)] = 0.1  # a trunk
+    assert layer_mark(m, "traversability", [[0.5, 0.0]], 0.5, 0.1) == "obstacle"
+    assert layer_mark(m, "traversability", [[0.5, 0.5]], 0.5, 0.1) == "traversable"
+    assert layer_mark(m, "traversability", [[1.5, 0.0]], 0.5, 0.1) == "unknown"  # never seen
+    assert layer_mark(m, "traversability", np.zeros((0, 2)), 0.5, 0.1) == "unknown"
+    # two contacts, one at the trunk: it was seen
+    assert layer_mark(m, "traversability", [[0.5, 0.5], [0.55, 0.0]], 0.5, 0.1) == "obstacle"
+    with pytest.raises(InputError, match="layer must be one of"):
+        layer_mark(m, "height", [[0.0, 0.0]], 0.5, 0.1)
+    with pytest.raises(InputError, match=r"points must be \(N, 2\)"):
+        layer_mark(m, "traversability", [0.0, 0.0], 0.5, 0.1)
 
 
 # --------------------------------------------------------------------------- the loop
@@ -257,6 +286,9 @@ def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path, capsys) ->
     assert m["recoveries"] == sum(m["recovery_behaviours"].values())
     assert set(m["recovery_behaviours"]) == {"spin", "back_up", "relax"}
     assert sum(m["collisions_by_body"].values()) >= m["collisions"]  # each touched >= 1 kind
+    assert len(m["per_collision"]) == m["collisions"] == sum(m["collisions_by_layer_mark"].values())
+    marks = {c["layer_mark"] for c in m["per_collision"]}
+    assert marks <= {"obstacle", "traversable", "unknown"}
     assert (out / "topdown.png").stat().st_size > 10_000
     assert (out / "camera_strip.png").stat().st_size > 10_000
     assert main(["nav", "--config", str(cfg), "--task", "path", "--world", "flat", "--out",

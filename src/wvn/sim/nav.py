@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,11 +38,14 @@ from wvn.sim.simulator import Frame, Simulator
 
 __all__ = [
     "METHOD_LAYERS",
+    "CollisionRecord",
     "EventMonitor",
+    "LayerMark",
     "NavFrame",
     "NavLoop",
     "TickEvents",
     "calibrated",
+    "layer_mark",
     "without_overhangs",
 ]
 
@@ -138,6 +142,52 @@ class EventMonitor:
         self._stalled_since = None
 
 
+LayerMark = Literal["obstacle", "traversable", "unknown"]
+"""How a map layer had the ground where the robot touched an obstacle."""
+
+
+def layer_mark(
+    local_map: LocalMap, layer: str, points: ArrayLike, threshold: float, radius: float
+) -> LayerMark:
+    """How ``layer`` marks the cells within ``radius`` m of world ``points`` ``(N, 2)``:
+    ``obstacle`` if any seen cell is below ``threshold``, else ``traversable`` if any is seen,
+    else ``unknown`` (also for no points, or points outside the map). It tells a collision the
+    layer saw coming (a planning miss) from one it did not (a perception miss).
+
+    Raises:
+        InputError: an unknown layer or points not ``(N, 2)``.
+    """
+    if layer not in local_map.layers:
+        raise InputError(f"layer must be one of {sorted(local_map.layers)}, got {layer!r}")
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InputError(f"points must be (N, 2) world (x, y), got shape {pts.shape}")
+    xs, ys = local_map.cell_centers()
+    near = np.zeros((local_map.n, local_map.n), dtype=bool)
+    for x, y in pts:
+        near |= np.hypot(xs[:, None] - x, ys[None, :] - y) <= radius
+    values = local_map.layers[layer][near]
+    seen = values[np.isfinite(values)]
+    if (seen < threshold).any():
+        return "obstacle"
+    return "traversable" if seen.size else "unknown"
+
+
+@dataclass(frozen=True)
+class CollisionRecord:
+    """One collision of the closed loop, as it began."""
+
+    t: float
+    """Simulated seconds the loop had driven, s."""
+    xy: tuple[float, float]
+    """The robot's true position, m."""
+    bodies: list[str]
+    """Kinds of the obstacles touched (:meth:`Simulator.contact_bodies`)."""
+    layer_mark: LayerMark
+    """How the planner's layer had the ground within a cell of the contact points
+    (:func:`layer_mark`)."""
+
+
 @dataclass(frozen=True)
 class NavFrame:
     """A camera frame of the closed loop with the prediction it got."""
@@ -209,6 +259,8 @@ class NavLoop:
         """Where each collision began, m."""
         self.collision_bodies: list[list[str]] = []
         """What each collision touched as it began (:meth:`Simulator.contact_bodies`)."""
+        self.collisions: list[CollisionRecord] = []
+        """Each collision as it began, with how the planner's layer had the contact."""
         self.ground_seconds: dict[str, float] = {}
         """Simulated seconds the robot's centre spent on each ground class (``CLASS_NAMES``)."""
 
@@ -253,9 +305,23 @@ class NavLoop:
         commanded = float(np.hypot(*self.command[:2]))
         events = self.monitor.update(sim.time, sim.in_contact(), commanded, measured)
         if events.collision:
-            self.collision_xy.append(after.copy())
-            self.collision_bodies.append(sim.contact_bodies())
+            self._record_collision(after)
         return events
+
+    def _record_collision(self, xy: FloatArray) -> None:
+        bodies = self.sim.contact_bodies()
+        mark = layer_mark(
+            self.local_map,
+            self.layer,
+            self.sim.contact_points(),
+            self.planner.cfg.threshold,
+            self.local_map.resolution,
+        )
+        self.collision_xy.append(xy.copy())
+        self.collision_bodies.append(bodies)
+        self.collisions.append(
+            CollisionRecord(self.sim_time, (float(xy[0]), float(xy[1])), bodies, mark)
+        )
 
     def _on_frame(self, t: float, T_world_base: FloatArray) -> None:
         """Predict and store the frame, learn, and fuse its depth and traversability."""

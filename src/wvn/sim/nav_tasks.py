@@ -428,6 +428,11 @@ def _collisions_by_body(bodies: list[list[str]]) -> dict[str, int]:
     return dict(sorted(Counter(k for kinds in bodies for k in kinds).items()))
 
 
+def _collisions_by_mark(loop: NavLoop) -> dict[str, int]:
+    """Collisions per :func:`~wvn.sim.nav.layer_mark` of the planner's layer at the contact."""
+    return dict(sorted(Counter(c.layer_mark for c in loop.collisions).items()))
+
+
 def _common_metrics(
     cfg: WVNConfig, loop: NavLoop, taught: Teaching | None, walls: tuple[float, float]
 ) -> dict[str, Any]:
@@ -447,6 +452,8 @@ def _common_metrics(
         "distance_m": loop.distance,
         "stalls": loop.monitor.stalls,
         "collisions_by_body": _collisions_by_body(loop.collision_bodies),
+        "collisions_by_layer_mark": _collisions_by_mark(loop),
+        "per_collision": [asdict(c) for c in loop.collisions],
         "recoveries": len(loop.recoveries),
         "recovery_behaviours": loop.planner.recovery.counts(),
         "ground_seconds": {k: round(v, 2) for k, v in sorted(loop.ground_seconds.items())},

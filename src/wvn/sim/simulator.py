@@ -207,6 +207,16 @@ class Simulator:
             kinds.add(re.sub(r"_+", "_", re.sub(r"\d+", "", name)).strip("_") or "unnamed")
         return sorted(kinds)
 
+    def contact_points(self) -> NDArray[np.float64]:
+        """World ``(x, y)`` of the points where the robot's body touches obstacles now,
+        ``(N, 2)`` (empty when it touches none)."""
+        d = self.data
+        ncon = int(d.ncon)
+        if ncon == 0:
+            return np.zeros((0, 2))
+        mine = (np.asarray(d.contact.geom[:ncon]) == self._body_geom).any(axis=1)
+        return np.array(d.contact.pos[:ncon][mine, :2], dtype=np.float64).reshape(-1, 2)
+
     def _base_height(self, x: float, y: float) -> float:
         ground = float(self.world.height_at(x, y))
         level = self.world.layout.water_level
