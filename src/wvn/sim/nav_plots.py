@@ -189,11 +189,13 @@ def _sdf_panel(ax: Axes, fig: Figure, loop: NavLoop) -> None:
     )
     fig.colorbar(im, ax=ax, shrink=0.7, label=label)
     xs, ys = sdf.cell_centers()
-    r = loop.planner.cfg.robot_radius
+    r = loop.planner.disc_radius
     ax.contour(xs, ys, sdf.values.T, levels=[r], colors="black", linewidths=0.6)
     traj = np.asarray(loop.trajectory)
     ax.plot(traj[:, 0], traj[:, 1], color="red", lw=0.8)
-    ax.set_title(f"SDF of that layer (black: robot radius {r:g} m)")
+    n = len(loop.planner.disc_offsets)
+    what = f"{n} footprint discs of {r:.2f} m" if n > 1 else f"robot radius {r:g} m"
+    ax.set_title(f"SDF of that layer (black: {what})")
 
 
 def _title(metrics: dict[str, Any]) -> str:
