@@ -1246,6 +1246,10 @@ class NavConfig:
     max_path_deviation: float = 2.0
     """``path`` task: farther than this from the path's centre line the robot has left the path:
     an intervention puts it back, m."""
+    path_stuck_time: float = 30.0
+    """``path`` task: a robot that drives less than 1 m in this many simulated seconds (standing
+    before an obstacle it sees across the path, or turning on the spot) is stuck: an
+    intervention puts it on the path ahead, s."""
     path_speed: float = 0.2
     """``path`` task: the run stops after ``path_length / path_speed`` simulated s, m/s."""
     collision_gap: float = 1.0
@@ -1260,7 +1264,8 @@ class NavConfig:
 
     def __post_init__(self) -> None:
         for name in ("max_point_height", "goal_behind", "goal_timeout", "path_length",
-                     "path_lookahead", "max_path_deviation", "path_speed", "stall_speed",
+                     "path_lookahead", "max_path_deviation", "path_stuck_time", "path_speed",
+                     "stall_speed",
                      "stall_time"):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ConfigError(f"nav.{name} must be > 0, got {getattr(self, name)}")

@@ -20,8 +20,10 @@ from wvn.sim import Simulator, WorldObject, build_world, sim_camera
 from wvn.sim.demo import teach
 from wvn.sim.nav import EventMonitor, NavLoop, calibrated, layer_mark, without_overhangs
 from wvn.sim.nav_tasks import (
+    REASONS,
     Goal,
     PathTracker,
+    ProgressWatch,
     drive_to_goals,
     footprint_radius,
     place_goals,
@@ -283,6 +285,7 @@ def test_wvn_nav_path_task_writes_metrics_and_figures(tmp_path: Path, capsys) ->
     assert m["task"] == "path" and m["method"] == "geometric-step" and m["world"] == "forest"
     assert m["distance_m"] >= 4.0 and m["layer"] == "geometric_step"
     assert m["interventions"] == len(m["per_intervention"])
+    assert tuple(m["intervention_reasons"]) == REASONS  # "stuck" counted beside the others
     assert m["recoveries"] == sum(m["recovery_behaviours"].values())
     assert set(m["recovery_behaviours"]) == {"spin", "back_up", "relax"}
     assert sum(m["collisions_by_body"].values()) >= m["collisions"]  # each touched >= 1 kind
@@ -318,3 +321,14 @@ def test_wvn_nav_progress_names_its_units_and_quiet_hides_it(tmp_path: Path, cap
     (tmp_path / "file").write_text("")
     assert main([*args, *quiet, "--out", str(tmp_path / "file" / "nav")]) == 2
     assert "file exists and is not a folder" in capsys.readouterr().err
+
+
+def test_progress_watch_calls_a_robot_stuck_that_drives_under_a_metre_in_its_window() -> None:
+    watch = ProgressWatch(seconds=30.0)
+    assert not watch.stuck(0.0, 0.0)  # the window starts
+    assert not watch.stuck(29.9, 0.5)  # not yet a whole window
+    assert watch.stuck(30.0, 0.9)  # 0.9 m in 30 s: stuck
+    assert not watch.stuck(60.0, 5.0)  # 4.1 m in the next window
+    watch.reset()
+    assert not watch.stuck(61.0, 5.0) and not watch.stuck(90.0, 5.5)
+    assert watch.stuck(91.0, 5.9)  # 0.9 m from 61 s to 91 s

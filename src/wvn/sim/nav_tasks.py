@@ -43,17 +43,19 @@ from wvn.pipeline import WVNPipeline
 from wvn.sim.demo import Teaching, demo_config, demonstration_operator, teach
 from wvn.sim.diagnostics import finite_or_none
 from wvn.sim.layout import BLOCKING_KINDS, WorldObject
-from wvn.sim.nav import NavLoop
+from wvn.sim.nav import NavLoop, TickEvents
 from wvn.sim.operator import demonstrate
 from wvn.sim.simulator import Simulator
 from wvn.sim.terrain import TerrainClass
 from wvn.sim.worlds import World, build_world
 
 __all__ = [
+    "REASONS",
     "Goal",
     "GoalOutcome",
     "Intervention",
     "PathTracker",
+    "ProgressWatch",
     "drive_to_goals",
     "follow_path",
     "footprint_radius",
@@ -363,7 +365,44 @@ class Intervention:
     t: float
     """Simulated time since the task began, s."""
     reason: str
-    """``left the path``, ``collision`` or ``stall``."""
+    """``left the path``, ``collision``, ``stall`` or ``stuck``."""
+
+
+REASONS = ("left the path", "collision", "stall", "stuck")
+"""Why an intervention of the ``path`` task put the robot back (:class:`Intervention`)."""
+
+
+@dataclass
+class ProgressWatch:
+    """Whether a robot is stuck: it drove less than ``metres`` in the last ``seconds``."""
+
+    seconds: float
+    metres: float = 1.0
+    _since: tuple[float, float] | None = None
+
+    def stuck(self, t: float, distance: float) -> bool:
+        """At time ``t`` s with ``distance`` m driven so far; each window starts anew."""
+        if self._since is None:
+            self._since = (t, distance)
+            return False
+        t0, d0 = self._since
+        if t - t0 < self.seconds:
+            return False
+        self._since = (t, distance)
+        return distance - d0 < self.metres
+
+    def reset(self) -> None:
+        """Start a new window at the next call (the robot was put elsewhere)."""
+        self._since = None
+
+
+def _reason(events: TickEvents, off: bool, stuck: bool) -> str:
+    """Why the robot must be put back this tick, or ``""``."""
+    if events.collision:
+        return "collision"
+    if events.stall:
+        return "stall"
+    return "left the path" if off else "stuck" if stuck else ""
 
 
 def follow_path(loop: NavLoop, tracker: PathTracker, progress: bool = False) -> list[Intervention]:
@@ -374,6 +413,7 @@ def follow_path(loop: NavLoop, tracker: PathTracker, progress: bool = False) -> 
     clearance = loop.planner.cfg.robot_radius + 0.3
     loop.place(tracker.pose_ahead(0.0, clearance))
     out: list[Intervention] = []
+    watch = ProgressWatch(nav.path_stuck_time)
     bar = _bar(nav.path_length, "wvn nav path", _PATH_BAR, progress)
     try:
         while loop.distance < nav.path_length and loop.sim_time < nav.path_length / nav.path_speed:
@@ -381,13 +421,13 @@ def follow_path(loop: NavLoop, tracker: PathTracker, progress: bool = False) -> 
             events = loop.step(heading=tracker.bearing(xy, nav.path_lookahead))
             true_xy = loop.sim.pose()[:2, 3]
             off = tracker.update(true_xy) > nav.max_path_deviation
-            reason = "collision" if events.collision else "stall" if events.stall else ""
-            reason = reason or ("left the path" if off else "")
+            reason = _reason(events, off, watch.stuck(loop.sim_time, loop.distance))
             if reason:
                 out.append(
                     Intervention((float(true_xy[0]), float(true_xy[1])), loop.sim_time, reason)
                 )
                 loop.place(tracker.pose_ahead(1.0, clearance))
+                watch.reset()
                 bar.set_postfix_str(f"interventions={len(out)}", refresh=False)
             bar.update(min(loop.distance, nav.path_length) - bar.n)
     finally:
@@ -414,10 +454,7 @@ def _path_metrics(loop: NavLoop, interventions: list[Intervention]) -> dict[str,
         "path_length_goal_m": loop.cfg.nav.path_length,
         "interventions": len(interventions),
         "interventions_per_500m": finite_or_none(per500),
-        "intervention_reasons": {
-            r: sum(i.reason == r for i in interventions)
-            for r in ("left the path", "collision", "stall")
-        },
+        "intervention_reasons": {r: sum(i.reason == r for i in interventions) for r in REASONS},
         "collisions": loop.monitor.collisions,
         "per_intervention": [asdict(i) for i in interventions],
     }
