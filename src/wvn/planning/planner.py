@@ -6,8 +6,9 @@ its candidate at the largest accelerations as the commanded twist will. A rollou
 nearer than ``robot_radius`` to an obstacle is refused (with ``footprint_discs > 1`` and the
 body's size: one on which any disc of the body's footprint, :func:`footprint_discs`, would
 overlap one). The others cost ``w_goal`` times the least
-cost-to-go along them (shortest path length to the goal through the cells ``robot_radius`` from
-obstacles, so convex obstacles make no local minimum), plus ``w_time`` times the time to that
+cost-to-go along them (shortest path length to the goal through the cells ``robot_radius``, or
+the footprint discs' radius if smaller, from obstacles, so convex obstacles make no local
+minimum), plus ``w_time`` times the time to that
 point, plus ``w_clearance`` times their mean missing clearance (``clearance - sdf`` where
 positive), plus ``w_heading`` times the angle between their end heading and the goal. The best
 twist is commanded within the velocity and acceleration limits, slowed to stop at the goal. When

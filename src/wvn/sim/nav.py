@@ -255,14 +255,20 @@ class NavLoop:
         self.sim_time = 0.0
         """Simulated seconds driven by the loop."""
         self.local_goal: FloatArray | None = None
-        self.collision_xy: list[FloatArray] = []
-        """Where each collision began, m."""
-        self.collision_bodies: list[list[str]] = []
-        """What each collision touched as it began (:meth:`Simulator.contact_bodies`)."""
         self.collisions: list[CollisionRecord] = []
         """Each collision as it began, with how the planner's layer had the contact."""
         self.ground_seconds: dict[str, float] = {}
         """Simulated seconds the robot's centre spent on each ground class (``CLASS_NAMES``)."""
+
+    @property
+    def collision_xy(self) -> list[FloatArray]:
+        """Where each collision began, m."""
+        return [np.array(c.xy) for c in self.collisions]
+
+    @property
+    def collision_bodies(self) -> list[list[str]]:
+        """What each collision touched as it began (:meth:`Simulator.contact_bodies`)."""
+        return [c.bodies for c in self.collisions]
 
     @property
     def layer(self) -> str:
@@ -309,19 +315,13 @@ class NavLoop:
         return events
 
     def _record_collision(self, xy: FloatArray) -> None:
+        """Record the collision that began with the robot at true ``xy``."""
         bodies = self.sim.contact_bodies()
-        mark = layer_mark(
-            self.local_map,
-            self.layer,
-            self.sim.contact_points(),
-            self.planner.cfg.threshold,
-            self.local_map.resolution,
-        )
-        self.collision_xy.append(xy.copy())
-        self.collision_bodies.append(bodies)
-        self.collisions.append(
-            CollisionRecord(self.sim_time, (float(xy[0]), float(xy[1])), bodies, mark)
-        )
+        points = self.sim.contact_points()
+        cfg, m = self.planner.cfg, self.local_map
+        mark = layer_mark(m, self.layer, points, cfg.threshold, m.resolution)
+        where = (float(xy[0]), float(xy[1]))
+        self.collisions.append(CollisionRecord(self.sim_time, where, bodies, mark))
 
     def _on_frame(self, t: float, T_world_base: FloatArray) -> None:
         """Predict and store the frame, learn, and fuse its depth and traversability."""
