@@ -266,11 +266,6 @@ class NavLoop:
         return [np.array(c.xy) for c in self.collisions]
 
     @property
-    def collision_bodies(self) -> list[list[str]]:
-        """What each collision touched as it began (:meth:`Simulator.contact_bodies`)."""
-        return [c.bodies for c in self.collisions]
-
-    @property
     def layer(self) -> str:
         return self.planner.cfg.layer
 

@@ -28,6 +28,7 @@ import math
 import sys
 import time
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -460,14 +461,9 @@ def _path_metrics(loop: NavLoop, interventions: list[Intervention]) -> dict[str,
     }
 
 
-def _collisions_by_body(bodies: list[list[str]]) -> dict[str, int]:
-    """Collisions per kind of obstacle touched (a collision touching two kinds counts in both)."""
-    return dict(sorted(Counter(k for kinds in bodies for k in kinds).items()))
-
-
-def _collisions_by_mark(loop: NavLoop) -> dict[str, int]:
-    """Collisions per :func:`~wvn.sim.nav.layer_mark` of the planner's layer at the contact."""
-    return dict(sorted(Counter(c.layer_mark for c in loop.collisions).items()))
+def _counts(values: Iterable[str]) -> dict[str, int]:
+    """How often each value occurs, sorted by value."""
+    return dict(sorted(Counter(values).items()))
 
 
 def _common_metrics(
@@ -488,8 +484,9 @@ def _common_metrics(
         "nav_sim_seconds": loop.sim_time,
         "distance_m": loop.distance,
         "stalls": loop.monitor.stalls,
-        "collisions_by_body": _collisions_by_body(loop.collision_bodies),
-        "collisions_by_layer_mark": _collisions_by_mark(loop),
+        # a collision touching two kinds of obstacle counts in both
+        "collisions_by_body": _counts(k for c in loop.collisions for k in c.bodies),
+        "collisions_by_layer_mark": _counts(c.layer_mark for c in loop.collisions),
         "per_collision": [asdict(c) for c in loop.collisions],
         "recoveries": len(loop.recoveries),
         "recovery_behaviours": loop.planner.recovery.counts(),

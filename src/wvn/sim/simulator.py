@@ -183,24 +183,20 @@ class Simulator:
 
     def in_contact(self) -> bool:
         """Whether the robot's body touches an obstacle (a trunk, bush or rock) now."""
-        d = self.data
-        ncon = int(d.ncon)
-        if ncon == 0:
-            return False
-        geoms = d.contact.geom[:ncon]
-        return bool(np.any(geoms == self._body_geom))
+        return bool(self._body_contacts().any())
+
+    def _body_contacts(self) -> NDArray[np.bool_]:
+        """Which of the current contacts (``data.contact[:ncon]``) involve the robot's body."""
+        ncon = int(self.data.ncon)
+        return (np.asarray(self.data.contact.geom[:ncon]) == self._body_geom).any(axis=1)
 
     def contact_bodies(self) -> list[str]:
         """Kinds of the obstacles the robot's body touches now, sorted, each once: the geom's
         name without its numbers (``fir_trunk``, ``tree_trunk``, ``bush``, ``rock``); empty when
         it touches none."""
-        d = self.data
-        ncon = int(d.ncon)
-        if ncon == 0:
-            return []
-        pairs = np.asarray(d.contact.geom[:ncon])
-        mine = (pairs == self._body_geom).any(axis=1)
-        others = np.where(pairs[mine, 0] == self._body_geom, pairs[mine, 1], pairs[mine, 0])
+        mine = self._body_contacts()
+        pairs = np.asarray(self.data.contact.geom[: len(mine)])[mine].reshape(-1, 2)
+        others = np.where(pairs[:, 0] == self._body_geom, pairs[:, 1], pairs[:, 0])
         kinds = set()
         for g in others:
             name = mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or "unnamed"
@@ -210,12 +206,9 @@ class Simulator:
     def contact_points(self) -> NDArray[np.float64]:
         """World ``(x, y)`` of the points where the robot's body touches obstacles now,
         ``(N, 2)`` (empty when it touches none)."""
-        d = self.data
-        ncon = int(d.ncon)
-        if ncon == 0:
-            return np.zeros((0, 2))
-        mine = (np.asarray(d.contact.geom[:ncon]) == self._body_geom).any(axis=1)
-        return np.array(d.contact.pos[:ncon][mine, :2], dtype=np.float64).reshape(-1, 2)
+        mine = self._body_contacts()
+        pos = np.asarray(self.data.contact.pos[: len(mine)]).reshape(-1, 3)
+        return np.array(pos[mine, :2], dtype=np.float64)
 
     def _base_height(self, x: float, y: float) -> float:
         ground = float(self.world.height_at(x, y))
