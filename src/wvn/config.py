@@ -87,6 +87,10 @@ class BackboneConfig:
     tuning seeds from 0.896 to 0.905; stronger values lose mud and the lake in the worlds, where
     a view's statistics follow what fills it (docs/QUALITY.md, "Features relative to their
     image")."""
+    image_statistics: Literal["mean", "median"] = "mean"
+    """Statistics of ``image_standardize``: ``mean`` (mean and standard deviation) or
+    ``median`` (median and scaled median absolute deviation: a region filling less than half the
+    view, a lake or a mud patch seen up close, moves them little)."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
     layers: tuple[int, ...] = (5, 6)

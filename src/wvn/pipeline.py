@@ -806,11 +806,13 @@ class WVNPipeline:
                     f"{saved.backbone.input_size}, this pipeline uses {self.cfg.backbone.name} at "
                     f"{self.cfg.backbone.input_size}"
                 )
-            if saved.backbone.image_standardize != self.cfg.backbone.image_standardize:
+            written = (saved.backbone.image_standardize, saved.backbone.image_statistics)
+            ours = (self.cfg.backbone.image_standardize, self.cfg.backbone.image_statistics)
+            if written != ours:
                 raise CheckpointError(
                     f"checkpoint {path} was written with backbone.image_standardize "
-                    f"{saved.backbone.image_standardize}, this pipeline uses "
-                    f"{self.cfg.backbone.image_standardize}: its heads read other features"
+                    f"{written[0]} ({written[1]}), this pipeline uses {ours[0]} ({ours[1]}): its "
+                    "heads read other features"
                 )
         std = extra.get("standardizer")
         if std is not None:

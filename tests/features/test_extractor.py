@@ -91,3 +91,35 @@ def test_standardized_features_still_separate_the_regions() -> None:
     d_bottom = (f - c_bottom).norm(dim=1)
     assert bool((d_top[top] < d_bottom[top]).all())
     assert bool((d_bottom[bottom] < d_top[bottom]).all())
+
+
+def test_median_statistics_centre_and_scale_each_channel() -> None:
+    g = torch.Generator().manual_seed(2)
+    dense = torch.randn(4, 9, 9, generator=g) * torch.arange(1.0, 5.0)[:, None, None] - 2.0
+    flat = standardize_image(dense, statistics="median").reshape(4, -1)
+    assert torch.allclose(flat.median(1).values, torch.zeros(4), atol=1e-5)
+    mad = flat.abs().median(1).values
+    assert torch.allclose(1.4826 * mad, torch.ones(4), atol=1e-4)
+
+
+def test_median_statistics_move_less_than_the_mean_when_a_region_fills_a_third_of_the_view() -> (
+    None
+):
+    """A third of the view replaced by a region far from the ground in feature space moves the
+    ground cells' standardised values less with the median than with the mean."""
+    g = torch.Generator().manual_seed(3)
+    ground = torch.randn(2, 12, 12, generator=g)
+    view = ground.clone()
+    view[:, :4] = 8.0 + 0.1 * torch.randn(2, 4, 12, generator=g)  # a lake across the top third
+
+    def moved(statistics: str) -> float:
+        a = standardize_image(ground, statistics=statistics)[:, 4:]  # type: ignore[arg-type]
+        b = standardize_image(view, statistics=statistics)[:, 4:]  # type: ignore[arg-type]
+        return float((a - b).abs().mean())
+
+    assert moved("median") < 0.8 * moved("mean")
+
+
+def test_standardize_image_rejects_unknown_statistics() -> None:
+    with pytest.raises(InputError, match="'mean' or 'median'"):
+        standardize_image(torch.zeros(2, 3, 4), statistics="mode")  # type: ignore[arg-type]

@@ -12,6 +12,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -31,6 +32,10 @@ __all__ = [
     "resize_image",
     "standardize_image",
 ]
+
+
+MAD_TO_STD = 1.4826
+"""Median absolute deviation to standard deviation, for normally distributed values."""
 
 
 def resize_image(image: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
@@ -82,12 +87,17 @@ class ExtractedFeatures:
 
 
 def standardize_image(
-    dense: torch.Tensor, strength: float = 1.0, eps: float = 1e-6
+    dense: torch.Tensor,
+    strength: float = 1.0,
+    eps: float = 1e-6,
+    statistics: Literal["mean", "median"] = "mean",
 ) -> torch.Tensor:
     """``(E, h, w)`` dense features relative to the image they come from: each channel ``f``
-    becomes ``(f - a m) / (1 - a + a (s + eps))``, with ``m`` and ``s`` its mean and standard
-    deviation over the ``h w`` cells and ``a = strength`` (1: zero mean and unit spread per
-    channel; 0: unchanged).
+    becomes ``(f - a m) / (1 - a + a (s + eps))`` over the ``h w`` cells, ``a = strength``
+    (1: centred and unit spread per channel; 0: unchanged). ``statistics`` picks ``m`` and ``s``:
+    ``mean`` is the mean and standard deviation; ``median`` the median and the median absolute
+    deviation scaled by 1.4826 (the standard deviation of a normal), which a region filling less
+    than half the view moves little.
 
     Example:
         >>> f = torch.tensor([[[1.0, 3.0]], [[2.0, 6.0]]])  # two channels, 1 x 2 cells
@@ -99,9 +109,16 @@ def standardize_image(
     if not 0.0 <= strength <= 1.0:
         raise InputError(f"strength must lie in [0, 1], got {strength}")
     flat = dense.reshape(dense.shape[0], -1)
-    mean = flat.mean(1)[:, None, None]
-    std = flat.std(1, unbiased=False)[:, None, None]
-    return (dense - strength * mean) / (1.0 - strength + strength * (std + eps))
+    if statistics == "mean":
+        centre = flat.mean(1)
+        spread = flat.std(1, unbiased=False)
+    elif statistics == "median":
+        centre = flat.median(1).values
+        spread = MAD_TO_STD * (flat - centre[:, None]).abs().median(1).values
+    else:
+        raise InputError(f"statistics must be 'mean' or 'median', got {statistics!r}")
+    scale = 1.0 - strength + strength * (spread + eps)
+    return (dense - strength * centre[:, None, None]) / scale[:, None, None]
 
 
 class FeatureStandardizer:
@@ -246,7 +263,11 @@ class FeatureExtractor:
             seg_np, seg_cpu = _timed_segment(small, self.segmentation_cfg)
         t3 = time.perf_counter()
         if self.backbone_cfg.image_standardize > 0.0:
-            dense = standardize_image(dense, strength=self.backbone_cfg.image_standardize)
+            dense = standardize_image(
+                dense,
+                strength=self.backbone_cfg.image_standardize,
+                statistics=self.backbone_cfg.image_statistics,
+            )
         segments = torch.from_numpy(seg_np.astype(np.int64))
         n = int(segments.max()) + 1
         feats = segment_mean(dense, segments, n)

@@ -464,6 +464,7 @@ def backbone_settings(cfg: WVNConfig, random_init: bool) -> dict[str, Any]:
         "feature_stride",
         "padding",
         "image_standardize",
+        "image_statistics",
     )
     return {**{k: b[k] for k in keep}, "random_init": bool(random_init)}
 
