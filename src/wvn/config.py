@@ -1128,6 +1128,11 @@ class PlannerConfig:
     wins; ``None``: the cell farthest from obstacles, however clear the others are (on open
     meadow beside a path, somewhere off it). 1.0: hilly 0's path task (tuning) 1 intervention in
     200 m against 4 (docs/NAV.md, "A carrot that keeps to the path")."""
+    carrot_known_only: bool = False
+    """Smart carrot: rank the candidate cells by their distance to the *known* obstacles alone
+    (cells never seen do not push it aside; the cells it may pick still keep ``robot_radius``
+    from unknown ones). Off: the corridor it centres in is bounded by what the camera has not
+    seen yet, which follows the robot's own earlier line and the inside of bends."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
         "spin",
         "back_up",

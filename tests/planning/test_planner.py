@@ -120,6 +120,33 @@ def test_carrot_picks_the_centre_of_a_corridor() -> None:
     assert carrot_goal(sdf, (0.0, 0.0, -np.pi / 2), cfg) is None
 
 
+def test_carrot_known_only_is_not_pushed_aside_by_ground_never_seen() -> None:
+    """Never-seen ground 0.8 m right of the arc's axis (the camera has not looked there yet):
+    ranked on the costmap the carrot keeps 1 m from it, left of the axis; ranked on the known
+    obstacles it stays on the axis, on a seen cell that still keeps ``robot_radius`` from the
+    unknown. A known obstacle still pushes it aside."""
+    m = open_field()
+    _, ys = m.cell_centers()
+    m.layers["traversability"][:, ys < -0.8] = np.nan
+    base = PlannerConfig(carrot_clearance=1.0)
+    known_only = PlannerConfig(carrot_clearance=1.0, carrot_known_only=True)
+    pose = np.zeros(3)
+
+    def carrot(cfg: PlannerConfig) -> np.ndarray:
+        planner = LocalPlanner(cfg)
+        planner.step(m, pose, DT, heading=0.0)
+        assert planner.goal is not None
+        return planner.goal
+
+    assert carrot(base)[1] > 0.1
+    on_axis = carrot(known_only)
+    assert abs(on_axis[1]) <= 0.1
+    sdf = SignedDistanceField.from_map(m, known_only, pose[:2])
+    assert sdf.at(on_axis[None, :])[0] > known_only.robot_radius
+    block(m, (0.0, 4.0), (0.3, 4.0))  # a known obstacle 0.3 m left of the axis
+    assert carrot(known_only)[1] < 0.0
+
+
 def test_carrot_mode_drives_along_the_corridor_centre() -> None:
     m = open_field()
     m.layers["traversability"][:] = 0.0

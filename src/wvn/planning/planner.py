@@ -25,6 +25,7 @@ goal (point-to-point), the goal itself is used.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -104,10 +105,17 @@ def footprint_discs(
     return offsets, math.hypot(0.5 * part, 0.5 * width) + cfg.footprint_margin
 
 
-def carrot_goal(sdf: SignedDistanceField, pose: ArrayLike, cfg: PlannerConfig) -> FloatArray | None:
+def carrot_goal(
+    sdf: SignedDistanceField,
+    pose: ArrayLike,
+    cfg: PlannerConfig,
+    rank: SignedDistanceField | None = None,
+) -> FloatArray | None:
     """Smart carrot: the world ``(x, y)`` of the cell in the forward arc with the largest signed
     distance, up to ``carrot_clearance`` (ties: nearest the arc's axis, then farthest ahead);
-    ``None`` if no cell of the arc keeps ``robot_radius`` from obstacles."""
+    ``None`` if no cell of the arc keeps ``robot_radius`` from obstacles. The cells that keep it
+    are those of ``sdf``; ``rank`` (same grid; default ``sdf``) gives the distances they are
+    ranked by (e.g. those of the known obstacles alone, :attr:`PlannerConfig.carrot_known_only`)."""
     x, y, yaw = _pose(pose)
     xs, ys = sdf.cell_centers()
     dx, dy = xs[:, None] - x, ys[None, :] - y
@@ -118,7 +126,8 @@ def carrot_goal(sdf: SignedDistanceField, pose: ArrayLike, cfg: PlannerConfig) -
     if not ok.any():
         return None
     cap = 1e6 if cfg.carrot_clearance is None else cfg.carrot_clearance
-    values = np.minimum(sdf.values, cap)  # inf (no obstacle) compares equal
+    ranked = sdf if rank is None else rank
+    values = np.minimum(ranked.values, cap)  # inf (no obstacle) compares equal
     i, j = np.nonzero(ok)
     order = np.lexsort((-dist[i, j], np.round(off_axis[i, j], 9), -values[i, j]))
     best = order[0]
@@ -188,12 +197,14 @@ class LocalPlanner:
         sdf = SignedDistanceField.from_map(local_map, self.cfg, p[:2])
         relax = self.recovery.relaxing
 
+        @functools.cache
         def known() -> SignedDistanceField:
             return SignedDistanceField.from_map(local_map, self._known, p[:2])
 
         field = known() if relax else sdf
         axis = float(p[2]) if heading is None else float(heading)
-        self.goal = self._local_goal(field, p, goal, axis)
+        rank = known() if goal is None and self.cfg.carrot_known_only else None
+        self.goal = self._local_goal(field, p, goal, axis, rank)
         grid = self._cost_to_go(field, p, self.goal)
         toward = axis if self.goal is None else math.atan2(*(self.goal - p[:2])[::-1])
         twist = self.recovery.update(sdf, p, self.goal, toward, dt, grid, known)
@@ -203,13 +214,18 @@ class LocalPlanner:
         return self.twist.copy()
 
     def _local_goal(
-        self, sdf: SignedDistanceField, pose: FloatArray, goal: ArrayLike | None, axis: float
+        self,
+        sdf: SignedDistanceField,
+        pose: FloatArray,
+        goal: ArrayLike | None,
+        axis: float,
+        rank: SignedDistanceField | None = None,
     ) -> FloatArray | None:
         """The global ``goal`` (a new one starts the recovery sequence over), else the smart
-        carrot in the arc around ``axis``."""
+        carrot in the arc around ``axis`` (ranked on ``rank``, see :func:`carrot_goal`)."""
         if goal is None:
             self._global = None
-            return carrot_goal(sdf, (pose[0], pose[1], axis), self.cfg)
+            return carrot_goal(sdf, (pose[0], pose[1], axis), self.cfg, rank)
         g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
         if self._global is None or float(np.hypot(*(g - self._global))) > self.cfg.goal_tolerance:
             self.recovery.reset()
