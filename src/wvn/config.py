@@ -1128,11 +1128,13 @@ class PlannerConfig:
     wins; ``None``: the cell farthest from obstacles, however clear the others are (on open
     meadow beside a path, somewhere off it). 1.0: hilly 0's path task (tuning) 1 intervention in
     200 m against 4 (docs/NAV.md, "A carrot that keeps to the path")."""
-    carrot_known_only: bool = False
+    carrot_known_only: bool = True
     """Smart carrot: rank the candidate cells by their distance to the *known* obstacles alone
     (cells never seen do not push it aside; the cells it may pick still keep ``robot_radius``
     from unknown ones). Off: the corridor it centres in is bounded by what the camera has not
-    seen yet, which follows the robot's own earlier line and the inside of bends."""
+    seen yet, which follows the robot's own earlier line and the inside of bends. On: path task
+    on four tuning seeds (170 m each) 0 interventions in 680 m against 2, on the dirt path 69 %
+    of the time against 63 % (docs/NAV.md, "A carrot ranked by the known obstacles")."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
         "spin",
         "back_up",

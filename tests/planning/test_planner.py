@@ -128,7 +128,7 @@ def test_carrot_known_only_is_not_pushed_aside_by_ground_never_seen() -> None:
     m = open_field()
     _, ys = m.cell_centers()
     m.layers["traversability"][:, ys < -0.8] = np.nan
-    base = PlannerConfig(carrot_clearance=1.0)
+    base = PlannerConfig(carrot_clearance=1.0, carrot_known_only=False)
     known_only = PlannerConfig(carrot_clearance=1.0, carrot_known_only=True)
     pose = np.zeros(3)
 
