@@ -267,6 +267,40 @@ def test_serial_equals_parallel_and_the_cache_is_reused(quick_run: Path) -> None
 
 @pytest.mark.sim
 @pytest.mark.slow
+def test_studies_of_one_run_share_their_common_trainings(quick_run: Path) -> None:
+    """In the ``all`` run the objective study's full method is the methods study's WVN
+    training, found, not run again (its timings are the very same numbers), and the feature
+    study's default backbone row its traversability-only one; the objective study alone trains
+    them itself, to the same scores; the run's shared folder is gone after it."""
+    out = quick_run / "par"
+
+    def rows(study: str, column: str, timing: bool = True) -> list[dict[str, Any]]:
+        keep = [r for r in json.loads((out / f"{study}.json").read_text())["rows"]]
+        return [
+            {
+                k: v
+                for k, v in r.items()
+                if k not in ("study", "column") and (timing or k not in TIMING)
+            }
+            for r in keep
+            if r["column"] == column
+        ]
+
+    assert rows("objective", "wvn") == rows("methods", "wvn")
+    assert rows("features", "classical|trav") != []  # the quick run's default backbone is classical
+    assert rows("features", "classical|trav") == rows("objective", "trav")
+    args = ["eval", "objective", *QUICK, "--out", str(quick_run / "obj"), "--cache-dir",
+            str(quick_run / "cache")]  # fmt: skip
+    assert main(args) == 0
+    alone = _rows(quick_run / "obj" / "objective.json")
+    assert [r for r in alone if r["column"] == "wvn"] == [
+        r for r in _rows(out / "objective.json") if r["column"] == "wvn"
+    ]
+    assert not list((quick_run / "cache").glob("trainings-*"))
+
+
+@pytest.mark.sim
+@pytest.mark.slow
 def test_a_corrupt_cache_file_is_rebuilt(quick_run: Path) -> None:
     cache = quick_run / "cache"
     # every hilly feature file (per segment and per pixel): the speed study reads one of them

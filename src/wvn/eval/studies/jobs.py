@@ -15,6 +15,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
+import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -124,6 +127,13 @@ class StudyParams:
     """RUGD frames (rows of Tab. II-IV); ``None`` or a missing folder: worlds only."""
     cache_dir: str = "out/eval_cache"
     """Cache of recordings and features."""
+    shared_trainings: str | None = None
+    """Folder where the studies of one run share the WVN trainings they have in common (the
+    methods study's WVN column is the objective study's full method; its traversability-only
+    column the feature study's default backbone): each training's scores are kept there as
+    JSON under a key of everything it depends on, and found there by the next study. ``None``:
+    off. ``wvn eval all`` sets it to a folder of its own for the run and removes it after, so
+    nothing outlives the code that computed it."""
 
     def __post_init__(self) -> None:
         if self.seeds < 1 or self.steps < 1 or self.speed_steps < 1 or self.speed_every < 1:
@@ -331,23 +341,73 @@ def _row(job: Job, column: str, metrics: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _wvn_row(
-    job: Job, column: str, cfg: WVNConfig, data: SegmentData, split: Split
-) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    model = train_wvn(cfg, data, split.train, job.params.steps)
-    train_s = time.perf_counter() - t0
-    update = float(np.median(model.step_seconds)) if model.step_seconds else float("nan")
-    return _row(
-        job,
-        column,
+def _training_key(job: Job, cfg: WVNConfig, random_init: bool) -> str:
+    """A key of everything a WVN training's scores depend on: the configuration (backbone,
+    renderer, learning, seed), the weights, the dataset and its split, the steps."""
+    p = job.params
+    blob = json.dumps(
         {
+            "config": config_to_dict(cfg),
+            "random_init": random_init,
+            "dataset": job.dataset,
+            "fold": job.fold,
+            "train_fraction": p.train_fraction,
+            "steps": p.steps,
+            "world_seed": p.world_seed,
+            "test_seeds": list(p.test_seeds),
+            "rugd_root": p.rugd_root,
+        },
+        sort_keys=True,
+    )
+    return hashlib.blake2b(blob.encode(), digest_size=12).hexdigest()
+
+
+def _shared(job: Job, key: str) -> dict[str, Any] | None:
+    """The scores of training ``key`` if another study of this run wrote them."""
+    if job.params.shared_trainings is None:
+        return None
+    path = Path(job.params.shared_trainings) / f"wvn_{key}.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return metrics if isinstance(metrics, dict) else None
+
+
+def _share(job: Job, key: str, metrics: dict[str, Any]) -> None:
+    """Keep training ``key``'s scores for the studies after this one (written whole, then
+    renamed: a reader never sees half a file)."""
+    if job.params.shared_trainings is None:
+        return
+    folder = Path(job.params.shared_trainings)
+    tmp = folder / f".wvn_{key}.{os.getpid()}.json"
+    tmp.write_text(json.dumps(metrics))
+    tmp.replace(folder / f"wvn_{key}.json")
+
+
+def _wvn_row(
+    job: Job,
+    column: str,
+    cfg: WVNConfig,
+    data: SegmentData,
+    split: Split,
+    random_init: bool = False,
+) -> dict[str, Any]:
+    key = _training_key(job, cfg, random_init)
+    metrics = _shared(job, key)
+    if metrics is None:
+        t0 = time.perf_counter()
+        model = train_wvn(cfg, data, split.train, job.params.steps)
+        train_s = time.perf_counter() - t0
+        update = float(np.median(model.step_seconds)) if model.step_seconds else float("nan")
+        metrics = {
             **_scores(data, split, model),
             "update_s": update,
             "train_s": train_s,
             "threshold": model.learner.threshold,
-        },
-    )
+        }
+        _share(job, key, metrics)
+    return _row(job, column, metrics)
 
 
 def _methods(job: Job) -> list[dict[str, Any]]:
@@ -384,10 +444,15 @@ def _objective(job: Job) -> list[dict[str, Any]]:
 def _features(job: Job) -> list[dict[str, Any]]:
     data = load_data(job.dataset, job.config, job.params, job.variant)
     split = split_of(data, job.fold, job.params.train_fraction)
-    cfg_dict, _ = backbone_variant(job.config, job.variant)
+    cfg_dict, random_init = backbone_variant(job.config, job.variant)
     return [
         _wvn_row(
-            job, f"{job.variant}|{obj}", _seeded(cfg_dict, job.seed, OBJECTIVES[obj]), data, split
+            job,
+            f"{job.variant}|{obj}",
+            _seeded(cfg_dict, job.seed, OBJECTIVES[obj]),
+            data,
+            split,
+            random_init,
         )
         for obj in job.params.feature_objectives
     ]

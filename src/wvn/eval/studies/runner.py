@@ -12,11 +12,15 @@ in job order, so the numbers are the same as a serial run's.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
 import math
+import shutil
 import sys
+import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -261,7 +265,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     defaults = StudyParams()
     for f in fields(StudyParams):
-        if f.name == "seeds":
+        if f.name in ("seeds", "shared_trainings"):
             continue
         flag = "--" + f.name.replace("_", "-")
         value = getattr(defaults, f.name)
@@ -333,7 +337,7 @@ def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
     studies = _studies(args.study, args.worlds, p)
     check_output_folder(args.out, "--out")  # before the jobs, not after them
     check_output_folder(p.cache_dir, "--cache-dir")
-    with runner_from_args(args, default_jobs()) as runner:
+    with runner_from_args(args, default_jobs()) as runner, _shared_trainings(p, studies) as p:
         for study in studies:
             result = run_study(
                 study, args.worlds, cfg, p, args.out, progress=not args.quiet, runner=runner
@@ -345,6 +349,21 @@ def run(args: argparse.Namespace, layers: dict[str, Any]) -> int:
                 file=sys.stderr,
             )
     return 0
+
+
+@contextlib.contextmanager
+def _shared_trainings(p: StudyParams, studies: Sequence[str]) -> Iterator[StudyParams]:
+    """``p`` with a folder of this run's own under the cache for the trainings its studies
+    share (:attr:`StudyParams.shared_trainings`), removed at the end; ``p`` for one study."""
+    if len(studies) < 2:
+        yield p
+        return
+    Path(p.cache_dir).mkdir(parents=True, exist_ok=True)
+    folder = tempfile.mkdtemp(prefix="trainings-", dir=p.cache_dir)
+    try:
+        yield dataclasses.replace(p, shared_trainings=folder)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 __all__ += ["RUGD"]
