@@ -1272,6 +1272,11 @@ class NavConfig:
     back to where it set out toward it; path: an intervention), s."""
     strip_frames: int = 6
     """Camera frames, spread over the run, in the strip of frames with their prediction."""
+    trace_every: float = 0.0
+    """Write ``trace.jsonl`` beside the metrics: a line every this many simulated seconds, and at
+    each collision and stall, with the true and the odometry pose, the twist commanded, the
+    local goal, the recovery running and the signed distance the planner saw at the robot and at
+    the goal (:meth:`wvn.sim.nav.NavLoop.trace_line`), s; 0: no trace."""
 
     def __post_init__(self) -> None:
         for name in ("max_point_height", "goal_behind", "goal_timeout", "path_length",
@@ -1280,7 +1285,8 @@ class NavConfig:
                      "stall_time"):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ConfigError(f"nav.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("steps_per_frame", "goal_clearance", "collision_gap", "strip_frames"):
+        for name in ("steps_per_frame", "goal_clearance", "collision_gap", "strip_frames",
+                     "trace_every"):  # fmt: skip
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"nav.{name} must be >= 0, got {getattr(self, name)}")
         if self.n_goals < 1:

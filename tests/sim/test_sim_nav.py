@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -156,7 +157,10 @@ def test_nav_config_names_a_bad_value() -> None:
 
 # --------------------------------------------------------------------------- physics
 def test_contact_with_a_trunk_is_a_collision_and_place_keeps_the_clock() -> None:
-    cfg = WVNConfig(sim=SimConfig(texture_size=256, twist_noise=0.0, n_held_out=0))
+    cfg = WVNConfig(
+        sim=SimConfig(texture_size=256, twist_noise=0.0, n_held_out=0),
+        nav=NavConfig(trace_every=1.0),
+    )
     sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=[TREE]), cfg)
     monitor = EventMonitor(cfg.nav)
     events = []
@@ -174,9 +178,14 @@ def test_contact_with_a_trunk_is_a_collision_and_place_keeps_the_clock() -> None
     # the loop records it: one tick of a fresh loop begins pressed against the trunk; without a
     # pipeline the wvn layer it plans on was never filled, so the trunk was not seen there
     loop = NavLoop(sim, None, overview=False)
+    loop.trace = io.StringIO()
+    loop._trace_next = math.inf  # the schedule aside: only an event writes a line
     assert loop.step(goal=(6.0, 0.0)).collision
     [record] = loop.collisions
     assert record.bodies == ["tree_trunk"] and record.layer_mark == "unknown"
+    assert not loop.step(goal=(6.0, 0.0)).collision  # still pressed: the same collision
+    [line] = [json.loads(x) for x in loop.trace.getvalue().splitlines()]
+    assert line["collision"] and line["bodies"] == ["tree_trunk"]
     t = sim.time
     sim.place(_pose(-2.0, 0.0))
     assert sim.time == t and not sim.in_contact() and sim.contact_bodies() == []
@@ -220,6 +229,30 @@ def test_geometric_loop_drives_around_a_trunk_to_a_goal_behind_it(method: str) -
     assert max(np.abs(ys)) > TREE.radius + 0.4  # it went around the trunk
     assert loop.local_map.layers[loop.layer].shape == (80, 80)
     assert loop.recoveries == []  # it was never stuck
+
+
+def test_trace_has_a_line_every_trace_every_seconds_with_what_the_planner_saw() -> None:
+    cfg = load_config_dict(_small(nav={"method": "geometric-step", "trace_every": 0.5}))
+    sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=[TREE]), cfg)
+    loop = NavLoop(sim, None, overview=False)
+    loop.trace = io.StringIO()
+    goal = np.array([6.0, 0.0])
+    poses = []
+    for _ in range(40):
+        loop.step(goal=goal)
+        poses.append((round(loop.sim_time, 3), sim.pose()[:2, 3].copy(), loop.command.copy()))
+    lines = [json.loads(line) for line in loop.trace.getvalue().splitlines()]
+    # the first tick, then on the half seconds: 0.1, 0.5, 1.0, ... 4.0
+    assert [line["t"] for line in lines] == pytest.approx([loop.dt, *(0.5 * np.arange(1, 9))])
+    by_t = {t: (xy, cmd) for t, xy, cmd in poses}
+    for line in lines:
+        xy, cmd = by_t[line["t"]]
+        np.testing.assert_allclose(line["pose"][:2], xy, atol=1e-3)
+        np.testing.assert_allclose(line["command"], cmd, atol=1e-3)
+        assert line["goal"] == [6.0, 0.0] and line["heading"] is None
+        assert line["sdf"] is not None and line["sdf"] > 0.0  # never inside an obstacle
+        assert not line["collision"] and line["bodies"] == []
+    sim.close()
 
 
 WALL = [WorldObject("tree", 1.0, float(y), 0.15) for y in np.arange(-2.0, 2.01, 0.35)]

@@ -156,6 +156,8 @@ class LocalPlanner:
         """Last commanded body twist ``(vx, vy, wz)``, m/s and rad/s."""
         self.goal: FloatArray | None = None
         """Last local goal (the global goal, or the smart carrot), world ``(x, y)``."""
+        self.field: SignedDistanceField | None = None
+        """The signed distance field the last cycle planned on."""
         self.recovery = Recovery(self.cfg)
         """What :meth:`step` does when stuck, and the behaviours it ran (``recovery.events``)."""
         self._global: FloatArray | None = None
@@ -202,6 +204,7 @@ class LocalPlanner:
             return SignedDistanceField.from_map(local_map, self._known, p[:2])
 
         field = known() if relax else sdf
+        self.field = field
         axis = float(p[2]) if heading is None else float(heading)
         rank = known() if goal is None and self.cfg.carrot_known_only else None
         self.goal = self._local_goal(field, p, goal, axis, rank)

@@ -21,8 +21,10 @@ contacts closer than ``nav.collision_gap`` s apart being one) and stalls (comman
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal, TextIO
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -104,6 +106,12 @@ class TickEvents:
     """A new collision began."""
     stall: bool = False
     """A stall of ``nav.stall_time`` s completed."""
+
+
+def _num(v: float) -> float | None:
+    """``v`` to 4 decimals for a JSON line; ``None`` for inf and NaN (not JSON)."""
+    f = float(v)
+    return round(f, 4) if math.isfinite(f) else None
 
 
 @dataclass
@@ -259,6 +267,9 @@ class NavLoop:
         """Each collision as it began, with how the planner's layer had the contact."""
         self.ground_seconds: dict[str, float] = {}
         """Simulated seconds the robot's centre spent on each ground class (``CLASS_NAMES``)."""
+        self.trace: TextIO | None = None
+        """Where :meth:`trace_line` goes every ``nav.trace_every`` s (``None``: nowhere)."""
+        self._trace_next = 0.0
 
     @property
     def collision_xy(self) -> list[FloatArray]:
@@ -307,7 +318,48 @@ class NavLoop:
         events = self.monitor.update(sim.time, sim.in_contact(), commanded, measured)
         if events.collision:
             self._record_collision(after)
+        self._trace(events, pose, heading)
         return events
+
+    def _trace(self, events: TickEvents, odometry: FloatArray, heading: float | None) -> None:
+        every = self.cfg.nav.trace_every
+        if self.trace is None or every <= 0:
+            return
+        if self.sim_time + 1e-9 >= self._trace_next or events.collision or events.stall:
+            self.trace.write(json.dumps(self.trace_line(events, odometry, heading)) + "\n")
+            while self._trace_next <= self.sim_time + 1e-9:
+                self._trace_next += every
+
+    def trace_line(
+        self, events: TickEvents, odometry: FloatArray, heading: float | None
+    ) -> dict[str, Any]:
+        """One line of the trace: simulated ``t`` s; ``pose`` (true) and ``odometry``
+        ``(x, y, yaw)``, m and rad; ``command`` the body twist ``(vx, vy, wz)``; ``heading`` the
+        bearing asked in carrot mode, rad; ``goal`` the local goal, m; ``recovery`` the behaviour
+        running; ``sdf`` the planner's signed distance at the robot and ``sdf_goal`` at the goal,
+        m; ``collision`` / ``stall`` this tick's events and ``bodies`` the bodies touched."""
+        T = self.sim.pose()
+        field, goal = self.planner.field, self.planner.goal
+
+        def at(xy: ArrayLike | None) -> float | None:
+            if field is None or xy is None:
+                return None
+            return _num(field.at(np.asarray(xy, dtype=np.float64)[None, :2])[0])
+
+        return {
+            "t": round(self.sim_time, 3),
+            "pose": [_num(T[0, 3]), _num(T[1, 3]), _num(yaw_of(T))],
+            "odometry": [_num(v) for v in odometry],
+            "command": [_num(v) for v in self.command],
+            "heading": None if heading is None else _num(heading),
+            "goal": None if goal is None else [_num(v) for v in goal],
+            "recovery": self.planner.recovery.active,
+            "sdf": at(odometry),
+            "sdf_goal": at(goal),
+            "collision": events.collision,
+            "stall": events.stall,
+            "bodies": self.sim.contact_bodies() if events.collision else [],
+        }
 
     def _record_collision(self, xy: FloatArray) -> None:
         """Record the collision that began with the robot at true ``xy``."""

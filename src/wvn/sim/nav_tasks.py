@@ -23,6 +23,7 @@ Outputs in ``out_dir``: ``metrics.json``, ``topdown.png`` (:mod:`wvn.sim.nav_plo
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -535,7 +536,8 @@ def run_nav(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Demonstration with online learning, then ``cfg.nav.task`` with ``cfg.nav.method``;
-    writes ``metrics.json``, ``topdown.png`` and ``camera_strip.png`` under ``out_dir``.
+    writes ``metrics.json``, ``topdown.png`` and ``camera_strip.png`` under ``out_dir`` (and
+    ``trace.jsonl`` with ``nav.trace_every``).
 
     Raises:
         InputError: unknown world, no dirt path (``path`` task in ``flat``), no goal fits,
@@ -556,7 +558,10 @@ def run_nav(
         pipe, taught, demo = _demonstration(sim, progress)
         wall1 = time.perf_counter()
         loop = NavLoop(sim, pipe)
-        metrics, goals, interventions = _run_task(cfg, loop, progress)
+        with contextlib.ExitStack() as stack:
+            if cfg.nav.trace_every > 0:
+                loop.trace = stack.enter_context((out / "trace.jsonl").open("w"))
+            metrics, goals, interventions = _run_task(cfg, loop, progress)
         walls = (wall1 - wall0, time.perf_counter() - wall1)
         metrics = {**_common_metrics(cfg, loop, taught, walls), **metrics}
         write_topdown(out / "topdown.png", loop, metrics, goals, interventions, demo)
