@@ -90,7 +90,9 @@ class BackboneConfig:
     image_statistics: Literal["mean", "median"] = "mean"
     """Statistics of ``image_standardize``: ``mean`` (mean and standard deviation) or
     ``median`` (median and scaled median absolute deviation: a region filling less than half the
-    view, a lake or a mud patch seen up close, moves them little)."""
+    view, a lake or a mud patch seen up close, moves them less). Median at 0.25: RUGD 0.939,
+    lower-half AUROC 0.888 (mean: 0.941, 0.865), worlds' tuning seeds 0.900 (0.904): not the
+    default (docs/QUALITY.md, "Per-image statistics robust to what fills the view")."""
     device: str = "cpu"
     """Torch device for the backbone and the heads (``cpu`` or ``cuda``)."""
     layers: tuple[int, ...] = (5, 6)

@@ -97,7 +97,7 @@ def standardize_image(
     (1: centred and unit spread per channel; 0: unchanged). ``statistics`` picks ``m`` and ``s``:
     ``mean`` is the mean and standard deviation; ``median`` the median and the median absolute
     deviation scaled by 1.4826 (the standard deviation of a normal), which a region filling less
-    than half the view moves little.
+    than half the view moves less than it moves the mean and the standard deviation.
 
     Example:
         >>> f = torch.tensor([[[1.0, 3.0]], [[2.0, 6.0]]])  # two channels, 1 x 2 cells
