@@ -1130,13 +1130,13 @@ class PlannerConfig:
     wins; ``None``: the cell farthest from obstacles, however clear the others are (on open
     meadow beside a path, somewhere off it). 1.0: hilly 0's path task (tuning) 1 intervention in
     200 m against 4 (docs/NAV.md, "A carrot that keeps to the path")."""
-    carrot_known_only: bool = True
+    carrot_known_only: bool = False
     """Smart carrot: rank the candidate cells by their distance to the *known* obstacles alone
     (cells never seen do not push it aside; the cells it may pick still keep ``robot_radius``
-    from unknown ones). Off: the corridor it centres in is bounded by what the camera has not
-    seen yet, which follows the robot's own earlier line and the inside of bends. On: path task
-    on four tuning seeds (170 m each) 0 interventions in 680 m against 2, on the dirt path 69 %
-    of the time against 63 % (docs/NAV.md, "A carrot ranked by the known obstacles")."""
+    from unknown ones). Off (default): the corridor it centres in is also bounded by ground the
+    camera has not seen yet. On: 0 interventions in 680 m of four tuning seeds' paths against 2,
+    but 5 against 4 in 1.4 km of forest 0 (4 fir trunks touched: ground not yet seen hid them),
+    so it stays off (docs/NAV.md, "A carrot ranked by the known obstacles")."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
         "spin",
         "back_up",
