@@ -231,16 +231,25 @@ def test_geometric_loop_drives_around_a_trunk_to_a_goal_behind_it(method: str) -
     assert loop.recoveries == []  # it was never stuck
 
 
-def test_trace_has_a_line_every_trace_every_seconds_with_what_the_planner_saw() -> None:
-    cfg = load_config_dict(_small(nav={"method": "geometric-step", "trace_every": 0.5}))
+def _traced_drive(trace: bool) -> tuple[NavLoop, list[tuple[float, np.ndarray, np.ndarray]]]:
+    """40 ticks of the geometric loop around :data:`TREE` (with twist noise), traced or not."""
+    cfg = load_config_dict(
+        _small(nav={"method": "geometric-step", "trace_every": 0.5}, sim={"twist_noise": 0.05})
+    )
     sim = Simulator(build_world("flat", 0, cfg.sim, extra_objects=[TREE]), cfg)
     loop = NavLoop(sim, None, overview=False)
-    loop.trace = io.StringIO()
-    goal = np.array([6.0, 0.0])
+    loop.trace = io.StringIO() if trace else None
     poses = []
     for _ in range(40):
-        loop.step(goal=goal)
+        loop.step(goal=np.array([6.0, 0.0]))
         poses.append((round(loop.sim_time, 3), sim.pose()[:2, 3].copy(), loop.command.copy()))
+    sim.close()
+    return loop, poses
+
+
+def test_trace_has_a_line_every_trace_every_seconds_with_what_the_planner_saw() -> None:
+    loop, poses = _traced_drive(True)
+    assert loop.trace is not None
     lines = [json.loads(line) for line in loop.trace.getvalue().splitlines()]
     # the first tick, then on the half seconds: 0.1, 0.5, 1.0, ... 4.0
     assert [line["t"] for line in lines] == pytest.approx([loop.dt, *(0.5 * np.arange(1, 9))])
@@ -252,7 +261,10 @@ def test_trace_has_a_line_every_trace_every_seconds_with_what_the_planner_saw() 
         assert line["goal"] == [6.0, 0.0] and line["heading"] is None
         assert line["sdf"] is not None and line["sdf"] > 0.0  # never inside an obstacle
         assert not line["collision"] and line["bodies"] == []
-    sim.close()
+    # tracing draws no noise of its own: the run is the same without it
+    _, untraced = _traced_drive(False)
+    for (t, xy, cmd), (t2, xy2, cmd2) in zip(poses, untraced, strict=True):
+        assert t == t2 and np.array_equal(xy, xy2) and np.array_equal(cmd, cmd2)
 
 
 WALL = [WorldObject("tree", 1.0, float(y), 0.15) for y in np.arange(-2.0, 2.01, 0.35)]
