@@ -358,7 +358,7 @@ class NavLoop:
             "sdf_goal": at(goal),
             "collision": events.collision,
             "stall": events.stall,
-            "bodies": self.sim.contact_bodies() if events.collision else [],
+            "bodies": list(self.collisions[-1].bodies) if events.collision else [],
         }
 
     def _record_collision(self, xy: FloatArray) -> None:
