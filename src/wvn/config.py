@@ -108,6 +108,10 @@ class BackboneConfig:
     """Concatenate the classical colour and texture features (54 channels,
     ``wvn.features.backbones.classical``: Lab mean and spread, gradient orientations, band-pass
     energy) to the backbone's, at the backbone's stride. Measured in docs/QUALITY.md."""
+    add_image_row: bool = False
+    """Append one channel, the feature cell's image row (0 at the top, 1 at the bottom), to the
+    features after the per-image standardisation, so a segment's height in the image is an
+    input of the heads (a forward camera's prior: ground below, obstacles and sky above)."""
     padding: Literal["zeros", "replicate", "reflect"] = "replicate"
     """Border padding of the EfficientNet-Lite0 convolutions: ``zeros`` as in its ImageNet
     training, or the edge ``replicate``-d / ``reflect``-ed. Zeros give border cells features of
@@ -1065,6 +1069,14 @@ class PlannerConfig:
     blind_radius: float = 1.0
     """Unknown cells within this distance of the robot are free, m: the ground at its feet that a
     forward camera cannot see (known obstacles there still count)."""
+    occluded_obstacles: bool = True
+    """Unknown cells the camera saw around but never into (the occluded core of a trunk or a
+    bush, enclosed by seen cells) stay obstacles within ``blind_radius``: only the unknown cells
+    joined to the robot's disc through unknown cells there are its blind spot; and the median
+    filter counts every unknown cell as an obstacle, so it does not erase a trunk's thin seen
+    rim. ``false``: every unknown cell within ``blind_radius`` is free, also for the median (the
+    behaviour before 2026-12-25, fifth session, which let the body touch fir trunks whose core
+    lay within 1 m: docs/NAV.md, "Occluded cores of trunks and bushes")."""
     median_size: int = 3
     """Side of the median filter applied to the costmap, cells (1: none)."""
     robot_radius: float = 0.4
@@ -1137,6 +1149,17 @@ class PlannerConfig:
     camera has not seen yet. On: 0 interventions in 680 m of four tuning seeds' paths against 2,
     but 5 against 4 in 1.4 km of forest 0 (4 fir trunks touched: ground not yet seen hid them),
     so it stays off (docs/NAV.md, "A carrot ranked by the known obstacles")."""
+    guarded_turns: bool = True
+    """Check the body's footprint discs where it turns in place and where it already stands too
+    close: a rollout may pass nearer than the discs' radius to an obstacle only if it comes no
+    nearer than the body is now (so a body left too close backs or slides off rather than
+    freezing); when no rollout is safe it turns toward the goal only if the discs keep that
+    much over the next ``guard_turn`` rad of the turn, else it stands; the ``spin`` recovery
+    starts and goes on only while the turn ahead is that clear. ``false``: the turns in place
+    are not checked (the behaviour before 2026-12-25, fifth session: docs/NAV.md, "Occluded
+    cores of trunks and bushes")."""
+    guard_turn: float = 0.3
+    """With ``guarded_turns``: the part of a turn in place checked ahead, rad."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
         "spin",
         "back_up",
@@ -1173,7 +1196,7 @@ class PlannerConfig:
                      "max_ay", "max_alpha", "goal_tolerance", "carrot_half_angle",
                      "recovery_window", "recovery_progress", "recovery_spin_time",
                      "recovery_backup_distance", "recovery_backup_speed",
-                     "recovery_relax_time"):  # fmt: skip
+                     "recovery_relax_time", "guard_turn"):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ConfigError(f"planner.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.recovery_unknown_clearance <= self.robot_radius:

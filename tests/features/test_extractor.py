@@ -123,3 +123,20 @@ def test_median_statistics_move_less_than_the_mean_when_a_region_fills_a_third_o
 def test_standardize_image_rejects_unknown_statistics() -> None:
     with pytest.raises(InputError, match="'mean' or 'median'"):
         standardize_image(torch.zeros(2, 3, 4), statistics="mode")  # type: ignore[arg-type]
+
+
+def test_the_image_row_channel_runs_top_to_bottom_and_survives_the_pooling() -> None:
+    bb = BackboneConfig(
+        name="classical", input_size=(96, 128), standardize=False, add_image_row=True
+    )
+    ex = FeatureExtractor(bb, SegmentationConfig(method="grid", n_segments=48))
+    plain = _extractor(0.25)
+    assert ex.feature_dim == plain.feature_dim + 1
+    out = ex(_image())
+    assert out.features.shape == (out.n_segments, ex.feature_dim)
+    seg = out.segments.numpy()
+    row = out.features[:, -1]
+    top, bottom = np.unique(seg[:8]), np.unique(seg[-8:])
+    assert 0.0 < float(row[top].max()) < float(row[bottom].min()) < 1.0
+    # the other channels are the plain extractor's
+    assert torch.allclose(out.features[:, :-1], plain(_image()).features, atol=1e-5)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -75,3 +77,56 @@ def test_errors_name_what_was_expected() -> None:
         load_config_dict({"planner": {"layer": "lidar"}})
     with pytest.raises(ConfigError, match=r"planner\.carrot_min_distance"):
         PlannerConfig(carrot_min_distance=5.0, carrot_max_distance=3.0)
+
+
+def trunk_seen_from_one_side() -> tuple[LocalMap, np.ndarray]:
+    """A 0.15 m trunk 0.6 m ahead of a robot at the origin facing +x, as a forward camera fuses
+    it: a one-cell rim of low traversability on the side facing the robot, its core and the
+    shadow behind it never seen, open ground around; and the trunk's cells."""
+    m = LocalMap(MapConfig(size=4.0, resolution=0.1), center=(0.0, 0.0))
+    xs, ys = m.cell_centers()
+    x, y = np.meshgrid(xs, ys, indexing="ij")
+    trav = np.full(x.shape, 0.8)
+    inside = np.hypot(x - 0.6, y) <= 0.15
+    rim = np.hypot(x - 0.6, y) <= 0.2
+    ring = rim & ~inside
+    trav[ring & (x < 0.6)] = 0.05  # the side the rays hit
+    trav[inside | (ring & (x >= 0.6)) | ((x > 0.6) & (np.abs(y) < 0.15))] = np.nan  # core, shadow
+    m.layers["traversability"][:] = trav
+    return m, np.hypot(x - 0.6, y) <= 0.2
+
+
+def test_an_occluded_trunk_core_in_the_blind_radius_stays_an_obstacle() -> None:
+    m, trunk = trunk_seen_from_one_side()
+    cfg = PlannerConfig()  # occluded_obstacles, blind_radius 1 m, median 3
+    assert cfg.occluded_obstacles and cfg.blind_radius > 0.6
+    obst = obstacle_mask(m, cfg, (0.0, 0.0))
+    assert obst[trunk].sum() >= 5  # rim and core
+    sdf = SignedDistanceField.from_map(m, cfg, (0.0, 0.0))
+    assert sdf.at(np.array([[0.0, 0.0]]))[0] <= 0.45  # the bark is 0.45 m away
+    # before: the core counted as the blind spot at the robot's feet, the median erased the rim
+    old = dataclasses.replace(cfg, occluded_obstacles=False)
+    assert obstacle_mask(m, old, (0.0, 0.0))[trunk].sum() < obst[trunk].sum()
+    assert SignedDistanceField.from_map(m, old, (0.0, 0.0)).at(np.array([[0.0, 0.0]]))[0] > 0.45
+    # the known field (unknown cells free) keeps the rim too
+    known = dataclasses.replace(cfg, unknown_is_obstacle=False)
+    seen = trunk & np.isfinite(m.layers["traversability"])
+    assert obstacle_mask(m, known, (0.0, 0.0))[seen].any()
+
+
+def test_the_blind_spot_is_the_unknown_ground_joined_to_the_robot() -> None:
+    m = field(0.9)
+    xy = m.index_to_world([[20, 20]])[0]
+    xs, ys = m.cell_centers()
+    d = np.hypot(xs[:, None] - xy[0], ys[None, :] - xy[1])
+    m.layers["traversability"][d <= 0.5] = np.nan  # never seen around its feet
+    hole = np.zeros_like(d, dtype=bool)
+    hole[28:30, 20:22] = True  # 0.8-0.9 m ahead, seen cells between it and the feet
+    m.layers["traversability"][hole] = np.nan
+    m.layers["traversability"][d > 1.5] = np.nan  # far: not the blind spot
+    obst = obstacle_mask(m, PlannerConfig(median_size=1), xy)
+    assert not obst[d <= 0.5].any()  # the feet
+    assert obst[hole].all()  # enclosed: something the rays could not pass
+    assert obst[d > 1.6].all()
+    old = obstacle_mask(m, PlannerConfig(median_size=1, occluded_obstacles=False), xy)
+    assert not old[hole].any()

@@ -241,3 +241,38 @@ def test_carrot_clearance_keeps_to_the_asked_direction_where_all_is_clear() -> N
     assert away is not None and away[1] < -0.2 and sdf.at(away[None, :])[0] >= 1.0 - 0.1
     with pytest.raises(ConfigError, match="carrot_clearance"):
         PlannerConfig(carrot_clearance=0.3)
+
+
+def trunk_at_front_right() -> LocalMap:
+    """One obstacle cell (centre (0.45, -0.15)) 0.28 m from the cell of the front disc's centre
+    of a robot at the origin facing +x: nearer than the discs' 0.35 m."""
+    m = open_field()
+    block(m, (0.41, 0.49), (-0.19, -0.11))
+    return m
+
+
+def disc_distance(planner: LocalPlanner, poses: np.ndarray, xy: tuple[float, float]) -> np.ndarray:
+    """Distance from the nearest footprint disc's centre to ``xy`` at each pose, m (not
+    quantised to the map's cells)."""
+    axis = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=-1)
+    centres = poses[:, None, :2] + planner.disc_offsets[None, :, None] * axis[:, None, :]
+    return np.hypot(centres[..., 0] - xy[0], centres[..., 1] - xy[1]).min(axis=1)
+
+
+@pytest.mark.parametrize("guarded", [True, False])
+def test_a_body_too_close_to_a_trunk_turns_no_nearer_to_it(guarded: bool) -> None:
+    cfg = PlannerConfig(median_size=1, guarded_turns=guarded)
+    planner = LocalPlanner(cfg, body=(0.8, 0.3))
+    m = trunk_at_front_right()
+    sdf = SignedDistanceField.from_map(m, cfg)
+    start = float(planner._body_distance(sdf, np.zeros((1, 1, 3)))[0, 0])
+    assert start < planner.disc_radius  # every rollout collides by the old rule
+    assert not planner.turn_clear(sdf, np.zeros(3), -1.0)  # the front corner swings into it
+    assert planner.turn_clear(sdf, np.zeros(3), 1.0)
+    poses, _ = drive(planner, m, (0.0, -3.0), 30)  # the goal lies to the right
+    d = disc_distance(planner, poses, (0.45, -0.15))
+    if guarded:  # slides left while it turns right, then goes
+        assert d.min() >= d[0] - 1e-3
+        assert poses[-1, 1] < -0.5
+    else:  # the blind turn toward the goal swings the front disc nearer
+        assert d.min() < d[0] - 0.02

@@ -216,3 +216,31 @@ def test_recovery_keys_name_a_bad_value() -> None:
         PlannerConfig(recovery_window=0.0)
     cfg = load_config_dict({"planner": {"recovery_behaviours": []}})
     assert cfg.planner.recovery_behaviours == ()
+
+
+def narrow_dead_end() -> LocalMap:
+    """Known walls 0.45 m left and right of a robot at the origin facing +x and 0.65 m ahead:
+    its 0.8 x 0.3 m body cannot turn round there with its discs' margin."""
+    m = open_field()
+    block(m, (-1.5, 0.9), (0.45, 0.85))
+    block(m, (-1.5, 0.9), (-0.85, -0.45))
+    block(m, (0.65, 0.95), (-0.85, 0.85))
+    return m
+
+
+@pytest.mark.parametrize("guarded", [True, False])
+def test_a_spin_with_a_turn_check_stops_before_the_body_swings_into_a_wall(guarded: bool) -> None:
+    cfg = PlannerConfig(guarded_turns=guarded)
+    planner = LocalPlanner(cfg, body=(0.8, 0.3))
+    m = narrow_dead_end()
+    poses, _ = drive(planner, m, (2.5, 0.0), 300)
+    assert behaviours(planner)[0] == "spin"
+    sdf = SignedDistanceField.from_map(m, cfg)
+    nearest = float(planner._body_distance(sdf, poses[None])[0].min())
+    if guarded:  # a start, then the turn ahead is not clear: it ends; back-up and relax follow
+        assert np.abs(poses[:, 2]).max() < 0.5
+        assert behaviours(planner) == ["spin", "back_up", "relax"]
+        assert nearest > 0.25
+    else:  # the turn swings the discs' centres to within 0.2 m of the walls' cells
+        assert np.abs(poses[:, 2]).max() > np.pi / 2
+        assert nearest <= 0.2 + 1e-9

@@ -86,6 +86,14 @@ class ExtractedFeatures:
     n_segments: int
 
 
+def with_image_row(dense: torch.Tensor) -> torch.Tensor:
+    """Dense features ``(E, h, w)`` with the cells' image row appended: ``(E + 1, h, w)``, the
+    row's centre from 0 (top) to 1 (bottom)."""
+    _, h, w = dense.shape
+    rows = (torch.arange(h, dtype=dense.dtype) + 0.5) / h
+    return torch.cat([dense, rows[None, :, None].expand(1, h, w)], dim=0)
+
+
 def standardize_image(
     dense: torch.Tensor,
     strength: float = 1.0,
@@ -217,7 +225,7 @@ class FeatureExtractor:
         self._pool: ThreadPoolExecutor | None = None
         self.backbone = backbone if backbone is not None else build_backbone(backbone_cfg)
         self.device = torch.device(backbone_cfg.device)
-        self.feature_dim = int(self.backbone.feature_dim)
+        self.feature_dim = int(self.backbone.feature_dim) + int(backbone_cfg.add_image_row)
         self.standardizer = (
             FeatureStandardizer(self.feature_dim) if backbone_cfg.standardize else None
         )
@@ -268,6 +276,8 @@ class FeatureExtractor:
                 strength=self.backbone_cfg.image_standardize,
                 statistics=self.backbone_cfg.image_statistics,
             )
+        if self.backbone_cfg.add_image_row:
+            dense = with_image_row(dense)
         segments = torch.from_numpy(seg_np.astype(np.int64))
         n = int(segments.max()) + 1
         feats = segment_mean(dense, segments, n)

@@ -60,7 +60,8 @@ def obstacle_mask(
 ) -> NDArray[np.bool_]:
     """Obstacle cells ``(n, n)`` of ``local_map``'s layer ``cfg.layer`` after the median filter;
     the cells within ``robot_radius`` of ``robot_xy`` (world, m) are free, and so are unknown
-    cells within ``blind_radius`` of it."""
+    cells within ``blind_radius`` of it (with ``occluded_obstacles``, only those the robot's
+    disc reaches through unknown cells, and after the median)."""
     if cfg.layer not in local_map.layers:
         raise InputError(
             f"planner.layer {cfg.layer!r} is not a layer of the map (has "
@@ -74,11 +75,34 @@ def obstacle_mask(
         xs, ys = local_map.cell_centers()
         xy = np.asarray(robot_xy, dtype=np.float64).reshape(-1)[:2]
         distance = np.hypot(xs[:, None] - xy[0], ys[None, :] - xy[1])
+    disc = distance <= cfg.robot_radius
+    if cfg.occluded_obstacles:
+        free_unknown = _blind_spot(unknown, distance <= cfg.blind_radius, disc)
+        if not cfg.unknown_is_obstacle:
+            free_unknown = unknown
+        cost = np.where(unknown, 1.0, 1.0 - trav)  # the median sees an unseen cell as blocked
+        return (_median(cost, cfg) > 1.0 - cfg.threshold) & ~free_unknown & ~disc
     blocked = unknown & cfg.unknown_is_obstacle & (distance > cfg.blind_radius)
     cost = np.where(unknown, np.where(blocked, 1.0, 0.0), 1.0 - trav)
-    if cfg.median_size > 1:
-        cost = ndimage.median_filter(cost, size=cfg.median_size, mode="nearest")
-    return (cost > 1.0 - cfg.threshold) & (distance > cfg.robot_radius)
+    return (_median(cost, cfg) > 1.0 - cfg.threshold) & ~disc
+
+
+def _median(cost: FloatArray, cfg: PlannerConfig) -> FloatArray:
+    if cfg.median_size <= 1:
+        return cost
+    return np.asarray(ndimage.median_filter(cost, size=cfg.median_size, mode="nearest"))
+
+
+def _blind_spot(
+    unknown: NDArray[np.bool_], near: NDArray[np.bool_], disc: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
+    """The unknown cells of ``near`` joined to the robot's ``disc`` through unknown cells of
+    ``near`` (8-connected): the ground at its feet the camera never saw, not the unseen core of a
+    trunk or a bush that seen cells enclose."""
+    zone = (unknown & near) | disc
+    labels, _ = ndimage.label(zone, structure=np.ones((3, 3), dtype=bool))
+    touching = np.unique(labels[disc & zone])
+    return unknown & near & np.isin(labels, touching[touching > 0])
 
 
 def signed_distance(obstacles: NDArray[np.bool_], resolution: float) -> FloatArray:

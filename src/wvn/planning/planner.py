@@ -12,7 +12,9 @@ minimum), plus ``w_time`` times the time to that
 point, plus ``w_clearance`` times their mean missing clearance (``clearance - sdf`` where
 positive), plus ``w_heading`` times the angle between their end heading and the goal. The best
 twist is commanded within the velocity and acceleration limits, slowed to stop at the goal. When
-every rollout collides the robot turns in place toward the goal. When it makes no progress toward
+every rollout collides the robot turns in place toward the goal (with ``guarded_turns``: only if
+the body's discs stay clear over the turn, else it stands, and a body already too close may take
+the rollouts that bring it no nearer). When it makes no progress toward
 its local goal (standing still is often the one rollout left), :meth:`LocalPlanner.step` runs the
 recovery behaviours of :mod:`wvn.planning.recovery`: spin, back up, relax.
 
@@ -158,7 +160,7 @@ class LocalPlanner:
         """Last local goal (the global goal, or the smart carrot), world ``(x, y)``."""
         self.field: SignedDistanceField | None = None
         """The signed distance field the last cycle planned on."""
-        self.recovery = Recovery(self.cfg)
+        self.recovery = Recovery(self.cfg, self.turn_clear if self.cfg.guarded_turns else None)
         """What :meth:`step` does when stuck, and the behaviours it ran (``recovery.events``)."""
         self._global: FloatArray | None = None
         self._known = dataclasses.replace(self.cfg, unknown_is_obstacle=False)
@@ -293,7 +295,10 @@ class LocalPlanner:
         dt = c.horizon / c.rollout_steps
         poses = rollout(pose, self.candidates, dt, c.rollout_steps, self.twist, accel)
         d = sdf.at(poses[..., :2])
-        safe = self._body_distance(sdf, poses).min(axis=1) >= self.disc_radius
+        floor = self.disc_radius
+        if c.guarded_turns:  # already too close: no nearer than now
+            floor = min(floor, float(self._body_distance(sdf, pose[None, None])[0, 0]) - 1e-9)
+        safe = self._body_distance(sdf, poses).min(axis=1) >= floor
         if unknown is not None:
             safe &= unknown.at(poses[..., :2]).min(axis=1) >= c.recovery_unknown_clearance
         ctg = sdf.lookup(
@@ -302,6 +307,8 @@ class LocalPlanner:
         safe &= np.isfinite(ctg).all(axis=1)
         if not safe.any():
             bearing = float(wrap_angle(np.arctan2(*(goal - pose[:2])[::-1]) - pose[2]))
+            if c.guarded_turns and not self.turn_clear(sdf, pose, pose[2] + bearing):
+                return np.zeros(3)
             return np.array([0.0, 0.0, np.copysign(c.max_wz, bearing)])
         ctg = np.where(np.isfinite(ctg), ctg, 1e9)
         closest = ctg.argmin(axis=1)
@@ -318,6 +325,19 @@ class LocalPlanner:
         )
         cost = np.where(safe, cost, np.inf)
         return np.asarray(self.candidates[int(np.argmin(cost))], dtype=np.float64)
+
+    def turn_clear(self, sdf: SignedDistanceField, pose: ArrayLike, heading: float) -> bool:
+        """Whether the footprint discs keep their radius from obstacles (or, if the body is
+        already nearer, come no nearer) over the next ``guard_turn`` rad of a turn in place from
+        SE(2) ``pose`` toward the world ``heading`` (the shorter way)."""
+        p = _pose(pose)
+        turn = float(wrap_angle(heading - p[2]))
+        angle = math.copysign(min(abs(turn), self.cfg.guard_turn), turn)
+        n = max(1, math.ceil(abs(angle) / 0.05))
+        yaws = p[2] + np.linspace(0.0, angle, n + 1)
+        poses = np.stack([np.full_like(yaws, p[0]), np.full_like(yaws, p[1]), yaws], axis=-1)
+        d = self._body_distance(sdf, poses[None])[0]
+        return bool(d[1:].min() >= min(self.disc_radius, float(d[0]) - 1e-9))
 
     def _body_distance(self, sdf: SignedDistanceField, poses: FloatArray) -> FloatArray:
         """Least signed distance over the footprint's disc centres at rollout ``poses``

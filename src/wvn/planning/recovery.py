@@ -11,7 +11,8 @@ from every obstacle and unknown cell. Stuck, it runs the next behaviour of
 - ``spin``: turn in place toward the most open direction (:func:`open_heading`: known free ground
   counts twice, ground never seen once, so the robot turns to a way out or to look where one may
   be) for at most ``recovery_spin_time`` s; skipped unless that way is ``robot_radius`` more open
-  than straight ahead (:func:`openness`).
+  than straight ahead (:func:`openness`); with a turn check (the planner's ``guarded_turns``)
+  also skipped, or ended, when the body's discs would not stay clear over the turn ahead.
 - ``back_up``: reverse ``recovery_backup_distance`` m at ``recovery_backup_speed``, only while
   every point on the way keeps ``robot_radius`` from obstacles (:func:`free_behind`), for at most
   twice the time it should take.
@@ -46,12 +47,15 @@ __all__ = [
     "KnownField",
     "Recovery",
     "RecoveryEvent",
+    "TurnCheck",
     "free_behind",
     "open_heading",
     "openness",
     "reach",
 ]
 
+TurnCheck = Callable[[SignedDistanceField, FloatArray, float], bool]
+"""Whether the body may turn in place from an SE(2) pose toward a world heading on a field."""
 KnownField = Callable[[], SignedDistanceField]
 """Gives the field of the known obstacles alone (unknown cells free), computed when needed."""
 BEHAVIOURS = ("spin", "back_up", "relax")
@@ -161,8 +165,10 @@ class RecoveryEvent:
 class Recovery:
     """The progress watch and the recovery behaviours of one planner (see the module)."""
 
-    def __init__(self, cfg: PlannerConfig) -> None:
+    def __init__(self, cfg: PlannerConfig, turn_clear: TurnCheck | None = None) -> None:
         self.cfg = cfg
+        self.turn_clear = turn_clear
+        """Checks the turn ahead of a ``spin`` (``None``: unchecked)."""
         self.clock = 0.0
         """Planner time: the sum of the ``dt`` of every update, s."""
         self.active: str | None = None
@@ -298,7 +304,7 @@ class Recovery:
             self._heading = open_heading(sdf, field, pose, toward, c)
             self._ends = self.clock + c.recovery_spin_time
             there, here = openness(sdf, field, pose, np.array([self._heading, pose[2]]), c)
-            return bool(there >= here + c.robot_radius)
+            return bool(there >= here + c.robot_radius) and self._turn_clear(sdf, pose)
         if behaviour == "back_up":
             self._origin = pose[:2].copy()
             self._facing = np.array([math.cos(pose[2]), math.sin(pose[2])])
@@ -311,12 +317,16 @@ class Recovery:
         if self.clock >= self._ends - 1e-9:
             return True
         if self.active == "spin":
-            return abs(float(_wrap(self._heading - pose[2]))) <= _SPIN_TOLERANCE
+            done = abs(float(_wrap(self._heading - pose[2]))) <= _SPIN_TOLERANCE
+            return done or not self._turn_clear(sdf, pose)
         if self.active == "back_up":
             travelled = float((self._origin - pose[:2]) @ self._facing)
             left = self.cfg.recovery_backup_distance - travelled
             return left <= 0.0 or not free_behind(sdf, pose, left, self.cfg)
         return False
+
+    def _turn_clear(self, sdf: SignedDistanceField, pose: FloatArray) -> bool:
+        return self.turn_clear is None or self.turn_clear(sdf, pose, self._heading)
 
     def _twist(self, pose: FloatArray) -> FloatArray | None:
         c = self.cfg
