@@ -269,7 +269,8 @@ def test_serial_equals_parallel_and_the_cache_is_reused(quick_run: Path) -> None
 @pytest.mark.slow
 def test_studies_of_one_run_share_their_common_trainings(quick_run: Path) -> None:
     """In the ``all`` run the objective study's full method is the methods study's WVN
-    training, found, not run again (its timings are the very same numbers), and the feature
+    training, found, not run again (its timings are the very same numbers), its fixed-threshold
+    column is decided on the same weights, and the feature
     study's default backbone row its traversability-only one; the objective study alone trains
     them itself, to the same scores; the run's shared folder is gone after it."""
     out = quick_run / "par"
@@ -287,15 +288,20 @@ def test_studies_of_one_run_share_their_common_trainings(quick_run: Path) -> Non
         ]
 
     assert rows("objective", "wvn") == rows("methods", "wvn")
+    # the fixed threshold is decided on the full method's weights: the same training
+    fixed, full = rows("objective", "fixed"), rows("objective", "wvn")
+    assert [r["train_s"] for r in fixed] == [r["train_s"] for r in full]
+    assert {r["threshold"] for r in fixed} == {0.5} and fixed != full
     assert rows("features", "classical|trav") != []  # the quick run's default backbone is classical
     assert rows("features", "classical|trav") == rows("objective", "trav")
     args = ["eval", "objective", *QUICK, "--out", str(quick_run / "obj"), "--cache-dir",
             str(quick_run / "cache")]  # fmt: skip
     assert main(args) == 0
     alone = _rows(quick_run / "obj" / "objective.json")
-    assert [r for r in alone if r["column"] == "wvn"] == [
-        r for r in _rows(out / "objective.json") if r["column"] == "wvn"
-    ]
+    for column in ("wvn", "fixed"):
+        assert [r for r in alone if r["column"] == column] == [
+            r for r in _rows(out / "objective.json") if r["column"] == column
+        ]
     assert not list((quick_run / "cache").glob("trainings-*"))
 
 

@@ -214,6 +214,24 @@ def test_fixed_threshold() -> None:
     assert learner.threshold == 0.3
 
 
+@pytest.mark.parametrize("rule", ["lower", "adaptive", "midpoint"])
+def test_the_threshold_rule_never_changes_the_weights(rule: str) -> None:
+    """A fixed threshold and an adaptive rule train the same weights (the threshold is read off,
+    never fed back into the loss), so the fixed rule's decisions are the adaptive learner's at
+    that threshold (what the objective study reads Tab. III's fixed column off)."""
+    fixed = Learner(cfg_with(threshold="fixed", fixed_threshold=0.5), E, two_clusters)
+    adaptive = Learner(cfg_with(threshold=rule), E, two_clusters)
+    for _ in range(60):
+        fixed.step()
+        adaptive.step()
+    assert adaptive.threshold != 0.5
+    x = two_clusters(3, np.random.default_rng(7)).features
+    a, f = adaptive.predict(x, threshold=0.5), fixed.predict(x)
+    assert torch.equal(a.traversability, f.traversability)
+    assert torch.equal(a.traversable, f.traversable) and a.threshold == f.threshold == 0.5
+    assert not torch.equal(adaptive.predict(x).traversable, a.traversable)
+
+
 def test_no_batch_or_no_supervision_makes_no_step() -> None:
     empty = Learner(cfg_with(), E, lambda n, rng: None)
     assert empty.step() is None and empty.steps == 0

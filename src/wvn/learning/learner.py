@@ -430,8 +430,10 @@ class Learner:
 
     # --- inference ------------------------------------------------------------------------------
 
-    def predict(self, features: np.ndarray | Tensor) -> Prediction:
-        """Traversability and confidence of ``(N, E)`` segment features.
+    def predict(self, features: np.ndarray | Tensor, threshold: float | None = None) -> Prediction:
+        """Traversability and confidence of ``(N, E)`` segment features, decided at the learned
+        threshold or at ``threshold`` if given (the weights' scores are the same; e.g. the fixed
+        threshold of the paper's Tab. III on the weights the adaptive rule trained).
 
         Safe to call from any thread while training runs: it reads the last published snapshot.
         The tensors are on :attr:`device`.
@@ -451,8 +453,9 @@ class Learner:
                 conf = confidence_of(reconstruction_loss(reco, x), snap.stats, self.cfg.confidence)
         if objective == "anomaly":
             return Prediction(conf, conf, conf > ANOMALY_CONFIDENCE, ANOMALY_CONFIDENCE, snap.step)
-        trav = gate_traversability(trav, conf, snap.threshold, self.cfg.learning.confidence_gate)
-        return Prediction(trav, conf, trav >= snap.threshold, snap.threshold, snap.step)
+        thr = snap.threshold if threshold is None else float(threshold)
+        trav = gate_traversability(trav, conf, thr, self.cfg.learning.confidence_gate)
+        return Prediction(trav, conf, trav >= thr, thr, snap.step)
 
     # --- background thread ----------------------------------------------------------------------
 

@@ -385,14 +385,27 @@ def _share(job: Job, key: str, metrics: dict[str, Any]) -> None:
     tmp.replace(folder / f"wvn_{key}.json")
 
 
-def _wvn_row(
-    job: Job,
-    column: str,
-    cfg: WVNConfig,
-    data: SegmentData,
-    split: Split,
-    random_init: bool = False,
+@dataclass(frozen=True)
+class _AtThreshold:
+    """A trained WVN model deciding at a given threshold instead of its learned one."""
+
+    model: WvnModel
+    threshold: float
+
+    def predict(self, rows: NDArray[np.integer]) -> Fitted:
+        return self.model.predict(rows, self.threshold)
+
+
+_FIXED_THRESHOLD = float(OBJECTIVES["fixed"]["fixed_threshold"])
+"""Tab. III's fixed threshold: with the full objective, the same weights as the adaptive rule's
+(the threshold never enters the loss), so its scores are read off that training (``at_fixed``)."""
+
+
+def _wvn_metrics(
+    job: Job, cfg: WVNConfig, data: SegmentData, split: Split, random_init: bool = False
 ) -> dict[str, Any]:
+    """Scores of a WVN training (found among the run's shared trainings, else trained); with
+    the full objective also ``at_fixed``, the scores at :data:`_FIXED_THRESHOLD`."""
     key = _training_key(job, cfg, random_init)
     metrics = _shared(job, key)
     if metrics is None:
@@ -406,8 +419,38 @@ def _wvn_row(
             "train_s": train_s,
             "threshold": model.learner.threshold,
         }
+        if cfg.learning.objective == "wvn" and cfg.learning.threshold != "fixed":
+            fixed = _scores(data, split, _AtThreshold(model, _FIXED_THRESHOLD))
+            metrics["at_fixed"] = {
+                **fixed,
+                "update_s": update,
+                "train_s": train_s,
+                "threshold": _FIXED_THRESHOLD,
+            }
         _share(job, key, metrics)
-    return _row(job, column, metrics)
+    return metrics
+
+
+def _wvn_row(
+    job: Job,
+    column: str,
+    cfg: WVNConfig,
+    data: SegmentData,
+    split: Split,
+    random_init: bool = False,
+) -> dict[str, Any]:
+    metrics = _wvn_metrics(job, cfg, data, split, random_init)
+    return _row(job, column, {k: v for k, v in metrics.items() if k != "at_fixed"})
+
+
+def _decision_only(a: WVNConfig, b: WVNConfig) -> bool:
+    """Whether ``a`` and ``b`` train the same weights: equal but for the threshold rule."""
+    rule = ("threshold", "fixed_threshold", "threshold_momentum", "threshold_update_every")
+    da, db = config_to_dict(a), config_to_dict(b)
+    for d in (da, db):
+        for k in rule:
+            d["learning"].pop(k, None)
+    return da == db
 
 
 def _methods(job: Job) -> list[dict[str, Any]]:
@@ -435,10 +478,17 @@ def _methods(job: Job) -> list[dict[str, Any]]:
 def _objective(job: Job) -> list[dict[str, Any]]:
     data = load_data(job.dataset, job.config, job.params)
     split = split_of(data, job.fold, job.params.train_fraction)
-    return [
-        _wvn_row(job, name, _seeded(job.config, job.seed, learning), data, split)
-        for name, learning in OBJECTIVES.items()
-    ]
+    configs = {name: _seeded(job.config, job.seed, lr) for name, lr in OBJECTIVES.items()}
+    full = _wvn_metrics(job, configs["wvn"], data, split)
+    rows = []
+    for name, cfg in configs.items():
+        if name == "wvn":
+            rows.append(_row(job, name, {k: v for k, v in full.items() if k != "at_fixed"}))
+        elif name == "fixed" and "at_fixed" in full and _decision_only(cfg, configs["wvn"]):
+            rows.append(_row(job, name, full["at_fixed"]))
+        else:
+            rows.append(_wvn_row(job, name, cfg, data, split))
+    return rows
 
 
 def _features(job: Job) -> list[dict[str, Any]]:

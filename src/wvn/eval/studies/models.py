@@ -118,9 +118,11 @@ class WvnModel:
             if every > 0 and callback is not None and i % every == 0:
                 callback(self.learner.steps)
 
-    def predict(self, rows: NDArray[np.integer]) -> Fitted:
+    def predict(self, rows: NDArray[np.integer], threshold: float | None = None) -> Fitted:
+        """Scores and decisions of segments ``rows`` (at ``threshold`` instead of the learned
+        one if given)."""
         x = self.std.apply(torch.from_numpy(self.data.features[rows].astype(np.float32)))
-        out = self.learner.predict(x)
+        out = self.learner.predict(x, threshold)
         return Fitted(
             score=out.traversability.double().cpu().numpy(),
             traversable=out.traversable.cpu().numpy().astype(bool),
