@@ -270,7 +270,7 @@ def test_serial_equals_parallel_and_the_cache_is_reused(quick_run: Path) -> None
 def test_studies_of_one_run_share_their_common_trainings(quick_run: Path) -> None:
     """In the ``all`` run the objective study's full method is the methods study's WVN
     training, found, not run again (its timings are the very same numbers), its fixed-threshold
-    column is decided on the same weights, and the feature
+    and ROC-rule columns are decided on the same weights, and the feature
     study's default backbone row its traversability-only one; the objective study alone trains
     them itself, to the same scores; the run's shared folder is gone after it."""
     out = quick_run / "par"
@@ -288,17 +288,19 @@ def test_studies_of_one_run_share_their_common_trainings(quick_run: Path) -> Non
         ]
 
     assert rows("objective", "wvn") == rows("methods", "wvn")
-    # the fixed threshold is decided on the full method's weights: the same training
-    fixed, full = rows("objective", "fixed"), rows("objective", "wvn")
+    # the fixed threshold and the ROC rule are decided on the full method's weights
+    fixed, roc, full = (rows("objective", c) for c in ("fixed", "wvn_roc", "wvn"))
+    assert [r["train_s"] for r in fixed] == [r["train_s"] for r in roc]
     assert [r["train_s"] for r in fixed] == [r["train_s"] for r in full]
     assert {r["threshold"] for r in fixed} == {0.5} and fixed != full
+    assert [r["threshold"] for r in roc] != [r["threshold"] for r in full]
     assert rows("features", "classical|trav") != []  # the quick run's default backbone is classical
     assert rows("features", "classical|trav") == rows("objective", "trav")
     args = ["eval", "objective", *QUICK, "--out", str(quick_run / "obj"), "--cache-dir",
             str(quick_run / "cache")]  # fmt: skip
     assert main(args) == 0
     alone = _rows(quick_run / "obj" / "objective.json")
-    for column in ("wvn", "fixed"):
+    for column in ("wvn", "fixed", "wvn_roc"):
         assert [r for r in alone if r["column"] == column] == [
             r for r in _rows(out / "objective.json") if r["column"] == column
         ]

@@ -232,6 +232,20 @@ def test_the_threshold_rule_never_changes_the_weights(rule: str) -> None:
     assert not torch.equal(adaptive.predict(x).traversable, a.traversable)
 
 
+def test_a_shadow_rule_reads_the_threshold_its_own_training_would() -> None:
+    lower = Learner(cfg_with(threshold="lower"), E, two_clusters, shadow_rules=("adaptive",))
+    roc = Learner(cfg_with(threshold="adaptive"), E, two_clusters)
+    assert lower.shadow_thresholds == {"adaptive": lower.threshold}  # before any update
+    for _ in range(60):
+        lower.step()
+        roc.step()
+    assert lower.shadow_thresholds["adaptive"] == roc.threshold != lower.threshold
+    lower.reset()
+    assert lower.shadow_thresholds == {"adaptive": lower.threshold}
+    with pytest.raises(ConfigError, match="shadow_rules"):
+        Learner(cfg_with(), E, two_clusters, shadow_rules=("fixed",))
+
+
 def test_no_batch_or_no_supervision_makes_no_step() -> None:
     empty = Learner(cfg_with(), E, lambda n, rng: None)
     assert empty.step() is None and empty.steps == 0

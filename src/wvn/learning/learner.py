@@ -44,7 +44,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -200,10 +200,24 @@ class Learner:
         cfg: the configuration (``cfg.learning``, ``cfg.confidence``).
         feature_dim: ``E``, channels of the segment features.
         batch_source: ``(n_nodes, rng) -> Batch | None``, called once per step.
+        shadow_rules: threshold rules (``learning.threshold`` values other than ``fixed``) also
+            read off every threshold update, each blended as the configured one is, never used
+            to decide (:attr:`shadow_thresholds`; offline studies compare rules on one
+            training). Not saved by :meth:`state_dict`.
     """
 
-    def __init__(self, cfg: WVNConfig, feature_dim: int, batch_source: BatchSource) -> None:
+    def __init__(
+        self,
+        cfg: WVNConfig,
+        feature_dim: int,
+        batch_source: BatchSource,
+        shadow_rules: Sequence[str] = (),
+    ) -> None:
         lc = cfg.learning
+        rules = ("midpoint", "adaptive", "youden", "pu", "lower")
+        if any(r not in rules for r in shadow_rules):
+            raise ConfigError(f"shadow_rules must be among {list(rules)}, got {list(shadow_rules)}")
+        self.shadow_rules = tuple(shadow_rules)
         if lc.idle_wait_s <= 0 or lc.threshold_update_every < 1 or lc.num_threads < 1:
             raise ConfigError(
                 "learning.idle_wait_s must be > 0, learning.threshold_update_every and "
@@ -242,6 +256,7 @@ class Learner:
         self._dropout_rng = torch.Generator(device=self.device).manual_seed(lc.seed)
         self._threshold = self._fixed_threshold()
         self._threshold_updates = 0
+        self._shadow = {r: (self._fixed_threshold(), 0) for r in self.shadow_rules}
         self._ema = self._average_of(self.model) if lc.ema > 0 else None
         self._steps = 0
         self._history: deque[float] = deque(maxlen=lc.max_history)
@@ -407,26 +422,42 @@ class Learner:
 
     def _update_threshold(self, trav: Tensor, labels: Tensor, conf: Tensor) -> None:
         """Read a new threshold off the batch (``learning.threshold``) and blend it in log-odds
-        with the last one (``learning.threshold_momentum``); the first one is taken as it is."""
+        with the last one (``learning.threshold_momentum``); the first one is taken as it is.
+        The shadow rules are read and blended the same way."""
+        rule = self.cfg.learning.threshold
+        self._threshold, self._threshold_updates = self._blended(
+            rule, self._threshold, self._threshold_updates, trav, labels, conf
+        )
+        for r, (old, n) in self._shadow.items():
+            self._shadow[r] = self._blended(r, old, n, trav, labels, conf)
+
+    def _blended(
+        self, rule: str, old: float, updates: int, trav: Tensor, labels: Tensor, conf: Tensor
+    ) -> tuple[float, int]:
+        """``rule``'s threshold of the batch blended with ``old`` after ``updates`` updates."""
         lc = self.cfg.learning
         unconfident = lc.midpoint_negatives == "unconfident"
-        if lc.threshold == "midpoint":
+        if rule == "midpoint":
             new = midpoint_threshold(trav, labels, lc.positive_label, conf if unconfident else None)
-        elif lc.threshold == "youden":
+        elif rule == "youden":
             new = youden_threshold(trav, labels, conf, lc.positive_label)
-        elif lc.threshold == "pu":
+        elif rule == "pu":
             new = pu_threshold(trav, labels, lc.positive_label, lc.pu_fraction)
-        elif lc.threshold == "lower":
+        elif rule == "lower":
             new = lower_threshold(
                 trav, labels, conf, lc.positive_label, unconfident, lc.pu_fraction
             )
         else:
             new = adaptive_threshold(trav, labels, conf, lc.fpr, lc.positive_label)
         if new is None:
-            return
-        m = lc.threshold_momentum if self._threshold_updates > 0 else 0.0
-        self._threshold = sigmoid(m * log_odds(self._threshold) + (1.0 - m) * log_odds(new))
-        self._threshold_updates += 1
+            return old, updates
+        m = lc.threshold_momentum if updates > 0 else 0.0
+        return sigmoid(m * log_odds(old) + (1.0 - m) * log_odds(new)), updates + 1
+
+    @property
+    def shadow_thresholds(self) -> dict[str, float]:
+        """The threshold each shadow rule has read so far (before any update: the fixed one)."""
+        return {r: t for r, (t, _) in self._shadow.items()}
 
     # --- inference ------------------------------------------------------------------------------
 

@@ -399,6 +399,11 @@ class _AtThreshold:
 _FIXED_THRESHOLD = float(OBJECTIVES["fixed"]["fixed_threshold"])
 """Tab. III's fixed threshold: with the full objective, the same weights as the adaptive rule's
 (the threshold never enters the loss), so its scores are read off that training (``at_fixed``)."""
+_ROC_RULE = str(OBJECTIVES["wvn_roc"]["threshold"])
+"""Tab. III's ROC-at-FPR rule, read beside the configured rule in the full method's training
+(``at_roc``: a shadow rule of the learner, the same weights)."""
+_ALSO = {"fixed": "at_fixed", "wvn_roc": "at_roc"}
+"""Tab. III's columns decided on the full method's weights, and where their scores are kept."""
 
 
 def _wvn_metrics(
@@ -409,24 +414,21 @@ def _wvn_metrics(
     key = _training_key(job, cfg, random_init)
     metrics = _shared(job, key)
     if metrics is None:
+        full = cfg.learning.objective == "wvn" and cfg.learning.threshold != "fixed"
+        shadow = (_ROC_RULE,) if full and cfg.learning.threshold != _ROC_RULE else ()
         t0 = time.perf_counter()
-        model = train_wvn(cfg, data, split.train, job.params.steps)
+        model = train_wvn(cfg, data, split.train, job.params.steps, shadow)
         train_s = time.perf_counter() - t0
         update = float(np.median(model.step_seconds)) if model.step_seconds else float("nan")
-        metrics = {
-            **_scores(data, split, model),
-            "update_s": update,
-            "train_s": train_s,
-            "threshold": model.learner.threshold,
-        }
-        if cfg.learning.objective == "wvn" and cfg.learning.threshold != "fixed":
-            fixed = _scores(data, split, _AtThreshold(model, _FIXED_THRESHOLD))
-            metrics["at_fixed"] = {
-                **fixed,
-                "update_s": update,
-                "train_s": train_s,
-                "threshold": _FIXED_THRESHOLD,
-            }
+        timing = {"update_s": update, "train_s": train_s}
+        metrics = {**_scores(data, split, model), **timing, "threshold": model.learner.threshold}
+        if full:
+            also = {"at_fixed": _FIXED_THRESHOLD}
+            if shadow:
+                also["at_roc"] = model.learner.shadow_thresholds[_ROC_RULE]
+            for name, thr in also.items():
+                at = _scores(data, split, _AtThreshold(model, thr))
+                metrics[name] = {**at, **timing, "threshold": thr}
         _share(job, key, metrics)
     return metrics
 
@@ -440,7 +442,7 @@ def _wvn_row(
     random_init: bool = False,
 ) -> dict[str, Any]:
     metrics = _wvn_metrics(job, cfg, data, split, random_init)
-    return _row(job, column, {k: v for k, v in metrics.items() if k != "at_fixed"})
+    return _row(job, column, {k: v for k, v in metrics.items() if k not in _ALSO.values()})
 
 
 def _decision_only(a: WVNConfig, b: WVNConfig) -> bool:
@@ -482,10 +484,11 @@ def _objective(job: Job) -> list[dict[str, Any]]:
     full = _wvn_metrics(job, configs["wvn"], data, split)
     rows = []
     for name, cfg in configs.items():
+        kept = _ALSO.get(name, "")
         if name == "wvn":
-            rows.append(_row(job, name, {k: v for k, v in full.items() if k != "at_fixed"}))
-        elif name == "fixed" and "at_fixed" in full and _decision_only(cfg, configs["wvn"]):
-            rows.append(_row(job, name, full["at_fixed"]))
+            rows.append(_row(job, name, {k: v for k, v in full.items() if k not in _ALSO.values()}))
+        elif kept in full and _decision_only(cfg, configs["wvn"]):
+            rows.append(_row(job, name, full[kept]))
         else:
             rows.append(_wvn_row(job, name, cfg, data, split))
     return rows

@@ -76,11 +76,12 @@ class WvnModel:
         data: SegmentData,
         train_frames: NDArray[np.integer],
         std: FeatureStandardizer | None = None,
+        shadow_rules: tuple[str, ...] = (),
     ) -> None:
         self.cfg = cfg
         self.data = data
         self.std = std if std is not None else standardizer_for(data, train_frames)
-        self.learner = Learner(cfg, data.feature_dim, self._batch)
+        self.learner = Learner(cfg, data.feature_dim, self._batch, shadow_rules)
         self.step_seconds: list[float] = []
         self.set_frames(train_frames)
 
@@ -130,11 +131,16 @@ class WvnModel:
 
 
 def train_wvn(
-    cfg: WVNConfig, data: SegmentData, train_frames: NDArray[np.integer], steps: int
+    cfg: WVNConfig,
+    data: SegmentData,
+    train_frames: NDArray[np.integer],
+    steps: int,
+    shadow_rules: tuple[str, ...] = (),
 ) -> WvnModel:
-    """A :class:`WvnModel` after ``steps`` learning steps on ``train_frames``."""
+    """A :class:`WvnModel` after ``steps`` learning steps on ``train_frames`` (also reading the
+    thresholds of ``shadow_rules``, :class:`~wvn.learning.Learner`)."""
     torch.set_num_threads(1)
-    model = WvnModel(cfg, data, train_frames)
+    model = WvnModel(cfg, data, train_frames, shadow_rules=shadow_rules)
     model.train(steps)
     return model
 
