@@ -1076,7 +1076,7 @@ class PlannerConfig:
     filter counts every unknown cell as an obstacle, so it does not erase a trunk's thin seen
     rim. ``false``: every unknown cell within ``blind_radius`` is free, also for the median (the
     behaviour before 2026-12-25, fifth session, which let the body touch fir trunks whose core
-    lay within 1 m: docs/NAV.md, "Occluded cores of trunks and bushes")."""
+    lay within 1 m: docs/NAV.md, "Occluded cores of trunks and bushes, and guarded turns")."""
     median_size: int = 3
     """Side of the median filter applied to the costmap, cells (1: none)."""
     robot_radius: float = 0.4
@@ -1157,7 +1157,7 @@ class PlannerConfig:
     much over the next ``guard_turn`` rad of the turn, else it stands; the ``spin`` recovery
     starts and goes on only while the turn ahead is that clear. ``false``: the turns in place
     are not checked (the behaviour before 2026-12-25, fifth session: docs/NAV.md, "Occluded
-    cores of trunks and bushes")."""
+    cores of trunks and bushes, and guarded turns")."""
     guard_turn: float = 0.3
     """With ``guarded_turns``: the part of a turn in place checked ahead, rad."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (
