@@ -1069,14 +1069,16 @@ class PlannerConfig:
     blind_radius: float = 1.0
     """Unknown cells within this distance of the robot are free, m: the ground at its feet that a
     forward camera cannot see (known obstacles there still count)."""
-    occluded_obstacles: bool = True
+    occluded_obstacles: bool = False
     """Unknown cells the camera saw around but never into (the occluded core of a trunk or a
     bush, enclosed by seen cells) stay obstacles within ``blind_radius``: only the unknown cells
     joined to the robot's disc through unknown cells there are its blind spot; and the median
     filter counts every unknown cell as an obstacle, so it does not erase a trunk's thin seen
-    rim. ``false``: every unknown cell within ``blind_radius`` is free, also for the median (the
-    behaviour before 2026-12-25, fifth session, which let the body touch fir trunks whose core
-    lay within 1 m: docs/NAV.md, "Occluded cores of trunks and bushes, and guarded turns")."""
+    rim. Off (default): every unknown cell within ``blind_radius`` is free, also for the median,
+    so a trunk whose core lies within 1 m can vanish from the costmap. With ``guarded_turns``:
+    no fir trunk touched in six forest goal runs (2 before on the reported seeds), but 21 / 24
+    goals against 22, more bush contacts, and 8 interventions in 1.4 km of forest 0 against 4,
+    so not the default (docs/NAV.md, "Occluded cores of trunks and bushes, and guarded turns")."""
     median_size: int = 3
     """Side of the median filter applied to the costmap, cells (1: none)."""
     robot_radius: float = 0.4
@@ -1149,15 +1151,15 @@ class PlannerConfig:
     camera has not seen yet. On: 0 interventions in 680 m of four tuning seeds' paths against 2,
     but 5 against 4 in 1.4 km of forest 0 (4 fir trunks touched: ground not yet seen hid them),
     so it stays off (docs/NAV.md, "A carrot ranked by the known obstacles")."""
-    guarded_turns: bool = True
+    guarded_turns: bool = False
     """Check the body's footprint discs where it turns in place and where it already stands too
     close: a rollout may pass nearer than the discs' radius to an obstacle only if it comes no
     nearer than the body is now (so a body left too close backs or slides off rather than
     freezing); when no rollout is safe it turns toward the goal only if the discs keep that
     much over the next ``guard_turn`` rad of the turn, else it stands; the ``spin`` recovery
-    starts and goes on only while the turn ahead is that clear. ``false``: the turns in place
-    are not checked (the behaviour before 2026-12-25, fifth session: docs/NAV.md, "Occluded
-    cores of trunks and bushes, and guarded turns")."""
+    starts and goes on only while the turn ahead is that clear. Off (default): those turns are
+    not checked. Measured with ``occluded_obstacles`` (docs/NAV.md, "Occluded cores of trunks
+    and bushes, and guarded turns"): not the default."""
     guard_turn: float = 0.3
     """With ``guarded_turns``: the part of a turn in place checked ahead, rad."""
     recovery_behaviours: tuple[Literal["spin", "back_up", "relax"], ...] = (

@@ -98,8 +98,8 @@ def trunk_seen_from_one_side() -> tuple[LocalMap, np.ndarray]:
 
 def test_an_occluded_trunk_core_in_the_blind_radius_stays_an_obstacle() -> None:
     m, trunk = trunk_seen_from_one_side()
-    cfg = PlannerConfig()  # occluded_obstacles, blind_radius 1 m, median 3
-    assert cfg.occluded_obstacles and cfg.blind_radius > 0.6
+    cfg = PlannerConfig(occluded_obstacles=True)  # blind_radius 1 m, median 3
+    assert cfg.blind_radius > 0.6
     obst = obstacle_mask(m, cfg, (0.0, 0.0))
     assert obst[trunk].sum() >= 5  # rim and core
     sdf = SignedDistanceField.from_map(m, cfg, (0.0, 0.0))
@@ -124,7 +124,7 @@ def test_the_blind_spot_is_the_unknown_ground_joined_to_the_robot() -> None:
     hole[28:30, 20:22] = True  # 0.8-0.9 m ahead, seen cells between it and the feet
     m.layers["traversability"][hole] = np.nan
     m.layers["traversability"][d > 1.5] = np.nan  # far: not the blind spot
-    obst = obstacle_mask(m, PlannerConfig(median_size=1), xy)
+    obst = obstacle_mask(m, PlannerConfig(median_size=1, occluded_obstacles=True), xy)
     assert not obst[d <= 0.5].any()  # the feet
     assert obst[hole].all()  # enclosed: something the rays could not pass
     assert obst[d > 1.6].all()
