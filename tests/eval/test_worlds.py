@@ -38,7 +38,7 @@ def fake(acc: float, tall: float | None = 0.9, mud: float = 0.2) -> dict[str, An
 
 
 def test_report_and_tuning_seeds_are_disjoint() -> None:
-    assert REPORT_SEEDS == (110, 111, 112, 113, 114)  # fixed in docs/QUALITY.md before any was run
+    assert REPORT_SEEDS == (120, 121, 122, 123, 124)  # fixed in docs/QUALITY.md before any was run
     assert set(TUNING_SEEDS) == {"hilly", "forest", "grass-lake"}
     for seeds in TUNING_SEEDS.values():
         assert not set(seeds) & (set(REPORT_SEEDS) | set(SPENT_SEEDS))

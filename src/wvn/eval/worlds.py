@@ -42,12 +42,12 @@ __all__ = [
     "run_worlds",
 ]
 
-REPORT_SEEDS: tuple[int, ...] = (110, 111, 112, 113, 114)
+REPORT_SEEDS: tuple[int, ...] = (120, 121, 122, 123, 124)
 """Seeds the project's numbers are reported on, for every world; fixed (docs/QUALITY.md) before
 any was run, never used for a choice. The earlier lists, 10-14, 20-24, 30-34, 40-44, 50-54,
-60-64, 70-74, 80-84 and 90-94, were spent on 2026-12-15, 2026-12-17 (three times), 2026-12-23,
-2026-12-24 (twice) and 2026-12-25 (twice; 90-94 on a candidate configuration). 100-102 are the
-studies' test seeds (``wvn eval``), so the list skips to 110."""
+60-64, 70-74, 80-84, 90-94 and 110-114, were spent on 2026-12-15, 2026-12-17 (three times),
+2026-12-23, 2026-12-24 (twice) and 2026-12-25 (three times; 90-94 and 110-114 on candidate
+configurations). 100-102 are the studies' test seeds (``wvn eval``)."""
 
 SPENT_SEEDS: tuple[int, ...] = (
     *(10, 11, 12, 13, 14),
@@ -59,6 +59,7 @@ SPENT_SEEDS: tuple[int, ...] = (
     *(70, 71, 72, 73, 74),
     *(80, 81, 82, 83, 84),
     *(90, 91, 92, 93, 94),
+    *(110, 111, 112, 113, 114),
 )
 """Report seeds already run once: looked at, so no longer held out (neither tuning nor report)."""
 
