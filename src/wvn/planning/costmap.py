@@ -77,9 +77,8 @@ def obstacle_mask(
         distance = np.hypot(xs[:, None] - xy[0], ys[None, :] - xy[1])
     disc = distance <= cfg.robot_radius
     if cfg.occluded_obstacles:
-        free_unknown = _blind_spot(unknown, distance <= cfg.blind_radius, disc)
-        if not cfg.unknown_is_obstacle:
-            free_unknown = unknown
+        near = distance <= cfg.blind_radius
+        free_unknown = _blind_spot(unknown, near, disc) if cfg.unknown_is_obstacle else unknown
         cost = np.where(unknown, 1.0, 1.0 - trav)  # the median sees an unseen cell as blocked
         return (_median(cost, cfg) > 1.0 - cfg.threshold) & ~free_unknown & ~disc
     blocked = unknown & cfg.unknown_is_obstacle & (distance > cfg.blind_radius)

@@ -410,7 +410,8 @@ def _wvn_metrics(
     job: Job, cfg: WVNConfig, data: SegmentData, split: Split, random_init: bool = False
 ) -> dict[str, Any]:
     """Scores of a WVN training (found among the run's shared trainings, else trained); with
-    the full objective also ``at_fixed``, the scores at :data:`_FIXED_THRESHOLD`."""
+    the full objective also ``at_fixed`` and ``at_roc``, the scores of the same weights at
+    :data:`_FIXED_THRESHOLD` and at the threshold :data:`_ROC_RULE` read (:data:`_ALSO`)."""
     key = _training_key(job, cfg, random_init)
     metrics = _shared(job, key)
     if metrics is None:
@@ -441,8 +442,12 @@ def _wvn_row(
     split: Split,
     random_init: bool = False,
 ) -> dict[str, Any]:
-    metrics = _wvn_metrics(job, cfg, data, split, random_init)
-    return _row(job, column, {k: v for k, v in metrics.items() if k not in _ALSO.values()})
+    return _row(job, column, _own(_wvn_metrics(job, cfg, data, split, random_init)))
+
+
+def _own(metrics: dict[str, Any]) -> dict[str, Any]:
+    """A training's scores without those of the other decision rules (:data:`_ALSO`)."""
+    return {k: v for k, v in metrics.items() if k not in _ALSO.values()}
 
 
 def _decision_only(a: WVNConfig, b: WVNConfig) -> bool:
@@ -486,7 +491,7 @@ def _objective(job: Job) -> list[dict[str, Any]]:
     for name, cfg in configs.items():
         kept = _ALSO.get(name, "")
         if name == "wvn":
-            rows.append(_row(job, name, {k: v for k, v in full.items() if k not in _ALSO.values()}))
+            rows.append(_row(job, name, _own(full)))
         elif kept in full and _decision_only(cfg, configs["wvn"]):
             rows.append(_row(job, name, full[kept]))
         else:
