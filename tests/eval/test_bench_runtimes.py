@@ -40,8 +40,12 @@ def test_runtimes_side_by_side(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert rows["torch"]["max_abs_diff_vs_first"] == 0.0
     assert 0 < rows["onnxruntime"]["max_abs_diff_vs_first"] <= 2e-4
     for row in rows.values():
-        for key in ("backbone_ms", "step_ms", "step_hz_while_learning", "overhead_ratio"):
+        for key in ("backbone_ms", "step_ms", "step_hz_while_learning"):
             assert row[key] > 0, key
+        # step and backbone are timed in separate loops: on a loaded machine the step can come
+        # out faster than the backbone alone, so only the ratio's definition is checked here
+        ratio = (row["step_ms"] - row["backbone_ms"]) / row["backbone_ms"]
+        assert row["overhead_ratio"] == pytest.approx(ratio)
     assert "| onnxruntime (onnxruntime) |" in result["markdown"]
     assert json.loads(out.read_text())["markdown"] == result["markdown"]
 
