@@ -42,6 +42,7 @@ __all__ = [
     "ScoreConfig",
     "SegmentationConfig",
     "SimConfig",
+    "ThresholdRule",
     "TopicsConfig",
     "ViewConfig",
     "WVNConfig",
@@ -388,6 +389,10 @@ class ConfidenceConfig:
     batch afresh, as in the paper."""
 
 
+ThresholdRule = Literal["midpoint", "adaptive", "youden", "pu", "lower", "fixed"]
+"""Values of ``learning.threshold``."""
+
+
 @dataclass
 class LearningConfig:
     """Traversability and anomaly learning (paper III-D)."""
@@ -430,7 +435,7 @@ class LearningConfig:
     """``wvn``: the full method; ``trav``: plain MSE regression (every unsupervised segment to 0 at
     full weight, the paper's "c = 1"), no reconstruction, fixed threshold; ``anomaly``: only the
     reconstruction is learned, traversable where confidence > 0.5 (the paper's Study 2)."""
-    threshold: Literal["midpoint", "adaptive", "youden", "pu", "lower", "fixed"] = "lower"
+    threshold: ThresholdRule = "lower"
     """How the traversability threshold is set. ``midpoint``: halfway in log-odds between the
     median score of the batch's supervised segments and that of its unsupervised ones
     (:func:`wvn.learning.threshold.log_odds_midpoint`); ``adaptive``: the paper's rule, read off

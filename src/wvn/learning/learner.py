@@ -43,6 +43,7 @@ import copy
 import logging
 import threading
 import time
+import typing
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -52,7 +53,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from wvn.config import WVNConfig
+from wvn.config import ThresholdRule, WVNConfig
 from wvn.errors import CheckpointError, ConfigError, InputError
 from wvn.learning.confidence import (
     ConfidenceGenerator,
@@ -214,9 +215,9 @@ class Learner:
         shadow_rules: Sequence[str] = (),
     ) -> None:
         lc = cfg.learning
-        rules = ("midpoint", "adaptive", "youden", "pu", "lower")
+        rules = [r for r in typing.get_args(ThresholdRule) if r != "fixed"]
         if any(r not in rules for r in shadow_rules):
-            raise ConfigError(f"shadow_rules must be among {list(rules)}, got {list(shadow_rules)}")
+            raise ConfigError(f"shadow_rules must be among {rules}, got {list(shadow_rules)}")
         self.shadow_rules = tuple(shadow_rules)
         if lc.idle_wait_s <= 0 or lc.threshold_update_every < 1 or lc.num_threads < 1:
             raise ConfigError(
