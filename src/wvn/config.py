@@ -1084,6 +1084,17 @@ class PlannerConfig:
     no fir trunk touched in six forest goal runs (2 before on the reported seeds), but 21 / 24
     goals against 22, more bush contacts, and 8 interventions in 1.4 km of forest 0 against 4,
     so not the default (docs/NAV.md, "Occluded cores of trunks and bushes, and guarded turns")."""
+    novel_obstacles: bool = False
+    """Where the map's ``novel_layer`` (a geometric baseline) blocks a cell and the fused
+    confidence there is below ``novel_confidence`` (ground unlike anything the robot walked on),
+    the cell is an obstacle to the ``traversability`` layer's costmap whatever its score: geometry
+    decides where vision has not learned, so tall grass the robot walked through stays passable
+    (it is familiar) while an unwalked bush, rock or trunk that stands up is blocked even if its
+    score is high. Off (default): the costmap is the score alone, as in the paper."""
+    novel_confidence: float = 0.3
+    """With ``novel_obstacles``: confidence below which a geometric obstacle is kept."""
+    novel_layer: Literal["geometric_step", "geometric_slope"] = "geometric_step"
+    """With ``novel_obstacles``: the geometric baseline whose cells below ``threshold`` block."""
     median_size: int = 3
     """Side of the median filter applied to the costmap, cells (1: none)."""
     robot_radius: float = 0.4
@@ -1227,6 +1238,10 @@ class PlannerConfig:
         for name in ("median_size", "rollout_steps", "n_vx", "n_wz", "n_vy", "footprint_discs"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"planner.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.novel_confidence <= 1.0:
+            raise ConfigError(
+                f"planner.novel_confidence must lie in [0, 1], got {self.novel_confidence}"
+            )
         if not self.blind_radius >= 0.0:
             raise ConfigError(f"planner.blind_radius must be >= 0, got {self.blind_radius}")
         if not self.max_vy >= 0.0 or not 0.0 <= self.threshold <= 1.0:

@@ -96,6 +96,26 @@ def test_a_coarser_traversability_image_is_resampled_to_the_depth_pixels() -> No
     assert np.allclose(cells(m, "traversability", (1.0, 1.9), (-0.2, 0.2)), GROUND_TRAV)
 
 
+def test_a_confidence_image_is_fused_into_its_own_layer_and_moves_with_the_map() -> None:
+    T = camera_pose()
+    depth, trav = render(T, box=True)
+    confidence = np.where(trav == BOX_TRAV, 0.1, 0.8)  # the box novel, the ground familiar
+    m = LocalMap(MapConfig(ray_stride=1))
+    assert "confidence" not in m.layers
+    m.fuse_depth(depth, K, T, trav, confidence=confidence)
+    assert np.allclose(cells(m, "confidence", (2.1, 2.4), (-0.2, 0.2)), 0.1)
+    assert np.allclose(cells(m, "confidence", (1.0, 1.9), (-0.2, 0.2)), 0.8)
+    seen = np.isfinite(m.layers["traversability"])
+    assert np.array_equal(np.isfinite(m.layers["confidence"]), seen)  # the same points
+    m.move_to((1.0, 0.0))
+    assert np.allclose(cells(m, "confidence", (2.1, 2.4), (-0.2, 0.2)), 0.1)
+    with pytest.raises(InputError, match="confidence must be a non-empty"):
+        m.fuse_depth(depth, K, T, trav, confidence=np.zeros(5))
+    with pytest.raises(InputError, match="image layer"):
+        m.fuse_traversability_points(np.zeros((1, 3)), [0.5], "elevation")
+    assert np.allclose(cells(m, "elevation", (2.1, 2.4), (-0.2, 0.2)), 0.5)  # nothing lost
+
+
 def test_raycast_through_the_elevation_without_depth_matches_the_depth_points() -> None:
     T = camera_pose()
     depth, trav = render(T, box=True)

@@ -10,7 +10,7 @@ import pytest
 from wvn.config import MapConfig, PlannerConfig, load_config_dict
 from wvn.errors import ConfigError, InputError
 from wvn.mapping import LocalMap
-from wvn.planning import SignedDistanceField, obstacle_mask, signed_distance
+from wvn.planning import SignedDistanceField, obstacle_mask, planning_layer, signed_distance
 
 
 def test_sdf_of_a_known_layout_is_exact_to_the_cell() -> None:
@@ -130,3 +130,32 @@ def test_the_blind_spot_is_the_unknown_ground_joined_to_the_robot() -> None:
     assert obst[d > 1.6].all()
     old = obstacle_mask(m, PlannerConfig(median_size=1, occluded_obstacles=False), xy)
     assert not old[hole].any()
+
+
+def test_novel_obstacles_block_geometry_only_where_the_ground_is_unfamiliar() -> None:
+    m = field(0.9)  # every cell scored traversable
+    m.layers["geometric_step"] = np.full((40, 40), 1.0)
+    m.layers["geometric_step"][20:30, 5:35] = 0.0  # a band that stands up: grass and a bush
+    m.layers["confidence"] = np.full((40, 40), 0.9)
+    m.layers["confidence"][20:30, 20:30] = 0.1  # the bush: never walked on
+    m.layers["traversability"][0, 0] = np.nan  # never seen stays unknown
+    off = PlannerConfig(median_size=1)
+    on = dataclasses.replace(off, novel_obstacles=True, novel_confidence=0.3)
+    assert np.array_equal(planning_layer(m, off), m.layers["traversability"], equal_nan=True)
+    gated = planning_layer(m, on)
+    assert (gated[20:30, 20:30] == 0.0).all()  # the unfamiliar part of the band
+    assert np.allclose(gated[20:30, 5:20], 0.9)  # the familiar part (tall grass walked through)
+    assert np.isnan(gated[0, 0])
+    obst = obstacle_mask(m, on)
+    assert obst[20:30, 20:30].all() and not obst[20:30, 5:20].any()
+    assert not obstacle_mask(m, off)[1:, 1:].any()  # only the unknown cell
+    # the geometric layers plan on their own values; a map without confidence is not gated
+    step = dataclasses.replace(on, layer="geometric_step")
+    assert np.array_equal(planning_layer(m, step), m.layers["geometric_step"])
+    del m.layers["confidence"]
+    assert np.allclose(planning_layer(m, on)[20:30, 20:30], 0.9)
+    del m.layers["geometric_step"]
+    with pytest.raises(InputError, match="add_geometric_layers"):
+        planning_layer(m, on)
+    with pytest.raises(ConfigError, match="novel_confidence"):
+        PlannerConfig(novel_confidence=1.5)

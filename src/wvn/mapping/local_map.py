@@ -14,6 +14,9 @@ Layers (``(n, n)`` float64, NaN where never seen):
 - ``traversability``: the predicted traversability image fused by casting each pixel into the map
   (its depth point where a depth image is given, else its ray marched through the elevation, so
   an obstacle occludes what lies behind it), exponentially averaged over time.
+
+Other image layers (the learner's ``confidence``) are fused the same way into a layer of their
+name, made on their first fusion.
 """
 
 from __future__ import annotations
@@ -149,9 +152,11 @@ class LocalMap:
         K: ArrayLike,
         T_world_cam: ArrayLike,
         traversability: ArrayLike | None = None,
+        confidence: ArrayLike | None = None,
     ) -> int:
         """Fuse a depth image (z-depth, m; ``K`` its intrinsics) into the elevation, and a
-        traversability image of any size (resampled to the depth image) at the same points.
+        traversability image (and a confidence image) of any size, resampled to the depth image,
+        at the same points.
 
         Returns the elevation cells updated.
         """
@@ -161,15 +166,21 @@ class LocalMap:
         rng = np.linalg.norm(pts - T[:3, 3], axis=1)
         keep = (rng >= self.cfg.min_range) & (rng <= self.cfg.max_range)
         n = self.fuse_points(pts[keep], T[:3, 3])
-        if traversability is not None:
-            values = _sample(_trav_image(traversability), rows[keep], cols[keep], d.shape)
-            self.fuse_traversability_points(pts[keep], values)
+        for layer, image in (("traversability", traversability), ("confidence", confidence)):
+            if image is not None:
+                values = _sample(_trav_image(image, layer), rows[keep], cols[keep], d.shape)
+                self.fuse_traversability_points(pts[keep], values, layer)
         return n
 
     # --- traversability -------------------------------------------------------------------
-    def fuse_traversability_points(self, points: ArrayLike, values: ArrayLike) -> int:
+    def fuse_traversability_points(
+        self, points: ArrayLike, values: ArrayLike, layer: str = "traversability"
+    ) -> int:
         """Fuse traversability ``values`` ``(N,)`` measured at world points ``(N, 3)``: per cell
-        the scan's mean, exponentially averaged into the layer; returns the cells updated."""
+        the scan's mean, exponentially averaged into ``layer`` (made, unknown everywhere, if the
+        map has none: e.g. ``confidence``); returns the cells updated."""
+        if layer in ("elevation", "variance"):
+            raise InputError(f"layer must be an image layer, not the map's {layer!r}")
         pts = _points(points)
         val = np.asarray(values, dtype=np.float64).reshape(-1)
         if val.shape != (len(pts),):
@@ -181,7 +192,9 @@ class LocalMap:
         total = np.bincount(flat, weights=val[ok][inside], minlength=self.n * self.n)
         seen = np.flatnonzero(count)
         mean = total[seen] / count[seen]
-        t = self.layers["traversability"].reshape(-1)
+        if layer not in self.layers:
+            self.layers[layer] = np.full((self.n, self.n), np.nan)
+        t = self.layers[layer].reshape(-1)
         old = t[seen]
         a = self.cfg.traversability_alpha
         t[seen] = np.where(np.isnan(old), mean, (1.0 - a) * old + a * mean)
@@ -277,10 +290,10 @@ def _intrinsics(K: ArrayLike) -> FloatArray:
     return Kf
 
 
-def _trav_image(traversability: ArrayLike) -> FloatArray:
-    t = np.asarray(traversability, dtype=np.float64)
+def _trav_image(image: ArrayLike, name: str = "traversability") -> FloatArray:
+    t = np.asarray(image, dtype=np.float64)
     if t.ndim != 2 or t.size == 0:
-        raise InputError(f"traversability must be a non-empty (H, W) image, got shape {t.shape}")
+        raise InputError(f"{name} must be a non-empty (H, W) image, got shape {t.shape}")
     return t
 
 

@@ -24,7 +24,7 @@ from wvn.errors import InputError
 from wvn.geometry import FloatArray
 from wvn.mapping.local_map import LocalMap
 
-__all__ = ["SignedDistanceField", "obstacle_mask", "signed_distance"]
+__all__ = ["SignedDistanceField", "obstacle_mask", "planning_layer", "signed_distance"]
 
 
 def _dijkstra(
@@ -68,7 +68,7 @@ def obstacle_mask(
             f"{sorted(local_map.layers)}); compute the geometric layers with "
             "wvn.mapping.add_geometric_layers"
         )
-    trav = local_map.layers[cfg.layer]
+    trav = planning_layer(local_map, cfg)
     unknown = np.isnan(trav)
     distance = np.full(trav.shape, np.inf)
     if robot_xy is not None:
@@ -84,6 +84,29 @@ def obstacle_mask(
     blocked = unknown & cfg.unknown_is_obstacle & (distance > cfg.blind_radius)
     cost = np.where(unknown, np.where(blocked, 1.0, 0.0), 1.0 - trav)
     return (_median(cost, cfg) > 1.0 - cfg.threshold) & ~disc
+
+
+def planning_layer(local_map: LocalMap, cfg: PlannerConfig) -> FloatArray:
+    """The layer ``cfg.layer`` of ``local_map`` the costmap is made from; with
+    ``novel_obstacles`` (on the ``traversability`` layer), 0 where the geometric ``novel_layer``
+    is below ``threshold`` and the fused ``confidence`` below ``novel_confidence`` (cells without
+    a fused confidence are left as they are)."""
+    trav = local_map.layers[cfg.layer]
+    if not cfg.novel_obstacles or cfg.layer != "traversability":
+        return trav
+    if cfg.novel_layer not in local_map.layers:
+        raise InputError(
+            f"planner.novel_layer {cfg.novel_layer!r} is not a layer of the map; compute the "
+            "geometric layers with wvn.mapping.add_geometric_layers"
+        )
+    confidence = local_map.layers.get("confidence")
+    if confidence is None:
+        return trav
+    with np.errstate(invalid="ignore"):
+        novel = (local_map.layers[cfg.novel_layer] < cfg.threshold) & (
+            confidence < cfg.novel_confidence
+        )
+    return np.where(novel & ~np.isnan(trav), 0.0, trav)
 
 
 def _median(cost: FloatArray, cfg: PlannerConfig) -> FloatArray:

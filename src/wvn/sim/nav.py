@@ -374,6 +374,7 @@ class NavLoop:
         """Predict and store the frame, learn, and fuse its depth and traversability."""
         frame = self.sim.render()
         pred, trav = self._predict(t, frame, T_world_base)
+        confidence = None if pred is None else pred.confidence
         T_world_cam = T_world_base @ frame.camera.T_base_cam
         ground = float(T_world_base[2, 3]) - self.cfg.robot.base_to_ground
         depth = without_overhangs(
@@ -381,7 +382,9 @@ class NavLoop:
         )
         for m in (self.local_map, self.overview):
             if m is not None:
-                m.fuse_depth(depth, frame.camera.K, T_world_cam, traversability=trav)
+                m.fuse_depth(
+                    depth, frame.camera.K, T_world_cam, traversability=trav, confidence=confidence
+                )
         add_geometric_layers(self.local_map)
         if pred is None:
             self.frames.offer(
