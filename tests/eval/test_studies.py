@@ -23,7 +23,7 @@ from wvn.eval.studies.data import (
     save_npz,
     settings_key,
 )
-from wvn.eval.studies.models import Fitted
+from wvn.eval.studies.models import Fitted, WvnModel
 from wvn.eval.studies.scoring import (
     best_row,
     gt_scores,
@@ -52,6 +52,27 @@ def _data(rng: np.random.Generator, n: int = 40) -> SegmentData:
         group_names=("all",),
         horizon_row=3,
     )
+
+
+def test_the_wvn_model_waits_after_its_epoch_budget_as_the_pipeline_does() -> None:
+    data = _data(np.random.default_rng(3), n=60)  # 6 frames of 10 segments
+    frames = np.arange(4)
+    cfg = load_config_dict({"learning": {"max_epochs": 4.0, "batch_size": 2, "dropout": 0.0}})
+    model = WvnModel(cfg, data, frames)
+    asked: list[int] = []
+    model.train(20, every=5, callback=asked.append)
+    assert asked == [5, 10, 15, 20]  # the steps asked for, also while waiting
+    assert model.waiting and model.learner.steps == 8  # 4 epochs x 4 frames / 2 per batch
+    rows = data.segments_of(frames)
+    frozen = model.predict(rows).score
+    model.train(10)
+    assert np.array_equal(model.predict(rows).score, frozen)  # waiting changes nothing
+    model.set_frames(np.arange(6))  # two new supervised frames: 8 more samples allowed
+    model.train(10)
+    assert model.learner.steps == 12 and model.waiting
+    free = WvnModel(load_config_dict({"learning": {"max_epochs": None}}), data, frames)
+    free.train(20)
+    assert free.learner.steps == 20 and not free.waiting
 
 
 def test_pixel_scores_equal_the_expanded_pixels() -> None:

@@ -3,7 +3,9 @@
 - the WVN MLP: the project's :class:`~wvn.learning.Learner` (its configuration decides the
   objective and the threshold rule), fed batches of ``learning.batch_size`` distinct supervised
   training frames drawn as the mission graph draws them, features standardised with the
-  statistics of the first training frames as the pipeline's :class:`FeatureStandardizer`;
+  statistics of the first training frames as the pipeline's :class:`FeatureStandardizer`; it
+  waits, as the pipeline does, once it has drawn ``learning.max_epochs`` samples per supervised
+  frame it was ever given;
 - random forest and SVMs (RBF, polynomial of degree 2, as the paper) from scikit-learn, on the
   same standardised features, with the binarised self-supervision labels (``tau >= 0.5``
   traversable, everything else, unsupervised segments included, not) as classes; each predicts
@@ -83,6 +85,8 @@ class WvnModel:
         self.std = std if std is not None else standardizer_for(data, train_frames)
         self.learner = Learner(cfg, data.feature_dim, self._batch, shadow_rules)
         self.step_seconds: list[float] = []
+        self._drawn = 0  # frames handed to the learner (``learning.max_epochs``)
+        self._ever: set[int] = set()  # supervised frames ever given
         self.set_frames(train_frames)
 
     def set_frames(self, frames: NDArray[np.integer]) -> None:
@@ -97,11 +101,20 @@ class WvnModel:
                 continue
             self._x.append(self.std.apply(torch.from_numpy(d.features[rows].astype(np.float32))))
             self._y.append(torch.from_numpy(y))
+            self._ever.add(int(f))
         if not self._x:
             raise InputError("no supervised training frame: nothing to learn from")
 
+    @property
+    def waiting(self) -> bool:
+        """Whether learning waits: ``learning.max_epochs`` samples drawn per supervised frame
+        ever given (never with ``max_epochs`` None)."""
+        budget = self.cfg.learning.max_epochs
+        return budget is not None and self._drawn >= budget * len(self._ever)
+
     def _batch(self, k: int, rng: np.random.Generator) -> Batch | None:
         idx = rng.choice(len(self._x), size=min(k, len(self._x)), replace=False)
+        self._drawn += len(idx)
         return Batch(
             features=torch.cat([self._x[int(i)] for i in idx]),
             labels=torch.cat([self._y[int(i)] for i in idx]),
@@ -110,14 +123,15 @@ class WvnModel:
     def train(
         self, steps: int, every: int = 0, callback: Callable[[int], None] | None = None
     ) -> None:
-        """``steps`` learning steps; with ``every > 0``, ``callback(step)`` after every
-        ``every``-th."""
+        """``steps`` learning steps (none once :attr:`waiting`: the model stays as it is); with
+        ``every > 0``, ``callback(step)`` after every ``every``-th step asked for."""
         for i in range(1, steps + 1):
-            r = self.learner.step()
-            if r is not None:
-                self.step_seconds.append(r.batch_s + r.step_s)
+            if not self.waiting:
+                r = self.learner.step()
+                if r is not None:
+                    self.step_seconds.append(r.batch_s + r.step_s)
             if every > 0 and callback is not None and i % every == 0:
-                callback(self.learner.steps)
+                callback(i)
 
     def predict(self, rows: NDArray[np.integer], threshold: float | None = None) -> Fitted:
         """Scores and decisions of segments ``rows`` (at ``threshold`` instead of the learned
