@@ -205,6 +205,9 @@ def test_layer_mark_tells_an_obstacle_seen_from_one_missed() -> None:
     assert layer_mark(m, "traversability", np.zeros((0, 2)), 0.5, 0.1) == "unknown"
     # two contacts, one at the trunk: it was seen
     assert layer_mark(m, "traversability", [[0.5, 0.5], [0.55, 0.0]], 0.5, 0.1) == "obstacle"
+    gated = trav.copy()
+    gated[(np.abs(xs[:, None] - 0.5) < 0.06) & (np.abs(ys[None, :] - 0.5) < 0.06)] = 0.0
+    assert layer_mark(m, "traversability", [[0.5, 0.5]], 0.5, 0.1, gated) == "obstacle"
     with pytest.raises(InputError, match="layer must be one of"):
         layer_mark(m, "height", [[0.0, 0.0]], 0.5, 0.1)
     with pytest.raises(InputError, match=r"points must be \(N, 2\)"):

@@ -34,7 +34,7 @@ from wvn.errors import InputError
 from wvn.geometry import CameraInfo, FloatArray, yaw_of
 from wvn.mapping import LocalMap, add_geometric_layers
 from wvn.pipeline import Prediction, WVNPipeline
-from wvn.planning import LocalPlanner, RecoveryEvent, SignedDistanceField
+from wvn.planning import LocalPlanner, RecoveryEvent, SignedDistanceField, planning_layer
 from wvn.sim.diagnostics import CLASS_NAMES
 from wvn.sim.simulator import Frame, Simulator
 
@@ -155,12 +155,18 @@ LayerMark = Literal["obstacle", "traversable", "unknown"]
 
 
 def layer_mark(
-    local_map: LocalMap, layer: str, points: ArrayLike, threshold: float, radius: float
+    local_map: LocalMap,
+    layer: str,
+    points: ArrayLike,
+    threshold: float,
+    radius: float,
+    values: FloatArray | None = None,
 ) -> LayerMark:
     """How ``layer`` marks the cells within ``radius`` m of world ``points`` ``(N, 2)``:
     ``obstacle`` if any seen cell is below ``threshold``, else ``traversable`` if any is seen,
     else ``unknown`` (also for no points, or points outside the map). It tells a collision the
-    layer saw coming (a planning miss) from one it did not (a perception miss).
+    layer saw coming (a planning miss) from one it did not (a perception miss). ``values``:
+    the layer as the planner sees it (:func:`wvn.planning.planning_layer`), if not the layer.
 
     Raises:
         InputError: an unknown layer or points not ``(N, 2)``.
@@ -174,8 +180,8 @@ def layer_mark(
     near = np.zeros((local_map.n, local_map.n), dtype=bool)
     for x, y in pts:
         near |= np.hypot(xs[:, None] - x, ys[None, :] - y) <= radius
-    values = local_map.layers[layer][near]
-    seen = values[np.isfinite(values)]
+    grid = local_map.layers[layer] if values is None else values
+    seen = grid[near][np.isfinite(grid[near])]
     if (seen < threshold).any():
         return "obstacle"
     return "traversable" if seen.size else "unknown"
@@ -366,7 +372,8 @@ class NavLoop:
         bodies = self.sim.contact_bodies()
         points = self.sim.contact_points()
         cfg, m = self.planner.cfg, self.local_map
-        mark = layer_mark(m, self.layer, points, cfg.threshold, m.resolution)
+        values = planning_layer(m, cfg)
+        mark = layer_mark(m, self.layer, points, cfg.threshold, m.resolution, values)
         where = (float(xy[0]), float(xy[1]))
         self.collisions.append(CollisionRecord(self.sim_time, where, bodies, mark))
 
