@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from wvn.eval.visualize import format_threshold, save_figure
 from wvn.geometry import FloatArray
 from wvn.mapping import LocalMap
+from wvn.planning import planning_layer
 from wvn.sim.nav import NavFrame, NavLoop
 from wvn.sim.nav_tasks import Goal, Intervention
 from wvn.sim.overview import draw_objects, ground_image, ground_legend
@@ -147,7 +148,11 @@ def _world_panel(
 def _layer_panel(ax: Axes, fig: Figure, loop: NavLoop, layer: str) -> None:
     m = loop.overview
     assert m is not None
-    values = loop.overview_layers()[layer]
+    loop.overview_layers()
+    cfg = loop.planner.cfg
+    values = planning_layer(m, cfg)
+    if cfg.novel_obstacles and cfg.layer == "traversability":
+        layer = f"{layer}, 0 where {cfg.novel_layer} blocks unfamiliar ground"
     cmap = colormaps[_TRAV_CMAP].with_extremes(bad="0.55")
     im = ax.imshow(
         values.T,
