@@ -1084,13 +1084,15 @@ class PlannerConfig:
     no fir trunk touched in six forest goal runs (2 before on the reported seeds), but 21 / 24
     goals against 22, more bush contacts, and 8 interventions in 1.4 km of forest 0 against 4,
     so not the default (docs/NAV.md, "Occluded cores of trunks and bushes, and guarded turns")."""
-    novel_obstacles: bool = False
+    novel_obstacles: bool = True
     """Where the map's ``novel_layer`` (a geometric baseline) blocks a cell and the fused
     confidence there is below ``novel_confidence`` (ground unlike anything the robot walked on),
     the cell is an obstacle to the ``traversability`` layer's costmap whatever its score: geometry
     decides where vision has not learned, so tall grass the robot walked through stays passable
     (it is familiar) while an unwalked bush, rock or trunk that stands up is blocked even if its
-    score is high. Off (default): the costmap is the score alone, as in the paper."""
+    score is high. Forest 3-5 goals (tuning seeds): 24 / 24 goals, no bush touched, against
+    22 / 24 and 2 bushes (docs/NAV.md, "Geometry where the ground is unfamiliar"). False: the
+    costmap is the score alone, as in the paper."""
     novel_confidence: float = 0.3
     """With ``novel_obstacles``: confidence below which a geometric obstacle is kept."""
     novel_layer: Literal["geometric_step", "geometric_slope"] = "geometric_step"

@@ -139,7 +139,7 @@ def test_novel_obstacles_block_geometry_only_where_the_ground_is_unfamiliar() ->
     m.layers["confidence"] = np.full((40, 40), 0.9)
     m.layers["confidence"][20:30, 20:30] = 0.1  # the bush: never walked on
     m.layers["traversability"][0, 0] = np.nan  # never seen stays unknown
-    off = PlannerConfig(median_size=1)
+    off = PlannerConfig(median_size=1, novel_obstacles=False)
     on = dataclasses.replace(off, novel_obstacles=True, novel_confidence=0.3)
     assert np.array_equal(planning_layer(m, off), m.layers["traversability"], equal_nan=True)
     gated = planning_layer(m, on)
@@ -152,10 +152,10 @@ def test_novel_obstacles_block_geometry_only_where_the_ground_is_unfamiliar() ->
     # the geometric layers plan on their own values; a map without confidence is not gated
     step = dataclasses.replace(on, layer="geometric_step")
     assert np.array_equal(planning_layer(m, step), m.layers["geometric_step"])
-    del m.layers["confidence"]
-    assert np.allclose(planning_layer(m, on)[20:30, 20:30], 0.9)
     del m.layers["geometric_step"]
     with pytest.raises(InputError, match="add_geometric_layers"):
         planning_layer(m, on)
+    del m.layers["confidence"]
+    assert np.allclose(planning_layer(m, on)[20:30, 20:30], 0.9)
     with pytest.raises(ConfigError, match="novel_confidence"):
         PlannerConfig(novel_confidence=1.5)

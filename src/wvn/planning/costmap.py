@@ -94,14 +94,15 @@ def planning_layer(local_map: LocalMap, cfg: PlannerConfig) -> FloatArray:
     trav = local_map.layers[cfg.layer]
     if not cfg.novel_obstacles or cfg.layer != "traversability":
         return trav
-    if cfg.novel_layer not in local_map.layers:
-        raise InputError(
-            f"planner.novel_layer {cfg.novel_layer!r} is not a layer of the map; compute the "
-            "geometric layers with wvn.mapping.add_geometric_layers"
-        )
     confidence = local_map.layers.get("confidence")
     if confidence is None:
         return trav
+    if cfg.novel_layer not in local_map.layers:
+        raise InputError(
+            f"planner.novel_layer {cfg.novel_layer!r} is not a layer of the map (it has a "
+            "confidence layer to gate it with); compute the geometric layers with "
+            "wvn.mapping.add_geometric_layers"
+        )
     with np.errstate(invalid="ignore"):
         novel = (local_map.layers[cfg.novel_layer] < cfg.threshold) & (
             confidence < cfg.novel_confidence
