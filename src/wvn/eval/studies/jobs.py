@@ -46,7 +46,13 @@ from wvn.eval.studies.models import (
     fit_classical,
     train_wvn,
 )
-from wvn.eval.studies.scoring import best_row, gt_scores, horizon_accuracy, self_accuracy
+from wvn.eval.studies.scoring import (
+    best_row,
+    gt_accuracy,
+    gt_scores,
+    horizon_accuracy,
+    self_accuracy,
+)
 
 __all__ = [
     "OBJECTIVES",
@@ -542,6 +548,25 @@ def _adaptation(job: Job) -> list[dict[str, Any]]:
     return rows
 
 
+def _accuracy_curve(
+    model: WvnModel, data: SegmentData, rows: NDArray[np.int64], steps: int, every: int
+) -> tuple[list[int], list[float]]:
+    """*GT* accuracy on segments ``rows`` after every ``every``-th of ``steps`` learning steps
+    (a waiting model, unchanged since it was last scored, keeps its score)."""
+    asked: list[int] = []
+    acc: list[float] = []
+    scored_at: list[int] = []
+
+    def record(step: int) -> None:
+        same = bool(scored_at) and model.learner.steps == scored_at[-1]
+        asked.append(step)
+        acc.append(acc[-1] if same else gt_accuracy(data, rows, model.predict(rows)))
+        scored_at.append(model.learner.steps)
+
+    model.train(steps, every, record)
+    return asked, acc
+
+
 def _speed(job: Job) -> list[dict[str, Any]]:
     p = job.params
     data = load_data(job.dataset, job.config, p)
@@ -551,16 +576,7 @@ def _speed(job: Job) -> list[dict[str, Any]]:
     rows = []
     for fraction in p.speed_fractions:
         model = WvnModel(cfg, data, _first(split.train, fraction))
-        steps: list[int] = []
-        acc: list[float] = []
-
-        def record(
-            step: int, model: WvnModel = model, steps: list[int] = steps, acc: list[float] = acc
-        ) -> None:
-            steps.append(step)
-            acc.append(gt_scores(data, rows_t, model.predict(rows_t))["accuracy"])
-
-        model.train(p.speed_steps, p.speed_every, record)
+        steps, acc = _accuracy_curve(model, data, rows_t, p.speed_steps, p.speed_every)
         rows.append(
             _row(
                 job,

@@ -18,7 +18,14 @@ from sklearn.metrics import roc_auc_score
 from wvn.eval.studies.data import SegmentData
 from wvn.eval.studies.models import SELF_POSITIVE, Fitted
 
-__all__ = ["best_row", "gt_scores", "horizon_accuracy", "self_accuracy", "weighted_auroc"]
+__all__ = [
+    "best_row",
+    "gt_accuracy",
+    "gt_scores",
+    "horizon_accuracy",
+    "self_accuracy",
+    "weighted_auroc",
+]
 
 
 def weighted_auroc(
@@ -51,13 +58,20 @@ def horizon_accuracy(data: SegmentData, frames: NDArray[np.integer], row: int) -
     return float((neg[:row].sum() + pos[row:].sum()) / total) if total > 0 else float("nan")
 
 
-def gt_scores(data: SegmentData, rows: NDArray[np.integer], fit: Fitted) -> dict[str, float]:
-    """``accuracy``, ``auroc`` and ``auroc_lower`` of ``fit`` (on segments ``rows``)."""
+def gt_accuracy(data: SegmentData, rows: NDArray[np.integer], fit: Fitted) -> float:
+    """Pixel accuracy (*GT*) of ``fit``'s decisions on segments ``rows``."""
     c = data.counts[rows].astype(np.float64)
     known = c[:, 0].sum() + c[:, 1].sum()
     correct = np.where(fit.traversable, c[:, 0], c[:, 1]).sum()
+    return float(correct / known) if known > 0 else float("nan")
+
+
+def gt_scores(data: SegmentData, rows: NDArray[np.integer], fit: Fitted) -> dict[str, float]:
+    """``accuracy`` (:func:`gt_accuracy`), ``auroc`` and ``auroc_lower`` of ``fit`` (on
+    segments ``rows``)."""
+    c = data.counts[rows].astype(np.float64)
     return {
-        "accuracy": float(correct / known) if known > 0 else float("nan"),
+        "accuracy": gt_accuracy(data, rows, fit),
         "auroc": weighted_auroc(fit.score, c[:, 0], c[:, 1]),
         "auroc_lower": weighted_auroc(fit.score, c[:, 2], c[:, 3]),
     }
