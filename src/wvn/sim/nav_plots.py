@@ -152,7 +152,7 @@ def _layer_panel(ax: Axes, fig: Figure, loop: NavLoop, layer: str) -> None:
     cfg = loop.planner.cfg
     values = planning_layer(m, cfg)
     if cfg.novel_obstacles and cfg.layer == "traversability":
-        layer = f"{layer}, 0 where {cfg.novel_layer} blocks unfamiliar ground"
+        layer = f"{layer} + {cfg.novel_layer} if unfamiliar"
     cmap = colormaps[_TRAV_CMAP].with_extremes(bad="0.55")
     im = ax.imshow(
         values.T,
