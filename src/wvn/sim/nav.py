@@ -381,7 +381,8 @@ class NavLoop:
         """Predict and store the frame, learn, and fuse its depth and traversability."""
         frame = self.sim.render()
         pred, trav = self._predict(t, frame, T_world_base)
-        confidence = None if pred is None else pred.confidence
+        novel = self.planner.cfg.novel_obstacles  # the gate is the confidence layer's only reader
+        confidence = pred.confidence if pred is not None and novel else None
         T_world_cam = T_world_base @ frame.camera.T_base_cam
         ground = float(T_world_base[2, 3]) - self.cfg.robot.base_to_ground
         depth = without_overhangs(
