@@ -109,8 +109,11 @@ def test_a_confidence_image_is_fused_into_its_own_layer_and_moves_with_the_map()
     assert np.array_equal(np.isfinite(m.layers["confidence"]), seen)  # the same points
     m.move_to((1.0, 0.0))
     assert np.allclose(cells(m, "confidence", (2.1, 2.4), (-0.2, 0.2)), 0.1)
+    before = {k: v.copy() for k, v in m.layers.items()}
     with pytest.raises(InputError, match="confidence must be a non-empty"):
-        m.fuse_depth(depth, K, T, trav, confidence=np.zeros(5))
+        m.fuse_depth(depth, K, T, 1.0 - trav, confidence=np.zeros(5))
+    for k, v in before.items():  # the bad call fused nothing, not even its good image
+        assert np.array_equal(m.layers[k], v, equal_nan=True)
     with pytest.raises(InputError, match="image layer"):
         m.fuse_traversability_points(np.zeros((1, 3)), [0.5], "elevation")
     assert np.allclose(cells(m, "elevation", (2.1, 2.4), (-0.2, 0.2)), 0.5)  # nothing lost

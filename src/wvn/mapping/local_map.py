@@ -165,11 +165,15 @@ class LocalMap:
         pts, rows, cols = depth_points(d, K, T, self.cfg.ray_stride)
         rng = np.linalg.norm(pts - T[:3, 3], axis=1)
         keep = (rng >= self.cfg.min_range) & (rng <= self.cfg.max_range)
+        images = {
+            layer: _trav_image(image, layer)  # checked before anything is fused
+            for layer, image in (("traversability", traversability), ("confidence", confidence))
+            if image is not None
+        }
         n = self.fuse_points(pts[keep], T[:3, 3])
-        for layer, image in (("traversability", traversability), ("confidence", confidence)):
-            if image is not None:
-                values = _sample(_trav_image(image, layer), rows[keep], cols[keep], d.shape)
-                self.fuse_traversability_points(pts[keep], values, layer)
+        for layer, image in images.items():
+            values = _sample(image, rows[keep], cols[keep], d.shape)
+            self.fuse_traversability_points(pts[keep], values, layer)
         return n
 
     # --- traversability -------------------------------------------------------------------
